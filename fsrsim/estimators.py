@@ -1,0 +1,623 @@
+"""Estimators of a uniformly accelerated target's motion from baseline crossing times.
+
+Every estimator is batched: inputs carry a leading batch axis B (Monte Carlo trials;
+B = 1 for a single estimate) and one common set of used pairs. Each returns the state
+at ``t_ref_s``, the first measured crossing (the paper's time origin): position
+``pos_m`` (B, 3), velocity ``vel_mps`` (B, 3), acceleration ``acc_mps2`` (B, 3), and a
+9x9 covariance of (pos, vel, acc) from first-order propagation of the stated errors.
+
+Methods (``METHODS``), chosen by name:
+
+``paper``
+    The paper's least squares, exactly [P1 eqs. 1-10]: the plane of the baselines
+    with R1 as origin and the receivers along the x axis, 2-D coordinates by eq. (1)
+    (projection on the x axis, distance from it), C and F by eqs. (5)-(7),
+    X = (C^T C)^-1 C^T F (eq. 8), back to 3-D by eq. (10).
+``wls``
+    The paper's equations (5)-(7) weighted by the variance of each row's residual,
+    propagated from that crossing's time sigma and its stations' position sigmas
+    (diagonal weights, iterated).
+``gls``
+    As ``wls`` with the full covariance of the rows: rows that share a receiver or a
+    transmitter, or the reference crossing, have correlated errors.
+``mlplane``
+    Maximum likelihood on the crossing times themselves with the paper's plane
+    constraint: the exact Doppler-zero (minimum excess path) model in 3-D, Gauss-Newton
+    from ``gls``, station errors folded into the time covariance.
+``line3d``
+    No common plane: each crossing puts the target on the 3-D baseline line at the
+    crossing time (satellite positions at that time), two linear equations per crossing,
+    solved by least squares with each row weighted by its propagated error variance.
+    Exact when the trajectory meets every baseline (coplanar stations); otherwise the
+    miss distances are model error, which ``ml3d`` removes.
+``ml3d``
+    No plane and no intersection assumption: the exact closest-approach model in 3-D
+    (9 unknowns; 6 for constant velocity), Gauss-Newton from ``line3d``.
+
+Models: ``ca`` (constant acceleration), ``cv`` (constant velocity, a = 0) and ``auto``,
+which fits both and keeps ``cv`` unless the likelihood-ratio statistic
+chi2_cv - chi2_ca exceeds the chi-square quantile of (1 - alpha) with the difference
+in the number of unknowns as degrees of freedom (nested-model test).
+
+References: [P1] "Parameter Estimation for Uniformly Accelerating Moving Target in the
+Forward Scatter Radar Network", Remote Sens. 2022, 14, 1006 (../shared/paper.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import stats
+
+from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
+
+RANK_RTOL = 1e-10
+GN_MAX_ITER = 20
+GN_TOL = 1e-10
+GLS_ITER = 3
+MODEL_ALPHA = 0.01
+
+
+class GeometryError(ValueError):
+    """The geometry or the crossings cannot determine the unknowns (exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Crossings:
+    """Measured inputs of an estimator, batched over a leading axis B.
+
+    tx_pos_m : (B, n_tx, 3) transmitter positions at t = 0 (m), as measured
+    tx_vel_mps : (n_tx, 3) or (B, n_tx, 3) transmitter velocities (m/s)
+    rx_pos_m : (B, n_rx, 3) receiver positions (m), as measured
+    time_s : (B, n_tx, n_rx) measured crossing times (s); NaN where not crossed
+    sigma_s : (n_tx, n_rx) 1-sigma of each crossing time (s)
+    rx_sigma_m : (n_rx,) 1-sigma per axis of each receiver position (m)
+    tx_sigma_m : (n_tx,) 1-sigma per axis of each transmitter position (m)
+    tx_id, rx_id : names used in messages
+    """
+
+    tx_pos_m: np.ndarray
+    tx_vel_mps: np.ndarray
+    rx_pos_m: np.ndarray
+    time_s: np.ndarray
+    sigma_s: np.ndarray
+    rx_sigma_m: np.ndarray
+    tx_sigma_m: np.ndarray
+    tx_id: tuple = ()
+    rx_id: tuple = ()
+
+    @property
+    def n_tx(self):
+        return self.tx_pos_m.shape[-2]
+
+    @property
+    def n_rx(self):
+        return self.rx_pos_m.shape[-2]
+
+    @property
+    def used(self):
+        """(n_tx, n_rx) pairs with a crossing in every batch element."""
+        return np.all(np.isfinite(self.time_s), axis=0)
+
+    def names(self, n, k):
+        tx = self.tx_id[n] if self.tx_id else f"T{n + 1}"
+        rx = self.rx_id[k] if self.rx_id else f"R{k + 1}"
+        return f"{tx}-{rx}"
+
+
+def single(tx_pos_m, rx_pos_m, time_s, sigma_s=1e-3, rx_sigma_m=0.0, tx_sigma_m=0.0,
+           tx_vel_mps=None, tx_id=(), rx_id=()):
+    """Build a B = 1 ``Crossings`` from unbatched arrays (scalars broadcast)."""
+    tx = np.asarray(tx_pos_m, float)
+    rx = np.asarray(rx_pos_m, float)
+    t = np.asarray(time_s, float)
+    n_tx, n_rx = tx.shape[0], rx.shape[0]
+    vel = np.zeros_like(tx) if tx_vel_mps is None else np.asarray(tx_vel_mps, float)
+    return Crossings(tx[None], vel, rx[None], t[None],
+                     np.broadcast_to(np.asarray(sigma_s, float), (n_tx, n_rx)).copy(),
+                     np.broadcast_to(np.asarray(rx_sigma_m, float), (n_rx,)).copy(),
+                     np.broadcast_to(np.asarray(tx_sigma_m, float), (n_tx,)).copy(),
+                     tuple(tx_id), tuple(rx_id))
+
+
+@dataclass
+class Estimate:
+    """Result of an estimator (batched). Covariance order: pos (3), vel (3), acc (3)."""
+
+    method: str
+    model: np.ndarray  # (B,) str, 'ca' or 'cv'
+    t_ref_s: np.ndarray  # (B,)
+    pos_m: np.ndarray  # (B, 3) at t_ref_s
+    vel_mps: np.ndarray  # (B, 3) at t_ref_s
+    acc_mps2: np.ndarray  # (B, 3)
+    cov: np.ndarray  # (B, 9, 9)
+    chi2: np.ndarray  # (B,)
+    dof: int
+    used: np.ndarray  # (n_tx, n_rx)
+    n_iter: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def theta(self):
+        return np.concatenate([self.pos_m, self.vel_mps, self.acc_mps2], axis=-1)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _unit(x):
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def _top_eigvec(S):
+    """Eigenvector of the largest eigenvalue of symmetric (B, 3, 3)."""
+    w, V = np.linalg.eigh(S)
+    return V[..., :, -1]
+
+
+def _pairs(cr: Crossings):
+    used = cr.used
+    n_idx, k_idx = np.nonzero(used)
+    return used, n_idx, k_idx
+
+
+def check_geometry(cr: Crossings, n_unknown: int, what: str):
+    """Refuse configurations that cannot be solved, saying why (paper appendix A)."""
+    used, n_idx, k_idx = _pairs(cr)
+    P = n_idx.size
+    if P < n_unknown:
+        missing = [cr.names(n, k) for n in range(cr.n_tx) for k in range(cr.n_rx)
+                   if not used[n, k]]
+        raise GeometryError(
+            f"{what}: {P} crossings for {n_unknown} unknowns; fewer crossings than unknowns"
+            + (f" (no crossing on {', '.join(missing)})" if missing else ""))
+    if np.unique(n_idx).size == 1:
+        raise GeometryError(
+            f"{what}: all {P} crossings are on baselines of one transmitter "
+            f"({cr.names(n_idx[0], k_idx[0]).split('-')[0]}): a trajectory scaled about the "
+            "transmitter crosses every baseline at the same instants, so the rank is one short "
+            "(T-R^N, paper appendix A); at least 2 transmitters and 3 receivers or 3 and 2 "
+            "are needed")
+    if np.unique(k_idx).size == 1:
+        raise GeometryError(
+            f"{what}: all {P} crossings are on baselines of one receiver "
+            f"({cr.names(n_idx[0], k_idx[0]).split('-')[1]}): a trajectory scaled about the "
+            "receiver crosses every baseline at the same instants (T^N-R, paper appendix A); "
+            "at least 2 transmitters and 3 receivers or 3 and 2 are needed")
+    T = cr.tx_pos_m[0][n_idx]
+    R = cr.rx_pos_m[0][k_idx]
+    u = _unit(T - R)
+    cosang = np.abs(u @ u.T)
+    if np.all(cosang > 1.0 - 1e-15):
+        raise GeometryError(f"{what}: all baselines are parallel; their crossings cannot fix "
+                            "the target's position along them")
+    return used, n_idx, k_idx
+
+
+def _check_rank(A, n_unknown, what):
+    """A: (B, m, n) design (whitened). Raise if column-scaled rank < n (element 0)."""
+    A0 = A[0]
+    scale = np.linalg.norm(A0, axis=0)
+    if np.any(scale == 0):
+        raise GeometryError(f"{what}: rank-deficient geometry (a column of the design matrix "
+                            "is zero, e.g. baselines perpendicular to the ground and parallel)")
+    s = np.linalg.svd(A0 / scale, compute_uv=False)
+    rank = int(np.sum(s > RANK_RTOL * s[0]))
+    if rank < n_unknown:
+        raise GeometryError(f"{what}: rank-deficient geometry (rank {rank} of {n_unknown} "
+                            "unknowns): the crossing times do not determine the motion")
+
+
+def _lstsq(A, b):
+    """Batched least squares min |A x - b| by QR with column equilibration.
+
+    A (B, m, n), b (B, m). Returns x (B, n) and (A^T A)^-1 (B, n, n).
+    """
+    scale = np.linalg.norm(A, axis=-2)
+    scale = np.where(scale > 0, scale, 1.0)
+    As = A / scale[..., None, :]
+    Q, Rm = np.linalg.qr(As)
+    y = np.einsum("...mi,...m->...i", Q, b)
+    xs = np.linalg.solve(Rm, y[..., None])[..., 0]
+    Rinv = np.linalg.inv(Rm)
+    covs = Rinv @ np.swapaxes(Rinv, -1, -2)
+    x = xs / scale
+    cov = covs / scale[..., :, None] / scale[..., None, :]
+    return x, cov
+
+
+def _whitener(Sigma):
+    """Lower Cholesky factor of Sigma (B, P, P) with a small relative jitter."""
+    P = Sigma.shape[-1]
+    tr = np.trace(Sigma, axis1=-2, axis2=-1)[..., None, None] / P
+    jitter = np.where(tr > 0, tr * 1e-12, 1.0)
+    return np.linalg.cholesky(Sigma + jitter * np.eye(P))
+
+
+def _gls(A, b, Sigma):
+    """Generalised least squares. Returns x, cov (A^T S^-1 A)^-1, chi2."""
+    L = _whitener(Sigma)
+    Aw = np.linalg.solve(L, A)
+    bw = np.linalg.solve(L, b[..., None])[..., 0]
+    x, cov = _lstsq(Aw, bw)
+    r = bw - np.einsum("...mn,...n->...m", Aw, x)
+    return x, cov, np.einsum("...m,...m->...", r, r), Aw
+
+
+def _floor_var(v):
+    """Variances with zeros replaced by a tiny fraction of the largest (or 1)."""
+    top = np.max(v, axis=-1, keepdims=True)
+    return np.where(v > 0, v, np.where(top > 0, top * 1e-12, 1.0))
+
+
+def _sandwich(A, covW, w, Sigma):
+    """Covariance of a weighted LS solution (A^T W A)^-1 A^T W S W A (A^T W A)^-1."""
+    AW = A * w[..., None]
+    return covW @ (np.swapaxes(AW, -1, -2) @ Sigma @ AW) @ covW
+
+
+def _chi2(r, Sigma):
+    """r^T Sigma^-1 r, batched."""
+    L = _whitener(Sigma)
+    rw = np.linalg.solve(L, r[..., None])[..., 0]
+    return np.sum(rw**2, axis=-1)
+
+
+def _ref_index(t):
+    """(B,) index of the first crossing among the used pairs (t: (B, P))."""
+    return np.argmin(t, axis=-1)
+
+
+def _time_error_jac(rate, iref):
+    """d residual_i / d e_j for residuals whose time is t_i - t_ref (rate: (B, P) or (B,P,m)).
+
+    Crossing j's time error moves its own row and, through the time origin, every other.
+    Returns (B, P*, P) where P* is the residual count (P or P*m rows).
+    """
+    B, P = rate.shape[:2]
+    eye = np.eye(P)
+    onehot = eye[iref]  # (B, P)
+    dtau = eye[None] - onehot[:, None, :]  # (B, P_i, P_j) d tau_i / d e_j
+    if rate.ndim == 2:
+        return rate[..., None] * dtau
+    m = rate.shape[-1]
+    J = rate[..., :, None] * dtau[:, :, None, :]  # (B, P, m, P)
+    return J.reshape(B, P * m, P)
+
+
+# ---------------------------------------------------------------------- the paper's plane
+
+
+def plane_basis(rx_pos_m, tx_pos_m):
+    """The paper's 2-D frame: origin R1, x axis along the receivers, y in the baselines' plane.
+
+    rx_pos_m (B, K, 3), tx_pos_m (B, N, 3). The x axis is the least-squares line through R1
+    and the other receivers (the direction R1->R2 for K = 2); the y axis is perpendicular to
+    it, in the plane that best contains the directions from R1 to the transmitters, pointing
+    towards them. Returns origin (B, 3), ex (B, 3), ey (B, 3).
+    """
+    origin = rx_pos_m[..., 0, :]
+    D = rx_pos_m[..., 1:, :] - origin[..., None, :]
+    if D.shape[-2] == 0:
+        raise GeometryError("the paper's plane needs at least two receivers")
+    ex = _top_eigvec(np.einsum("...ki,...kj->...ij", D, D))
+    ex = ex * np.sign(np.einsum("...i,...i->...", ex, D.sum(axis=-2)))[..., None]
+    u = _unit(tx_pos_m - origin[..., None, :])
+    w = u - ex[..., None, :] * np.einsum("...ni,...i->...n", u, ex)[..., None]
+    ey = _top_eigvec(np.einsum("...ni,...nj->...ij", w, w))
+    ey = ey * np.sign(np.einsum("...i,...i->...", ey, w.sum(axis=-2)))[..., None]
+    ey = _unit(ey - ex * np.einsum("...i,...i->...", ey, ex)[..., None])
+    return origin, ex, ey
+
+
+def to_plane(Q, origin, ex, ey):
+    """Eq. (1): x = projection on the x axis, y = distance from it (signed by side of ey).
+
+    Q (B, M, 3) -> x (B, M), y (B, M).
+    """
+    d = Q - origin[..., None, :]
+    x = np.einsum("...mi,...i->...m", d, ex)
+    rperp = d - x[..., None] * ex[..., None, :]
+    dist = np.linalg.norm(rperp, axis=-1)
+    side = np.where(np.einsum("...mi,...i->...m", rperp, ey) < 0, -1.0, 1.0)
+    return x, side * dist
+
+
+def _plane_setup(cr: Crossings, n_idx, k_idx):
+    """Times, 2-D station coordinates of the used pairs, and the basis."""
+    B = cr.time_s.shape[0]
+    t = cr.time_s[:, n_idx, k_idx]  # (B, P)
+    t_mid = np.mean(t, axis=-1)
+    tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * t_mid[:, None, None]
+    origin, ex, ey = plane_basis(cr.rx_pos_m, tx_now)
+    xt, yt = to_plane(tx_now, origin, ex, ey)
+    xr, yr = to_plane(cr.rx_pos_m, origin, ex, ey)
+    iref = _ref_index(t)
+    t_ref = t[np.arange(B), iref]
+    tau = t - t_ref[:, None]
+    return dict(t=t, tau=tau, iref=iref, t_ref=t_ref, origin=origin, ex=ex, ey=ey,
+                xt=xt[:, n_idx], yt=yt[:, n_idx], xr=xr[:, k_idx], yr=yr[:, k_idx])
+
+
+def _paper_design(s, n_par):
+    """Eqs. (5)-(7): rows [dy, dx, dy t, dx t, dy t^2/2, dx t^2/2], F = x_r y_t - x_t y_r."""
+    dy = s["yt"] - s["yr"]
+    dx = s["xr"] - s["xt"]
+    tau = s["tau"]
+    cols = [dy, dx, dy * tau, dx * tau, 0.5 * dy * tau**2, 0.5 * dx * tau**2]
+    C = np.stack(cols[:n_par], axis=-1)
+    F = s["xr"] * s["yt"] - s["xt"] * s["yr"]
+    return C, F
+
+
+def _plane_to_3d(X, s, n_par):
+    """Eq. (10) for position (plus R1) and the same direction cosines for v and a."""
+    ex, ey = s["ex"], s["ey"]
+    B = X.shape[0]
+    Xf = np.zeros((B, 6))
+    Xf[:, :n_par] = X
+    pos = s["origin"] + Xf[:, 0:1] * ex + Xf[:, 1:2] * ey
+    vel = Xf[:, 2:3] * ex + Xf[:, 3:4] * ey
+    acc = Xf[:, 4:5] * ex + Xf[:, 5:6] * ey
+    M = np.zeros((B, 9, n_par))
+    for j in range(n_par):
+        blk, comp = divmod(j, 2)
+        M[:, 3 * blk:3 * blk + 3, j] = ex if comp == 0 else ey
+    return pos, vel, acc, M
+
+
+def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par):
+    """Covariance (B, P, P) of the rows' residuals r = C X - F from the stated errors.
+
+    r_i = (y_t - y_r)(X(tau) - x_t) + (x_r - x_t)(Y(tau) - y_t); station errors enter
+    through their in-plane coordinates, time errors through tau (and the time origin).
+    """
+    B, P = s["tau"].shape
+    Xf = np.zeros((B, 6))
+    Xf[:, :n_par] = X
+    tau = s["tau"]
+    Xt = Xf[:, 0:1] + Xf[:, 2:3] * tau + 0.5 * Xf[:, 4:5] * tau**2
+    Yt = Xf[:, 1:2] + Xf[:, 3:4] * tau + 0.5 * Xf[:, 5:6] * tau**2
+    Vx = Xf[:, 2:3] + Xf[:, 4:5] * tau
+    Vy = Xf[:, 3:4] + Xf[:, 5:6] * tau
+    xt, yt, xr, yr = s["xt"], s["yt"], s["xr"], s["yr"]
+    rate = (yt - yr) * Vx + (xr - xt) * Vy
+    Jt = _time_error_jac(rate, s["iref"])  # (B, P, P)
+    sig_t = cr.sigma_s[n_idx, k_idx]
+    Sigma = np.einsum("bij,j,bkj->bik", Jt, sig_t**2, Jt)
+    # station errors: d r / d (x_t, y_t, x_r, y_r)
+    d_xt, d_yt = -(Yt - yr), Xt - xr
+    d_xr, d_yr = Yt - yt, -(Xt - xt)
+    for idx, sig, dxs, dys in ((k_idx, cr.rx_sigma_m, d_xr, d_yr),
+                               (n_idx, cr.tx_sigma_m, d_xt, d_yt)):
+        same = (idx[:, None] == idx[None, :]).astype(float)
+        var = sig[idx] ** 2
+        Sigma = Sigma + same * var[None, :] * (dxs[:, :, None] * dxs[:, None, :]
+                                               + dys[:, :, None] * dys[:, None, :])
+    return Sigma
+
+
+def _n_par(model, dim):
+    return {("ca", 2): 6, ("cv", 2): 4, ("ca", 3): 9, ("cv", 3): 6}[(model, dim)]
+
+
+def _finish(method, model, s_or_none, pos, vel, acc, cov9, chi2, dof, used, t_ref, n_iter=0,
+            extra=None):
+    B = pos.shape[0]
+    return Estimate(method=method, model=np.full(B, model), t_ref_s=t_ref, pos_m=pos,
+                    vel_mps=vel, acc_mps2=acc, cov=cov9, chi2=chi2, dof=dof, used=used,
+                    n_iter=n_iter, extra=extra or {})
+
+
+def _plane_family(cr: Crossings, model: str, weighting: str):
+    n_par = _n_par(model, 2)
+    what = f"method '{weighting}' ({model})"
+    used, n_idx, k_idx = check_geometry(cr, n_par, what)
+    s = _plane_setup(cr, n_idx, k_idx)
+    C, F = _paper_design(s, n_par)
+    _check_rank(C, n_par, what)
+    X, covLS = _lstsq(C, F)  # eq. (8)
+    if weighting == "paper":
+        Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
+        covX = _sandwich(C, covLS, np.ones(C.shape[:2]), Sigma)
+    elif weighting == "wls":
+        for _ in range(GLS_ITER):
+            Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
+            w = 1.0 / _floor_var(np.diagonal(Sigma, axis1=-2, axis2=-1))
+            X, covW = _lstsq(C * np.sqrt(w)[..., None], F * np.sqrt(w))
+        Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
+        covX = _sandwich(C, covW, w, Sigma)
+    else:
+        for _ in range(GLS_ITER):
+            Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
+            X, covX, chi2, _ = _gls(C, F, Sigma)
+    chi2 = _chi2(F - np.einsum("bpi,bi->bp", C, X), Sigma)
+    pos, vel, acc, M = _plane_to_3d(X, s, n_par)
+    cov9 = M @ covX @ np.swapaxes(M, -1, -2)
+    return _finish(weighting, model, s, pos, vel, acc, cov9, chi2,
+                   C.shape[-2] - n_par, used, s["t_ref"], extra=dict(plane=s, X=X))
+
+
+# --------------------------------------------------------------------------- 3-D methods
+
+
+def _perp_basis(u):
+    """Two unit vectors orthogonal to unit u (..., 3) and to each other."""
+    h = np.where(np.abs(u[..., 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0]))
+    e1 = _unit(np.cross(h, u))
+    e2 = np.cross(u, e1)
+    return e1, e2
+
+
+def _station_cov_3d(cr, n_idx, k_idx, d_rx, d_tx):
+    """Covariance from station errors of residuals whose partials are d_rx, d_tx (B, m, 3).
+
+    Row r belongs to pair idx_rows[r]; rows of pairs sharing a station are correlated.
+    """
+    m = d_rx.shape[1]
+    reps = m // n_idx.size
+    kk = np.repeat(k_idx, reps)
+    nn = np.repeat(n_idx, reps)
+    Sigma = 0.0
+    for idx, sig, D in ((kk, cr.rx_sigma_m, d_rx), (nn, cr.tx_sigma_m, d_tx)):
+        same = (idx[:, None] == idx[None, :]).astype(float)
+        Sigma = Sigma + same * (sig[idx] ** 2)[None, :] * np.einsum("bri,bsi->brs", D, D)
+    return Sigma
+
+
+def _line3d(cr: Crossings, model: str):
+    n_par = _n_par(model, 3)
+    what = f"method 'line3d' ({model})"
+    used, n_idx, k_idx = check_geometry(cr, (n_par + 1) // 2, what)
+    B = cr.time_s.shape[0]
+    t = cr.time_s[:, n_idx, k_idx]
+    iref = _ref_index(t)
+    t_ref = t[np.arange(B), iref]
+    tau = t - t_ref[:, None]
+    T = cr.tx_pos_m[:, n_idx] + np.asarray(cr.tx_vel_mps)[..., n_idx, :] * t[..., None]
+    R = cr.rx_pos_m[:, k_idx]
+    u = _unit(T - R)
+    e1, e2 = _perp_basis(u)
+    E = np.stack([e1, e2], axis=-2)  # (B, P, 2, 3)
+    tt = tau[..., None, None]
+    blocks = [E, E * tt, 0.5 * E * tt**2][: n_par // 3]
+    A = np.concatenate(blocks, axis=-1).reshape(B, -1, n_par)
+    b = np.einsum("bpji,bpi->bpj", E, R).reshape(B, -1)
+    _check_rank(A, n_par, what)
+    x, cov = _lstsq(A, b)
+    chi2 = np.zeros(B)
+    L = np.linalg.norm(T - R, axis=-1)
+    for _ in range(GLS_ITER):
+        xf = np.zeros((B, 9))
+        xf[:, :n_par] = x
+        Pp = xf[:, None, 0:3] + xf[:, None, 3:6] * tau[..., None] + 0.5 * xf[:, None, 6:9] * tau[..., None] ** 2
+        V = xf[:, None, 3:6] + xf[:, None, 6:9] * tau[..., None]
+        s_along = np.einsum("bpi,bpi->bp", u, Pp - R)
+        rate = np.einsum("bpji,bpi->bpj", E, V)  # (B, P, 2)
+        Jt = _time_error_jac(rate, iref)  # (B, 2P, P)
+        sig_t = cr.sigma_s[n_idx, k_idx]
+        Sigma = np.einsum("bij,j,bkj->bik", Jt, sig_t**2, Jt)
+        frac = (s_along / L)[..., None, None]
+        d_tx = (-frac * E).reshape(B, -1, 3)
+        d_rx = (-(1.0 - frac) * E).reshape(B, -1, 3)
+        Sigma = Sigma + _station_cov_3d(cr, n_idx, k_idx, d_rx, d_tx)
+        # diagonal weights: the intersection model is exact only for coplanar stations, and
+        # full GLS would trust station-free combinations of the rows far beyond the model
+        w = 1.0 / _floor_var(np.diagonal(Sigma, axis1=-2, axis2=-1))
+        x, covW = _lstsq(A * np.sqrt(w)[..., None], b * np.sqrt(w))
+    cov = _sandwich(A, covW, w, Sigma)
+    chi2 = _chi2(b - np.einsum("bmn,bn->bm", A, x), Sigma)
+    xf = np.zeros((B, 9))
+    xf[:, :n_par] = x
+    cov9 = np.zeros((B, 9, 9))
+    cov9[:, :n_par, :n_par] = cov
+    return _finish("line3d", model, None, xf[:, 0:3], xf[:, 3:6], xf[:, 6:9], cov9, chi2,
+                   A.shape[-2] - n_par, used, t_ref)
+
+
+def _ml(cr: Crossings, model: str, plane: bool):
+    """Gauss-Newton on the measured crossing times with the exact Doppler-zero model."""
+    method = "mlplane" if plane else "ml3d"
+    dim = 2 if plane else 3
+    n_par = _n_par(model, dim)
+    what = f"method '{method}' ({model})"
+    used, n_idx, k_idx = check_geometry(cr, n_par, what)
+    B = cr.time_s.shape[0]
+    init = _plane_family(cr, model, "gls") if plane else _line3d(cr, model)
+    t_ref = init.t_ref_s
+    if plane:
+        s = init.extra["plane"]
+        _, _, _, M = _plane_to_3d(np.zeros((B, n_par)), s, n_par)
+        c = np.zeros((B, 9))
+        c[:, 0:3] = s["origin"]
+        q = init.extra["X"].copy()
+    else:
+        M = np.broadcast_to(np.eye(9)[:, :n_par], (B, 9, n_par))
+        c = np.zeros((B, 9))
+        q = init.theta[:, :n_par].copy()
+    geom = PairGeometry(cr.tx_pos_m, np.broadcast_to(cr.tx_vel_mps, cr.tx_pos_m.shape),
+                        cr.rx_pos_m)
+    t_meas = cr.time_s
+    sig_t = cr.sigma_s[n_idx, k_idx]
+    t_hat = np.where(used, t_meas, np.nan)
+    converged = np.zeros(B, bool)
+    it = 0
+    for it in range(1, GN_MAX_ITER + 1):
+        th = c + np.einsum("bij,bj->bi", M, q)
+        t_hat = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
+                                        np.where(used, t_hat, np.nan))
+        part = crossing_time_partials(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_hat)
+        J = np.einsum("bpi,bij->bpj", part["theta"][:, n_idx, k_idx], M)
+        r = (t_meas - t_hat)[:, n_idx, k_idx]
+        Sigma = np.eye(n_idx.size) * sig_t**2 + _station_cov_3d(
+            cr, n_idx, k_idx, part["rx"][:, n_idx, k_idx], part["tx"][:, n_idx, k_idx])
+        dq, cov, chi2, _ = _gls(J, r, Sigma)
+        q = q + dq
+        scale = np.maximum(np.abs(q), 1.0)
+        converged = np.all(np.abs(dq) <= GN_TOL * scale, axis=-1)
+        if np.all(converged):
+            break
+    th = c + np.einsum("bij,bj->bi", M, q)
+    # chi2 at the final point
+    t_hat = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
+                                    np.where(used, t_hat, np.nan))
+    r = (t_meas - t_hat)[:, n_idx, k_idx]
+    chi2 = _chi2(r, Sigma)
+    cov9 = M @ cov @ np.swapaxes(M, -1, -2)
+    return _finish(method, model, None, th[:, 0:3], th[:, 3:6], th[:, 6:9], cov9, chi2,
+                   n_idx.size - n_par, used, t_ref, n_iter=it,
+                   extra=dict(converged=converged, residual_s=r))
+
+
+_IMPL = {
+    "paper": lambda cr, model: _plane_family(cr, model, "paper"),
+    "wls": lambda cr, model: _plane_family(cr, model, "wls"),
+    "gls": lambda cr, model: _plane_family(cr, model, "gls"),
+    "mlplane": lambda cr, model: _ml(cr, model, plane=True),
+    "line3d": _line3d,
+    "ml3d": lambda cr, model: _ml(cr, model, plane=False),
+}
+
+METHODS = {
+    "paper": "the paper's least squares, eqs. (1)-(10), exactly",
+    "wls": "the paper's equations, rows weighted by their propagated error variance",
+    "gls": "the paper's equations with the full covariance of the rows",
+    "mlplane": "maximum likelihood on the crossing times, exact Doppler-zero model, in the "
+               "paper's plane",
+    "line3d": "3-D, no common plane: the target on each baseline line at its crossing time",
+    "ml3d": "3-D, no plane and no intersection assumption: maximum likelihood with the exact "
+            "closest-approach model",
+}
+MODELS = ("ca", "cv", "auto")
+DIM = {"paper": 2, "wls": 2, "gls": 2, "mlplane": 2, "line3d": 3, "ml3d": 3}
+
+
+def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
+             alpha: float = MODEL_ALPHA) -> Estimate:
+    """Estimate the motion with a named method and model ('ca', 'cv' or 'auto')."""
+    if method not in _IMPL:
+        raise ValueError(f"unknown method '{method}'; known: {', '.join(METHODS)}")
+    if model not in MODELS:
+        raise ValueError(f"unknown model '{model}'; known: {', '.join(MODELS)}")
+    if model != "auto":
+        return _IMPL[method](cr, model)
+    ca = _IMPL[method](cr, "ca")
+    cv = _IMPL[method](cr, "cv")
+    dp = _n_par("ca", DIM[method]) - _n_par("cv", DIM[method])
+    crit = stats.chi2.ppf(1.0 - alpha, dp)
+    keep_cv = (cv.chi2 - ca.chi2) < crit
+    out = replace(ca)
+    for name in ("pos_m", "vel_mps", "acc_mps2"):
+        setattr(out, name, np.where(keep_cv[:, None], getattr(cv, name), getattr(ca, name)))
+    out.cov = np.where(keep_cv[:, None, None], cv.cov, ca.cov)
+    out.chi2 = np.where(keep_cv, cv.chi2, ca.chi2)
+    out.model = np.where(keep_cv, "cv", "ca")
+    out.extra = dict(lrt_statistic=cv.chi2 - ca.chi2, lrt_critical=crit, alpha=alpha)
+    return out
+
+
+def required_crossings(method: str, model: str) -> int:
+    m = "ca" if model == "auto" else model
+    n = _n_par(m, DIM[method])
+    return (n + 1) // 2 if method == "line3d" else n

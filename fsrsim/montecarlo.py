@@ -1,0 +1,136 @@
+"""Crossing-time-level Monte Carlo of the estimators, vectorised over trials.
+
+Each trial perturbs the true crossing times by N(0, sigma_t^2), every receiver coordinate
+by N(0, sigma_rx^2) and every transmitter coordinate by N(0, sigma_tx^2) (the paper's
+section 4 error model: Table 2 and 3), runs the estimators on the perturbed inputs and
+scores them against the true position and velocity at the first crossing and the true
+acceleration (paper eqs. 12-14).
+
+Randomness: trials are grouped in chunks of a fixed size; chunk c draws from
+``numpy.random.default_rng(SeedSequence(seed, spawn_key=(c,)))`` its standard normals in a
+fixed order (times, receivers, transmitters). Results therefore do not depend on the
+number of workers, and every point of a sweep sees the same standard normals (common
+random numbers), which makes sweep curves smooth and differences between points exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .estimators import Crossings, GeometryError, estimate
+from .geometry import PairGeometry, crossing_times_s, target_state
+
+CHUNK_TRIALS = 4096
+
+
+@dataclass(frozen=True)
+class Network:
+    """Stations. tx_pos_m (n_tx, 3) at t = 0, tx_vel_mps (n_tx, 3), rx_pos_m (n_rx, 3)."""
+
+    tx_pos_m: np.ndarray
+    tx_vel_mps: np.ndarray
+    rx_pos_m: np.ndarray
+    tx_id: tuple = ()
+    rx_id: tuple = ()
+
+
+@dataclass(frozen=True)
+class Target:
+    """Target state at t = 0: pos_m, vel_mps, acc_mps2 (3,) each."""
+
+    pos_m: np.ndarray
+    vel_mps: np.ndarray
+    acc_mps2: np.ndarray
+
+
+@dataclass(frozen=True)
+class Errors:
+    """1-sigma of the crossing times (s) and of each station coordinate (m, per axis)."""
+
+    crossing_time_s: float
+    receiver_pos_m: float
+    transmitter_pos_m: float
+
+
+@dataclass(frozen=True)
+class Truth:
+    crossing_time_s: np.ndarray  # (n_tx, n_rx), NaN where no crossing
+    t_first_s: float
+    first_pair: tuple
+    theta: np.ndarray  # (9,) pos, vel at the first crossing, acc
+
+
+def truth(net: Network, tgt: Target, duration_s: float) -> Truth:
+    """True crossing times in [0, duration_s] and the state at the first crossing."""
+    geom = PairGeometry(net.tx_pos_m, net.tx_vel_mps, net.rx_pos_m)
+    tc = crossing_times_s(geom, tgt.pos_m, tgt.vel_mps, tgt.acc_mps2, 0.0, 0.0, duration_s)
+    if not np.any(np.isfinite(tc)):
+        return Truth(tc, np.nan, (-1, -1), np.full(9, np.nan))
+    i = int(np.nanargmin(tc))
+    nf, kf = divmod(i, tc.shape[1])
+    t1 = tc[nf, kf]
+    P, V = target_state(tgt.pos_m, tgt.vel_mps, tgt.acc_mps2, t1)
+    return Truth(tc, t1, (nf, kf), np.concatenate([P, V, tgt.acc_mps2]))
+
+
+def draws(seed: int, chunk: int, n: int, n_tx: int, n_rx: int):
+    """Standard normals of one chunk: (n, n_tx, n_rx), (n, n_rx, 3), (n, n_tx, 3)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(chunk,)))
+    z_t = rng.standard_normal((n, n_tx, n_rx))
+    z_rx = rng.standard_normal((n, n_rx, 3))
+    z_tx = rng.standard_normal((n, n_tx, 3))
+    return z_t, z_rx, z_tx
+
+
+def perturbed(net: Network, tr: Truth, err: Errors, z_t, z_rx, z_tx) -> Crossings:
+    """The batch of measured inputs for standard normals z_* (see ``draws``)."""
+    n_tx, n_rx = tr.crossing_time_s.shape
+    return Crossings(
+        tx_pos_m=net.tx_pos_m[None] + err.transmitter_pos_m * z_tx,
+        tx_vel_mps=np.asarray(net.tx_vel_mps, float),
+        rx_pos_m=net.rx_pos_m[None] + err.receiver_pos_m * z_rx,
+        time_s=tr.crossing_time_s[None] + err.crossing_time_s * z_t,
+        sigma_s=np.full((n_tx, n_rx), float(err.crossing_time_s)),
+        rx_sigma_m=np.full(n_rx, float(err.receiver_pos_m)),
+        tx_sigma_m=np.full(n_tx, float(err.transmitter_pos_m)),
+        tx_id=tuple(net.tx_id), rx_id=tuple(net.rx_id))
+
+
+def chunk_sizes(n_trials: int, chunk_trials: int = CHUNK_TRIALS):
+    full, rest = divmod(n_trials, chunk_trials)
+    return [chunk_trials] * full + ([rest] if rest else [])
+
+
+def run_chunk(net, tr, err, methods, model, seed, chunk, n):
+    """Estimates of one chunk: {method: theta (n, 9)} plus the chosen model per trial."""
+    n_tx, n_rx = tr.crossing_time_s.shape
+    z = draws(seed, chunk, n, n_tx, n_rx)
+    cr = perturbed(net, tr, err, *z)
+    out = {}
+    for m in methods:
+        e = estimate(cr, m, model)
+        out[m] = (e.theta, e.model == "cv")
+    return out
+
+
+def check_methods(net, tr, err, methods, model):
+    """Split methods into those that can solve this geometry and those refused (with why)."""
+    n_tx, n_rx = tr.crossing_time_s.shape
+    cr = perturbed(net, tr, err, *draws(0, 0, 1, n_tx, n_rx))
+    ok, refused = [], {}
+    for m in methods:
+        try:
+            estimate(cr, m, model)
+            ok.append(m)
+        except GeometryError as exc:
+            refused[m] = str(exc)
+    return ok, refused
+
+
+def summarise(theta, truth_theta):
+    """RMSE, bias and MSE per parameter (paper eqs. 12-14). theta (n, 9)."""
+    err = theta - truth_theta[None]
+    mse = np.mean(err**2, axis=0)
+    return dict(rmse=np.sqrt(mse), bias=np.mean(err, axis=0), mse=mse)

@@ -1,0 +1,1 @@
+"""Stages, HDF5 files and the `fsr` command line (the only package that touches files)."""

@@ -1,0 +1,353 @@
+"""The ``fsr`` command line.
+
+Exit codes: 0 ok, 1 failure, 2 bad input or geometry (or an output that exists without
+--overwrite), 3 a file of the wrong schema or version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from fsrsim.estimators import METHODS, MODELS, GeometryError, estimate, single
+
+from . import config as cfgmod
+from . import h5io
+
+log = logging.getLogger("fsr")
+
+
+def _scenario(args):
+    """The scenario with --set overrides, and its raw (override-free) table for sweeps."""
+    ov = [cfgmod.parse_assignment(s) for s in (args.set or [])]
+    sc = cfgmod.load(args.scenario, ov)
+    return sc, tomllib.loads(sc.text)
+
+
+def _emit(args, obj, human):
+    if args.json:
+        print(json.dumps(obj))
+    else:
+        print(human)
+
+
+def _fmt(v, w=9):
+    return f"{v:{w}.3g}" if v is not None else f"{'-':>{w}}"
+
+
+# ------------------------------------------------------------------------ montecarlo
+
+
+def cmd_montecarlo(args):
+    from . import montecarlo as mcstage
+    from . import plots
+
+    sc, raw = _scenario(args)
+    if args.output.exists() and not args.overwrite:
+        raise h5io.OutputExists(f"{args.output}: exists; refusing to overwrite it without "
+                                "--overwrite")
+    trials = args.trials or sc.montecarlo["trials"]
+    seed = sc.seed if args.seed is None else args.seed
+    sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
+    if sweep is not None:
+        # validate every point's scenario before any work
+        mcstage.sweep_scenarios(sc, raw, sweep)
+    out = mcstage.run(sc, raw, trials, seed, sweep, args.method, args.model, args.workers,
+                      progress=not args.quiet)
+    mcstage.write(args.output, out, sc, args.overwrite, store_trials=not args.no_trials)
+    fig = args.figure or args.output.with_suffix(".png")
+    title = f"{sc.name}: " + (f"sweep of {sweep[0]}" if sweep else "one scenario")
+    (plots.sweep_figure if sweep else plots.point_figure)(out, fig, title)
+    s = out["summary"]
+    s["output"] = str(args.output)
+    s["figure"] = str(fig)
+    _emit(args, s, _mc_table(s))
+    return 0
+
+
+def _mc_table(s):
+    lines = [f"Monte Carlo: {s['trials']} trials, seed {s['seed']}, model {s['model']}"
+             + (f", sweep {s['sweep']}" if s["sweep"] else "")]
+    lines.append(f"{'value':>10} {'method':>8} {'x0':>9} {'y0':>9} {'z0':>9} {'|v|':>9} "
+                 f"{'|a|':>9} {'eff z0':>7}   RMSE (m, m/s, m/s^2)")
+    crlb = s["crlb"]
+    for i, p0 in enumerate(s["points"]):
+        for m, pts in s["methods"].items():
+            p = pts[i]
+            vn = np.sqrt(np.sum(np.square([x or 0 for x in p["rmse_vel_mps"]])))
+            an = np.sqrt(np.sum(np.square([x or 0 for x in p["rmse_acc_mps2"]])))
+            eff = p["efficiency"][2]
+            lines.append(f"{_fmt(p['value'], 10)} {m:>8} {_fmt(p['rmse_pos_m'][0])} "
+                         f"{_fmt(p['rmse_pos_m'][1])} {_fmt(p['rmse_pos_m'][2])} {_fmt(vn)} "
+                         f"{_fmt(an)} {_fmt(eff, 7)}")
+        for c in ("plane", "3d"):
+            b = crlb[c][i]
+            if b["std_pos_m"][0] is not None:
+                lines.append(f"{'':>10} {'CRLB ' + c:>8} {_fmt(b['std_pos_m'][0])} "
+                             f"{_fmt(b['std_pos_m'][1])} {_fmt(b['std_pos_m'][2])}")
+    for m, why in s["refused"].items():
+        lines.append(f"not applicable: {m}: {why}")
+    lines.append(f"written: {s['output']}, {s['figure']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------- crossings / estimate
+
+
+def cmd_crossings(args):
+    """Detections from the geometry (true crossing times), optionally perturbed."""
+    from fsrsim import montecarlo as mc
+
+    sc, _ = _scenario(args)
+    net, tgt, err = sc.network(), sc.target(), sc.error_model()
+    tr = mc.truth(net, tgt, sc.duration_s)
+    seed = sc.seed if args.seed is None else args.seed
+    n_tx, n_rx = tr.crossing_time_s.shape
+    if args.perturb:
+        cr = mc.perturbed(net, tr, err, *mc.draws(seed, 0, 1, n_tx, n_rx))
+        t, txp, rxp = cr.time_s[0], cr.tx_pos_m[0], cr.rx_pos_m[0]
+    else:
+        t, txp, rxp = tr.crossing_time_s, sc.tx_pos_m, sc.rx_pos_m
+    det = np.isfinite(t)
+    d = dict(tx_id=sc.tx_id, rx_id=sc.rx_id, tx_pos_m=txp, tx_vel_mps=sc.tx_vel_mps,
+             rx_pos_m=rxp, rx_pos_sigma_m=np.full(n_rx, err.receiver_pos_m),
+             tx_pos_sigma_m=np.full(n_tx, err.transmitter_pos_m), crossing_time_s=t,
+             crossing_time_sigma_s=np.where(det, err.crossing_time_s, np.nan), detected=det)
+    truth = dict(crossing_time_s=tr.crossing_time_s, target_pos_m=tgt.pos_m,
+                 target_vel_mps=tgt.vel_mps, target_acc_mps2=tgt.acc_mps2,
+                 tx_pos_m=sc.tx_pos_m, rx_pos_m=sc.rx_pos_m)
+    h5io.write_detections(args.output, d, sc, args.overwrite, method="geometry"
+                          + ("+gaussian" if args.perturb else ""), truth=truth, seed=seed)
+    obj = dict(output=str(args.output), channels=int(n_tx * n_rx),
+               crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
+                               time_s=None if not det[n, k] else float(t[n, k]),
+                               sigma_s=float(err.crossing_time_s) if det[n, k] else None,
+                               detected=bool(det[n, k]))
+                          for n in range(n_tx) for k in range(n_rx)])
+    _emit(args, obj, "\n".join([f"{c['tx']}-{c['rx']}: " + (f"{c['time_s']:.9f} s" if
+                               c["detected"] else "no crossing") for c in obj["crossings"]]
+                               + [f"written: {args.output}"]))
+    return 0
+
+
+def estimate_from_detections(d, method, model, alpha=0.01):
+    t = np.where(d["detected"], d["crossing_time_s"], np.nan)
+    sig = np.where(d["detected"], d["crossing_time_sigma_s"], 0.0)
+    cr = single(d["tx_pos_m"], d["rx_pos_m"], t, sig, d["rx_pos_sigma_m"], d["tx_pos_sigma_m"],
+                d["tx_vel_mps"], d["tx_id"], d["rx_id"])
+    return estimate(cr, method, model, alpha)
+
+
+def estimate_summary(d, est):
+    from fsrsim.geometry import target_state
+
+    s = dict(method=est.method, model=str(est.model[0]), t_ref_s=float(est.t_ref_s[0]),
+             pos_m=est.pos_m[0].tolist(), vel_mps=est.vel_mps[0].tolist(),
+             acc_mps2=est.acc_mps2[0].tolist(), cov=est.cov[0].tolist(),
+             std_pos_m=np.sqrt(np.diag(est.cov[0])[0:3]).tolist(),
+             chi2=float(est.chi2[0]), dof=int(est.dof),
+             used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)])
+    tr = d.get("truth")
+    if tr is not None:
+        tc = np.where(est.used, tr["crossing_time_s"], np.nan)
+        t1 = float(np.nanmin(tc))
+        P, V = target_state(tr["target_pos_m"], tr["target_vel_mps"], tr["target_acc_mps2"], t1)
+        th = np.concatenate([P, V, tr["target_acc_mps2"]])
+        s["truth"] = dict(t_ref_s=t1, pos_m=P.tolist(), vel_mps=V.tolist(),
+                          acc_mps2=list(map(float, tr["target_acc_mps2"])))
+        s["truth_theta"] = th.tolist()
+        s["error_theta"] = (est.theta[0] - th).tolist()
+        s["error_pos_m"] = (est.pos_m[0] - P).tolist()
+    return s
+
+
+def cmd_estimate(args):
+    d = h5io.read_detections(args.detections)
+    est = estimate_from_detections(d, args.method, args.model)
+    s = estimate_summary(d, est)
+    h5io.write_estimate(args.output, d, est, s, args.overwrite, parent_path=args.detections)
+    s["output"] = str(args.output)
+    human = [f"method {s['method']} (model {s['model']}), t_ref = {s['t_ref_s']:.6f} s",
+             "pos_m   " + " ".join(f"{x:12.3f}" for x in s["pos_m"]) + "   1-sigma "
+             + " ".join(f"{x:.3g}" for x in s["std_pos_m"]),
+             "vel_mps " + " ".join(f"{x:12.3f}" for x in s["vel_mps"]),
+             "acc_mps2" + " ".join(f"{x:12.3f}" for x in s["acc_mps2"])]
+    if "error_pos_m" in s:
+        human.append("error_pos_m " + " ".join(f"{x:.3g}" for x in s["error_pos_m"]))
+    human.append(f"written: {args.output}")
+    _emit(args, s, "\n".join(human))
+    return 0
+
+
+# ------------------------------------------------------------------------- paper figures
+
+
+def cmd_paper(args):
+    from . import paper
+
+    sc, raw = _scenario(args)
+    res = paper.reproduce(sc, raw, args.out, args.trials, sc.seed if args.seed is None
+                          else args.seed, args.workers, args.overwrite, not args.quiet,
+                          only=args.only)
+    _emit(args, res, paper.markdown_table(res))
+    return 0
+
+
+# --------------------------------------------------------------------- config / inspect
+
+
+def cmd_config(args):
+    if args.keys:
+        print(cfgmod.describe_keys())
+        return 0
+    if args.scenario is None:
+        raise cfgmod.ConfigError("config: give a SCENARIO or --keys")
+    sc, _ = _scenario(args)
+    print(sc.resolved_json())
+    return 0
+
+
+def cmd_inspect(args):
+    import h5py
+
+    path = Path(args.file)
+    if not path.exists():
+        raise h5io.InputError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise h5io.SchemaError(f"{path}: not a readable HDF5 file ({exc})") from None
+    with f:
+        schema = f.attrs.get("schema")
+        schema = schema.decode() if isinstance(schema, bytes) else schema
+        if schema not in h5io.SCHEMAS:
+            raise h5io.SchemaError(f"{path}: schema {schema!r} is not one of ours "
+                                   f"({', '.join(h5io.SCHEMAS)})")
+    # validate through the reader of that schema where there is one
+    readers = {"fsrsim/detections": h5io.read_detections, "fsrsim/estimate": h5io.read_estimate}
+    if schema in readers:
+        readers[schema](path)
+    else:
+        h5io.open_checked(path, schema).close()
+    rows = []
+    with h5py.File(path, "r") as f:
+        attrs = {k: (v.decode() if isinstance(v, bytes) else str(v)) for k, v in f.attrs.items()}
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                rows.append(dict(path=name, shape=list(obj.shape), dtype=str(obj.dtype),
+                                 units=str(obj.attrs.get("units", "")),
+                                 description=str(obj.attrs.get("description", ""))))
+
+        f.visititems(visit)
+    obj = dict(file=str(path), valid=True, attrs=attrs, datasets=rows)
+    human = [f"{path}: {attrs.get('schema')} {attrs.get('schema_version')} (valid)"]
+    human += [f"  {k} = {v}" for k, v in attrs.items()]
+    human += [f"  /{r['path']:<44} {str(tuple(r['shape'])):<16} {r['dtype']:<8} "
+              f"[{r['units']}] {r['description']}" for r in rows]
+    _emit(args, obj, "\n".join(human))
+    return 0
+
+
+# ------------------------------------------------------------------------------ parser
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="fsr", description="GNSS forward-scatter radar: "
+                                "simulate crossings and estimate a target's motion")
+    p.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp, scenario=True):
+        if scenario:
+            sp.add_argument("scenario", type=Path, help="scenario TOML file")
+            sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                            help="override a scenario key (dotted, TOML value); repeatable")
+            sp.add_argument("--seed", type=int, default=None, help="root seed (default: "
+                            "the scenario's [scenario] seed)")
+        sp.add_argument("--json", action="store_true", help="print one JSON object")
+        sp.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+
+    m = sub.add_parser("montecarlo", help="Monte Carlo of the estimators (crossing-time level)")
+    common(m)
+    m.add_argument("--trials", type=int, default=None, help="trials per point (default: "
+                   "[montecarlo] trials)")
+    m.add_argument("--sweep", metavar="KEY=V1,V2,...", help="sweep a scenario or derived key")
+    m.add_argument("--method", default="all", help="estimator(s), comma-separated, or 'all' "
+                   f"(those that can solve the geometry): {', '.join(METHODS)}")
+    m.add_argument("--model", choices=MODELS, default=None, help="motion model (default: "
+                   "[estimate] model)")
+    m.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
+    m.add_argument("-o", "--output", type=Path, required=True, help="montecarlo.h5")
+    m.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
+    m.add_argument("--no-trials", action="store_true", help="store summaries only")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=cmd_montecarlo)
+
+    c = sub.add_parser("crossings", help="detections file from the geometry (true crossing "
+                       "times, optionally perturbed by [errors])")
+    common(c)
+    c.add_argument("--perturb", action="store_true", help="add the [errors] of the scenario")
+    c.add_argument("-o", "--output", type=Path, required=True, help="detections.h5")
+    c.set_defaults(func=cmd_crossings)
+
+    e = sub.add_parser("estimate", help="estimate the motion from a detections file")
+    e.add_argument("detections", type=Path)
+    common(e, scenario=False)
+    e.add_argument("--method", choices=list(METHODS), default="paper")
+    e.add_argument("--model", choices=MODELS, default="ca")
+    e.add_argument("-o", "--output", type=Path, required=True, help="estimate.h5")
+    e.set_defaults(func=cmd_estimate)
+
+    f = sub.add_parser("paper-figures", help="the eight sweeps of the paper's section 4")
+    common(f)
+    f.add_argument("--trials", type=int, default=2000)
+    f.add_argument("--workers", type=int, default=0)
+    f.add_argument("--out", type=Path, required=True, help="output folder")
+    f.add_argument("--only", help="comma-separated sweep names (default: all eight)")
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(func=cmd_paper)
+
+    g = sub.add_parser("config", help="print the resolved scenario, or every key")
+    g.add_argument("scenario", type=Path, nargs="?")
+    g.add_argument("--set", action="append", metavar="KEY=VALUE")
+    g.add_argument("--keys", action="store_true", help="list every key with units and doc")
+    g.set_defaults(func=cmd_config, json=False)
+
+    i = sub.add_parser("inspect", help="print and validate one of our HDF5 files")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_inspect)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (cfgmod.ConfigError, GeometryError, h5io.InputError, h5io.OutputExists) as exc:
+        print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except h5io.SchemaError as exc:
+        print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"fsr {args.command}: interrupted", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - the last line of defence
+        if args.verbose:
+            raise
+        print(f"fsr {args.command}: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

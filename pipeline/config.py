@@ -1,0 +1,477 @@
+"""Scenario files (TOML, DESIGN.md section 7) read into typed, frozen configuration objects.
+
+Every key is declared once below (``SPEC``) with its kind, default, units and doc; unknown
+keys, wrong types, NaN or infinite numbers and out-of-range values are refused with a
+``ConfigError`` that names the file, the table, the key, what was expected and what was
+found (exit code 2).
+
+Overrides (``--set KEY=VALUE``, ``--sweep KEY=V1,V2``) use dotted keys: ``errors.crossing_time_s``,
+``transmitter.1.pos_m`` (0-based index into an array of tables). Values are TOML values.
+
+Derived keys (overrides and sweeps only; not allowed in a file), applied after the file's
+own keys, in the order given:
+
+``geometry.rx_spacing_m``   scales every receiver's offset from the first receiver so that
+                            the mean distance between consecutive receivers is the value.
+``geometry.tx_spacing_m``   the same for the transmitters (positions at t = 0).
+``target.height_m``         moves the target's t = 0 position along the y axis of the
+                            baselines' plane (``fsrsim.estimators.plane_basis``; nearly Up for
+                            high satellites) until its Up coordinate is the value, so a target
+                            in that plane stays in it. Velocity and acceleration unchanged.
+``target.speed_mps``        scales the velocity to this magnitude, direction unchanged.
+``target.acceleration_mps2`` sets the acceleration's magnitude, direction unchanged (along
+                            the velocity if the acceleration was zero).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED = object()
+SIGNALS = ("gps-l1ca", "bds-b1i", "bds-b3i")
+FIDELITIES = ("correlator", "sample")
+METHOD_NAMES = ("paper", "wls", "gls", "mlplane", "line3d", "ml3d")
+MODEL_NAMES = ("ca", "cv", "auto")
+
+
+class ConfigError(ValueError):
+    """A scenario file or override is invalid (exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Key:
+    name: str
+    kind: str  # str | int | float | vec3 | vec2
+    default: object = REQUIRED
+    units: str = "1"
+    doc: str = ""
+    check: str = ""  # positive | nonneg | prob | choice
+    choices: tuple = ()
+
+
+SPEC = {
+    "scenario": [
+        Key("name", "str", "unnamed", doc="name of the scenario"),
+        Key("seed", "int", 1, doc="root seed of every random stream", check="nonneg"),
+        Key("duration_s", "float", REQUIRED, "s", "simulated span, t = 0 .. duration_s",
+            "positive"),
+    ],
+    "signal": [
+        Key("name", "str", "gps-l1ca", doc="GNSS signal", check="choice", choices=SIGNALS),
+        Key("cn0_dbhz", "float", 45.0, "dB-Hz", "carrier-to-noise density of the direct signal"),
+        Key("t_int_s", "float", 1e-3, "s", "coherent integration of the correlator", "positive"),
+        Key("fidelity", "str", "correlator", doc="simulation fidelity", check="choice",
+            choices=FIDELITIES),
+        Key("sample_rate_hz", "float", 4.092e6, "Hz", "sample rate (sample fidelity only)",
+            "positive"),
+    ],
+    "transmitter": [
+        Key("id", "str", REQUIRED, doc="name of the transmitter (satellite)"),
+        Key("pos_m", "vec3", REQUIRED, "m", "position at t = 0, local ENU"),
+        Key("vel_mps", "vec3", (0.0, 0.0, 0.0), "m/s", "straight-line velocity"),
+    ],
+    "receiver": [
+        Key("id", "str", REQUIRED, doc="name of the receiver"),
+        Key("pos_m", "vec3", REQUIRED, "m", "position, local ENU"),
+    ],
+    "target": [
+        Key("pos_m", "vec3", REQUIRED, "m", "position at t = 0"),
+        Key("vel_mps", "vec3", REQUIRED, "m/s", "velocity at t = 0"),
+        Key("acc_mps2", "vec3", (0.0, 0.0, 0.0), "m/s^2", "constant acceleration"),
+    ],
+    "target.part": [
+        Key("length_m", "float", REQUIRED, "m", "rectangle length along the velocity", "positive"),
+        Key("width_m", "float", REQUIRED, "m", "rectangle width across it", "positive"),
+        Key("offset_m", "vec2", (0.0, 0.0), "m", "along, across offset from the reference point"),
+    ],
+    "errors": [
+        Key("crossing_time_s", "float", 0.0, "s", "1-sigma crossing-time error", "nonneg"),
+        Key("receiver_pos_m", "float", 0.0, "m", "1-sigma receiver position error per axis",
+            "nonneg"),
+        Key("transmitter_pos_m", "float", 0.0, "m",
+            "1-sigma transmitter position error per axis", "nonneg"),
+    ],
+    "estimate": [
+        Key("method", "str", "paper", doc="estimator", check="choice", choices=METHOD_NAMES),
+        Key("model", "str", "ca", doc="motion model", check="choice", choices=MODEL_NAMES),
+        Key("alpha", "float", 0.01, doc="false-alarm level of the model-selection test",
+            check="prob"),
+    ],
+    "montecarlo": [
+        Key("trials", "int", 1000, doc="trials per sweep point", check="positive"),
+        Key("chunk_trials", "int", 4096, doc="trials per random-stream chunk (results depend "
+            "on it, not on the number of workers)", check="positive"),
+    ],
+}
+ARRAY_TABLES = ("transmitter", "receiver")
+OPTIONAL_TABLES = ("signal", "errors", "estimate", "montecarlo")
+DERIVED_KEYS = {
+    "geometry.rx_spacing_m": "mean distance between consecutive receivers (m)",
+    "geometry.tx_spacing_m": "mean distance between consecutive transmitters (m)",
+    "target.height_m": "target Up coordinate at t = 0, moved in the baselines' plane (m)",
+    "target.speed_mps": "target speed at t = 0 (m/s)",
+    "target.acceleration_mps2": "magnitude of the target acceleration (m/s^2)",
+}
+
+
+@dataclass(frozen=True)
+class Station:
+    id: str
+    pos_m: tuple
+    vel_mps: tuple = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Part:
+    length_m: float
+    width_m: float
+    offset_m: tuple = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. SI units; positions local ENU (m)."""
+
+    name: str
+    seed: int
+    duration_s: float
+    signal: dict
+    transmitters: tuple
+    receivers: tuple
+    target_pos_m: tuple
+    target_vel_mps: tuple
+    target_acc_mps2: tuple
+    parts: tuple
+    errors: dict
+    estimate: dict
+    montecarlo: dict
+    source: str = "<string>"
+    text: str = ""
+    overrides: tuple = ()
+
+    # arrays -----------------------------------------------------------------
+    @property
+    def tx_pos_m(self):
+        return np.array([s.pos_m for s in self.transmitters], float)
+
+    @property
+    def tx_vel_mps(self):
+        return np.array([s.vel_mps for s in self.transmitters], float)
+
+    @property
+    def rx_pos_m(self):
+        return np.array([s.pos_m for s in self.receivers], float)
+
+    @property
+    def tx_id(self):
+        return tuple(s.id for s in self.transmitters)
+
+    @property
+    def rx_id(self):
+        return tuple(s.id for s in self.receivers)
+
+    def network(self):
+        from fsrsim.montecarlo import Network
+
+        return Network(self.tx_pos_m, self.tx_vel_mps, self.rx_pos_m, self.tx_id, self.rx_id)
+
+    def target(self):
+        from fsrsim.montecarlo import Target
+
+        return Target(np.array(self.target_pos_m, float), np.array(self.target_vel_mps, float),
+                      np.array(self.target_acc_mps2, float))
+
+    def error_model(self):
+        from fsrsim.montecarlo import Errors
+
+        return Errors(self.errors["crossing_time_s"], self.errors["receiver_pos_m"],
+                      self.errors["transmitter_pos_m"])
+
+    def resolved(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("text")
+        return d
+
+    def resolved_json(self) -> str:
+        return json.dumps(self.resolved(), sort_keys=True, indent=1)
+
+
+# ------------------------------------------------------------------------------ parsing
+
+
+def _describe(v):
+    if isinstance(v, bool):
+        return f"boolean {v}"
+    if isinstance(v, (int, float)):
+        return f"{type(v).__name__} {v!r}"
+    if isinstance(v, str):
+        return f"string {v!r}"
+    if isinstance(v, list):
+        return f"array of {len(v)}"
+    if isinstance(v, dict):
+        return "table"
+    return type(v).__name__
+
+
+def _value(src, table, key: Key, v):
+    where = f"{src}: [{table}] key '{key.name}'"
+
+    def bad(expected):
+        return ConfigError(f"{where}: expected {expected}, found {_describe(v)}")
+
+    def num(x, expected):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise bad(expected)
+        if not math.isfinite(x):
+            raise ConfigError(f"{where}: expected a finite number, found {x!r}")
+        return float(x)
+
+    if key.kind == "str":
+        if not isinstance(v, str):
+            raise bad("a string")
+        if key.check == "choice" and v not in key.choices:
+            raise ConfigError(f"{where}: expected one of {', '.join(key.choices)}, "
+                              f"found {v!r}")
+        return v
+    if key.kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise bad("an integer")
+        out = v
+    elif key.kind == "float":
+        out = num(v, f"a number in {key.units}")
+    else:
+        n = 3 if key.kind == "vec3" else 2
+        if not isinstance(v, list) or len(v) != n:
+            raise bad(f"an array of {n} numbers in {key.units}")
+        return tuple(num(x, f"an array of {n} numbers in {key.units}") for x in v)
+    if key.check == "positive" and not out > 0:
+        raise ConfigError(f"{where}: expected a positive value, found {out!r}")
+    if key.check == "nonneg" and not out >= 0:
+        raise ConfigError(f"{where}: expected a value >= 0, found {out!r}")
+    if key.check == "prob" and not 0 < out < 1:
+        raise ConfigError(f"{where}: expected a value between 0 and 1, found {out!r}")
+    return out
+
+
+def _table(src, name, spec, raw, allow_sub=()):
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{src}: [{name}] expected a table, found {_describe(raw)}")
+    known = {k.name for k in spec} | set(allow_sub)
+    for k in raw:
+        if k not in known:
+            raise ConfigError(f"{src}: [{name}] unknown key '{k}' (known: "
+                              f"{', '.join(sorted(known))})")
+    out = {}
+    for key in spec:
+        if key.name in raw:
+            out[key.name] = _value(src, name, key, raw[key.name])
+        elif key.default is REQUIRED:
+            raise ConfigError(f"{src}: [{name}] missing required key '{key.name}' "
+                              f"({key.doc}, {key.units})")
+        else:
+            out[key.name] = key.default
+    return out
+
+
+def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
+    known = set(SPEC) - {"target.part"}
+    for t in raw:
+        if t not in known:
+            raise ConfigError(f"{src}: unknown table [{t}] (known: {', '.join(sorted(known))})")
+    for t in ("scenario", "target", *ARRAY_TABLES):
+        if t not in raw:
+            shown = f"[[{t}]]" if t in ARRAY_TABLES else f"[{t}]"
+            raise ConfigError(f"{src}: missing table {shown}")
+    sc = _table(src, "scenario", SPEC["scenario"], raw["scenario"])
+    tabs = {t: _table(src, t, SPEC[t], raw.get(t, {})) for t in OPTIONAL_TABLES}
+    stations = {}
+    for t in ARRAY_TABLES:
+        arr = raw[t]
+        if not isinstance(arr, list) or not arr:
+            raise ConfigError(f"{src}: [[{t}]] expected at least one table, found "
+                              f"{_describe(arr)}")
+        items = [_table(src, f"{t} {i}", SPEC[t], a) for i, a in enumerate(arr)]
+        ids = [it["id"] for it in items]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ConfigError(f"{src}: [[{t}]] key 'id': expected unique ids, found "
+                              f"{', '.join(dup)} more than once")
+        stations[t] = tuple(Station(**it) for it in items)
+    tg = _table(src, "target", SPEC["target"], raw["target"], allow_sub=("part",))
+    parts_raw = raw["target"].get("part", [])
+    if not isinstance(parts_raw, list):
+        raise ConfigError(f"{src}: [[target.part]] expected an array of tables, found "
+                          f"{_describe(parts_raw)}")
+    parts = tuple(Part(**_table(src, f"target.part {i}", SPEC["target.part"], p))
+                  for i, p in enumerate(parts_raw))
+    for r in stations["receiver"]:
+        for s in stations["transmitter"]:
+            if np.linalg.norm(np.subtract(r.pos_m, s.pos_m)) < 1.0:
+                raise ConfigError(f"{src}: receiver '{r.id}' is on top of transmitter '{s.id}' "
+                                  "(less than 1 m apart): the baseline has no length")
+    return Scenario(name=sc["name"], seed=sc["seed"], duration_s=sc["duration_s"],
+                    signal=tabs["signal"], transmitters=stations["transmitter"],
+                    receivers=stations["receiver"], target_pos_m=tg["pos_m"],
+                    target_vel_mps=tg["vel_mps"], target_acc_mps2=tg["acc_mps2"], parts=parts,
+                    errors=tabs["errors"], estimate=tabs["estimate"],
+                    montecarlo=tabs["montecarlo"], source=str(src), text=text,
+                    overrides=tuple(overrides))
+
+
+def parse_value(text: str, key: str):
+    """A TOML value from the command line ('1e-3', '[1, 2, 3]', '"gls"')."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        if text and text.replace("-", "").replace("_", "").isalnum():
+            return text  # bare word: a string
+        raise ConfigError(f"override '{key}': expected a TOML value, found {text!r}") from None
+
+
+def _set_raw(raw: dict, key: str, value):
+    parts = key.split(".")
+    node = raw
+    for i, p in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            try:
+                node = node[int(p)]
+            except (ValueError, IndexError):
+                raise ConfigError(f"override '{key}': no element {p!r} in "
+                                  f"[[{'.'.join(parts[:i])}]]") from None
+            continue
+        if p not in node:
+            if p in SPEC and p not in ARRAY_TABLES:
+                node[p] = {}
+            else:
+                raise ConfigError(f"override '{key}': unknown table '{p}'")
+        node = node[p]
+    if isinstance(node, list):
+        raise ConfigError(f"override '{key}': name an element, e.g. '{parts[0]}.0.{parts[-1]}'")
+    node[parts[-1]] = value
+
+
+def load(path, overrides=()) -> Scenario:
+    """Read a scenario file and apply overrides ((key, value) pairs, values as TOML text)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the scenario file ({exc.strerror})") from None
+    return loads(text, str(path), overrides)
+
+
+def loads(text: str, src="<string>", overrides=()) -> Scenario:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{src}: malformed TOML: {exc}") from None
+    return with_overrides_raw(raw, src, text, overrides)
+
+
+def with_overrides_raw(raw, src, text, overrides) -> Scenario:
+    raw = copy.deepcopy(raw)
+    derived = []
+    for key, value in overrides:
+        if key in DERIVED_KEYS:
+            derived.append((key, value))
+        else:
+            _set_raw(raw, key, parse_value(value, key) if isinstance(value, str) else value)
+    sc = from_dict(raw, src, text, overrides)
+    for key, value in derived:
+        v = parse_value(value, key) if isinstance(value, str) else value
+        sc = apply_derived(sc, key, v)
+    return sc
+
+
+def apply_derived(sc: Scenario, key: str, value) -> Scenario:
+    """Apply one derived key (see the module docstring)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"derived key '{key}': expected a finite number, found "
+                          f"{_describe(value)}")
+    value = float(value)
+    if key != "target.height_m" and not value > 0 and key != "target.acceleration_mps2":
+        raise ConfigError(f"derived key '{key}': expected a positive value, found {value!r}")
+    if key == "target.acceleration_mps2" and value < 0:
+        raise ConfigError(f"derived key '{key}': expected a value >= 0, found {value!r}")
+    if key in ("geometry.rx_spacing_m", "geometry.tx_spacing_m"):
+        attr = "receivers" if key.startswith("geometry.rx") else "transmitters"
+        st = getattr(sc, attr)
+        pos = np.array([s.pos_m for s in st], float)
+        if len(st) < 2:
+            raise ConfigError(f"derived key '{key}': needs at least two {attr}")
+        mean = np.mean(np.linalg.norm(np.diff(pos, axis=0), axis=1))
+        if mean == 0:
+            raise ConfigError(f"derived key '{key}': the {attr} are all at one point")
+        new = pos[0] + (pos - pos[0]) * (value / mean)
+        st = tuple(dataclasses.replace(s, pos_m=tuple(map(float, p))) for s, p in zip(st, new))
+        return dataclasses.replace(sc, **{attr: st})
+    if key == "target.height_m":
+        from fsrsim.estimators import plane_basis
+
+        _, _, ey = plane_basis(sc.rx_pos_m[None], sc.tx_pos_m[None])
+        ey = ey[0]
+        p = np.array(sc.target_pos_m)
+        p = p + ey * (value - p[2]) / ey[2]
+        return dataclasses.replace(sc, target_pos_m=tuple(map(float, p)))
+    if key == "target.speed_mps":
+        v = np.array(sc.target_vel_mps)
+        n = np.linalg.norm(v)
+        if n == 0:
+            raise ConfigError(f"derived key '{key}': the target's velocity is zero, so it "
+                              "has no direction to scale")
+        return dataclasses.replace(sc, target_vel_mps=tuple(map(float, v * value / n)))
+    if key == "target.acceleration_mps2":
+        a = np.array(sc.target_acc_mps2)
+        n = np.linalg.norm(a)
+        d = a / n if n > 0 else np.array(sc.target_vel_mps) / np.linalg.norm(sc.target_vel_mps)
+        return dataclasses.replace(sc, target_acc_mps2=tuple(map(float, d * value)))
+    raise ConfigError(f"unknown derived key '{key}'")
+
+
+def parse_assignment(text: str):
+    """'KEY=VALUE' -> (KEY, VALUE) with a clear message otherwise."""
+    if "=" not in text:
+        raise ConfigError(f"expected KEY=VALUE, found {text!r}")
+    k, v = text.split("=", 1)
+    return k.strip(), v.strip()
+
+
+def parse_sweep(text: str):
+    """'KEY=V1,V2,...' -> (KEY, [floats])."""
+    key, vals = parse_assignment(text)
+    out = []
+    for s in vals.split(","):
+        s = s.strip()
+        try:
+            x = float(s)
+        except ValueError:
+            raise ConfigError(f"--sweep {key}: expected numbers separated by commas, found "
+                              f"{s!r}") from None
+        if not math.isfinite(x):
+            raise ConfigError(f"--sweep {key}: expected finite numbers, found {s!r}")
+        out.append(x)
+    if not out:
+        raise ConfigError(f"--sweep {key}: no values")
+    return key, out
+
+
+def describe_keys() -> str:
+    """Every key with its default, units and doc (``fsr config keys``)."""
+    lines = []
+    for t, keys in SPEC.items():
+        lines.append(f"[{'[' + t + ']' if t in ARRAY_TABLES + ('target.part',) else t}]")
+        for k in keys:
+            d = "required" if k.default is REQUIRED else f"default {k.default!r}"
+            lines.append(f"  {k.name:<18} {k.units:<6} {d:<22} {k.doc}")
+    lines.append("derived keys (--set / --sweep only):")
+    for k, d in DERIVED_KEYS.items():
+        lines.append(f"  {k:<26} {d}")
+    return "\n".join(lines)

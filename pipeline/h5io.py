@@ -1,0 +1,353 @@
+"""HDF5 files of every stage: atomic writes, provenance, validated reads (docs/FORMAT.md).
+
+The only module that opens HDF5. Every file has the root attributes ``schema``,
+``schema_version``, ``producer``, ``created_utc``, ``stage`` and ``source``, and a
+``/provenance`` group; every dataset has ``units`` and ``description`` attributes.
+A file is written to ``NAME.partial`` and renamed when complete; an existing output is
+refused unless ``overwrite`` is set, so a killed or failed stage never leaves a file at
+the final name and never damages one already there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+import fsrsim
+
+SCHEMAS = {
+    "fsrsim/detections": "1.0",
+    "fsrsim/estimate": "1.0",
+    "fsrsim/montecarlo": "1.0",
+    "fsrsim/correlations": "1.0",
+}
+
+
+class SchemaError(ValueError):
+    """A file is not one of ours, or of the wrong schema or version (exit code 3)."""
+
+
+class InputError(ValueError):
+    """A file is ours but its content is unusable (exit code 2)."""
+
+
+class OutputExists(FileExistsError):
+    """The output exists and --overwrite was not given (exit code 2)."""
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@contextlib.contextmanager
+def atomic_h5(path, overwrite=False):
+    """Open ``path + '.partial'`` for writing; rename to ``path`` only on success."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputExists(f"{path}: exists; refusing to overwrite it without --overwrite")
+    if path.is_dir():
+        raise OutputExists(f"{path}: is a directory")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def put(group, name, data, units, description, dims=None, compress=False):
+    """Write a dataset with its ``units`` and ``description`` (and ``dims``) attributes."""
+    if isinstance(data, (list, tuple)) and data and isinstance(data[0], str):
+        data = np.array(data, dtype=h5py.string_dtype())
+    elif isinstance(data, str):
+        data = np.array(data, dtype=h5py.string_dtype())
+    kw = {}
+    arr = np.asarray(data)
+    if compress and arr.size > 4096:
+        kw = dict(compression="gzip", compression_opts=4, shuffle=True)
+    ds = group.create_dataset(name, data=data, **kw)
+    ds.attrs["units"] = units
+    ds.attrs["description"] = description
+    if dims is not None:
+        ds.attrs["dims"] = np.array(dims, dtype=h5py.string_dtype())
+    return ds
+
+
+def _versions():
+    out = {"fsrsim_version": fsrsim.__version__, "python_version": sys.version.split()[0],
+           "numpy_version": np.__version__, "h5py_version": h5py.__version__,
+           "hdf5_version": h5py.version.hdf5_version, "platform": platform.platform()}
+    for mod in ("scipy", "numba"):
+        try:
+            out[f"{mod}_version"] = __import__(mod).__version__
+        except ImportError:  # pragma: no cover - numba is optional here
+            out[f"{mod}_version"] = "absent"
+    return out
+
+
+def write_header(f, schema, stage, source="simulation", scenario=None, seed=None,
+                 parent=None, extra=None):
+    """Root attributes and /provenance (scenario text, resolved config, seed, versions)."""
+    f.attrs["schema"] = schema
+    f.attrs["schema_version"] = SCHEMAS[schema]
+    f.attrs["producer"] = f"fsrsim {fsrsim.__version__}"
+    f.attrs["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    f.attrs["stage"] = stage
+    f.attrs["source"] = source
+    prov = f.create_group("provenance")
+    for k, v in _versions().items():
+        prov.attrs[k] = v
+    prov.attrs["command"] = " ".join(sys.argv)
+    if scenario is not None:
+        put(prov, "config_toml", scenario.text, "1", "the scenario file verbatim")
+        put(prov, "config_resolved_json", scenario.resolved_json(), "1",
+            "the resolved configuration: defaults filled, overrides applied")
+        put(prov, "overrides", json.dumps([list(o) for o in scenario.overrides]), "1",
+            "--set / --sweep overrides as given")
+    if seed is not None:
+        prov.attrs["seed_root"] = str(seed)
+    for k, v in (extra or {}).items():
+        prov.attrs[k] = v
+    if parent is not None:
+        path, pf = parent
+        g = prov.create_group(f"parents/{pf.attrs.get('stage', 'parent')}")
+        pf.copy(pf["provenance"], g, name="provenance")
+        g.attrs["path"] = str(path)
+        g.attrs["sha256"] = _sha256(path)
+        g.attrs["schema"] = pf.attrs["schema"]
+        g.attrs["schema_version"] = pf.attrs["schema_version"]
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def open_checked(path, schema):
+    """Open one of our files read-only after checking schema and major version.
+
+    Raises SchemaError (exit 3) naming the path and both schemas/versions.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise SchemaError(f"{path}: not a readable HDF5 file (truncated or not HDF5: "
+                          f"{exc})") from None
+    try:
+        found = f.attrs.get("schema")
+        found = found.decode() if isinstance(found, bytes) else found
+        ver = f.attrs.get("schema_version")
+        ver = ver.decode() if isinstance(ver, bytes) else ver
+        if found != schema:
+            raise SchemaError(f"{path}: schema {found!r}, expected {schema!r}")
+        want = SCHEMAS[schema]
+        try:
+            major = int(str(ver).split(".")[0])
+        except ValueError:
+            raise SchemaError(f"{path}: schema_version {ver!r} is not MAJOR.MINOR "
+                              f"(this fsrsim reads {schema} {want})") from None
+        if major != int(want.split(".")[0]):
+            raise SchemaError(f"{path}: {schema} version {ver}, this fsrsim reads version "
+                              f"{want} (major versions differ)")
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def need(f, name, units=None, shape=None, dtype_kind=None):
+    """Read a required dataset, checking presence, units and shape (None = any)."""
+    if name not in f:
+        raise SchemaError(f"{f.filename}: missing dataset {name}")
+    ds = f[name]
+    if units is not None:
+        u = ds.attrs.get("units")
+        u = u.decode() if isinstance(u, bytes) else u
+        if u != units:
+            raise SchemaError(f"{f.filename}:{name} has units {u!r}, expected {units!r}")
+    data = ds[()]
+    if shape is not None:
+        if np.ndim(data) != len(shape) or any(
+                s is not None and s != d for s, d in zip(shape, np.shape(data))):
+            raise SchemaError(f"{f.filename}:{name} has shape {np.shape(data)}, expected "
+                              f"{tuple('any' if s is None else s for s in shape)}")
+    if dtype_kind == "str":
+        data = np.array([x.decode() if isinstance(x, bytes) else str(x)
+                         for x in np.atleast_1d(data)])
+    return data
+
+
+# ----------------------------------------------------------------- detections / estimate
+
+
+def write_detections(path, det, scenario=None, overwrite=False, source="simulation",
+                     method="geometry", truth=None, seed=None):
+    """det: dict with tx_id, rx_id, tx_pos_m, tx_vel_mps, rx_pos_m, rx_pos_sigma_m,
+    tx_pos_sigma_m, crossing_time_s, crossing_time_sigma_s, detected; truth optional dict."""
+    with atomic_h5(path, overwrite) as f:
+        write_header(f, "fsrsim/detections", "detect", source, scenario, seed)
+        _write_geometry(f, det)
+        g = f.create_group("detections")
+        g.attrs["method"] = method
+        put(g, "crossing_time_s", det["crossing_time_s"], "s",
+            "crossing time of each baseline, seconds from t = 0; NaN where not detected",
+            ["tx", "rx"])
+        put(g, "crossing_time_sigma_s", det["crossing_time_sigma_s"], "s",
+            "1-sigma of the crossing time; NaN where not detected", ["tx", "rx"])
+        put(g, "detected", np.asarray(det["detected"], bool), "1",
+            "a crossing was detected on this baseline", ["tx", "rx"])
+        n = np.shape(det["crossing_time_s"])
+        put(g, "chirp_rate_hzps", det.get("chirp_rate_hzps", np.full(n, np.nan)), "Hz/s",
+            "Doppler rate of the signature at the crossing; NaN if not measured", ["tx", "rx"])
+        put(g, "snr_db", det.get("snr_db", np.full(n, np.nan)), "dB",
+            "detection statistic; NaN if not measured", ["tx", "rx"])
+        if truth is not None:
+            _write_truth(f, truth)
+
+
+def _write_geometry(f, det):
+    g = f.create_group("geometry")
+    g.attrs["frame"] = "enu"
+    put(g, "tx_id", list(det["tx_id"]), "1", "transmitter names", ["tx"])
+    put(g, "rx_id", list(det["rx_id"]), "1", "receiver names", ["rx"])
+    put(g, "tx_pos_m", det["tx_pos_m"], "m", "transmitter positions at t = 0 (ENU)",
+        ["tx", "xyz"])
+    put(g, "tx_vel_mps", det["tx_vel_mps"], "m/s", "transmitter velocities (ENU)",
+        ["tx", "xyz"])
+    put(g, "rx_pos_m", det["rx_pos_m"], "m", "receiver positions (ENU)", ["rx", "xyz"])
+    put(g, "tx_pos_sigma_m", det["tx_pos_sigma_m"], "m",
+        "1-sigma per axis of each transmitter position", ["tx"])
+    put(g, "rx_pos_sigma_m", det["rx_pos_sigma_m"], "m",
+        "1-sigma per axis of each receiver position", ["rx"])
+
+
+def _write_truth(f, truth):
+    g = f.create_group("truth")
+    put(g, "crossing_time_s", truth["crossing_time_s"], "s",
+        "true crossing times (minimum of the excess path); NaN where none", ["tx", "rx"])
+    put(g, "target_pos_m", truth["target_pos_m"], "m", "target position at t = 0")
+    put(g, "target_vel_mps", truth["target_vel_mps"], "m/s", "target velocity at t = 0")
+    put(g, "target_acc_mps2", truth["target_acc_mps2"], "m/s^2", "target acceleration")
+    put(g, "tx_pos_m", truth["tx_pos_m"], "m", "true transmitter positions at t = 0")
+    put(g, "rx_pos_m", truth["rx_pos_m"], "m", "true receiver positions")
+
+
+def read_detections(path):
+    """Validated content of a detections file (dict of arrays; 'truth' dict or None)."""
+    f = open_checked(path, "fsrsim/detections")
+    with f:
+        tx_id = need(f, "geometry/tx_id", dtype_kind="str")
+        rx_id = need(f, "geometry/rx_id", dtype_kind="str")
+        n_tx, n_rx = tx_id.size, rx_id.size
+        d = dict(
+            path=str(path), tx_id=tuple(tx_id), rx_id=tuple(rx_id),
+            tx_pos_m=need(f, "geometry/tx_pos_m", "m", (n_tx, 3)),
+            rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
+            crossing_time_s=need(f, "detections/crossing_time_s", "s", (n_tx, n_rx)),
+            crossing_time_sigma_s=need(f, "detections/crossing_time_sigma_s", "s",
+                                       (n_tx, n_rx)),
+            detected=need(f, "detections/detected", None, (n_tx, n_rx)).astype(bool),
+        )
+        d["tx_vel_mps"] = (need(f, "geometry/tx_vel_mps", "m/s", (n_tx, 3))
+                           if "geometry/tx_vel_mps" in f else np.zeros((n_tx, 3)))
+        d["tx_pos_sigma_m"] = (need(f, "geometry/tx_pos_sigma_m", "m", (n_tx,))
+                               if "geometry/tx_pos_sigma_m" in f else np.zeros(n_tx))
+        d["rx_pos_sigma_m"] = (need(f, "geometry/rx_pos_sigma_m", "m", (n_rx,))
+                               if "geometry/rx_pos_sigma_m" in f else np.zeros(n_rx))
+        for k in ("tx_pos_m", "rx_pos_m", "tx_vel_mps", "tx_pos_sigma_m", "rx_pos_sigma_m"):
+            if not np.all(np.isfinite(d[k])):
+                raise InputError(f"{path}: geometry/{k} has NaN or infinite values")
+        for k in ("tx_pos_sigma_m", "rx_pos_sigma_m"):
+            if np.any(d[k] < 0):
+                raise InputError(f"{path}: geometry/{k} has negative sigmas")
+        det = d["detected"]
+        t = d["crossing_time_s"]
+        s = d["crossing_time_sigma_s"]
+        bad = det & ~(np.isfinite(t) & np.isfinite(s) & (s >= 0))
+        if np.any(bad):
+            n, k = np.argwhere(bad)[0]
+            raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
+                             "but its time or sigma is NaN, infinite or negative")
+        d["truth"] = None
+        if "truth" in f:
+            d["truth"] = dict(
+                crossing_time_s=need(f, "truth/crossing_time_s", "s", (n_tx, n_rx)),
+                target_pos_m=need(f, "truth/target_pos_m", "m", (3,)),
+                target_vel_mps=need(f, "truth/target_vel_mps", "m/s", (3,)),
+                target_acc_mps2=need(f, "truth/target_acc_mps2", "m/s^2", (3,)),
+                tx_pos_m=need(f, "truth/tx_pos_m", "m", (n_tx, 3)),
+                rx_pos_m=need(f, "truth/rx_pos_m", "m", (n_rx, 3)))
+        cfg = f.get("provenance/config_toml")
+        d["config_toml"] = cfg[()].decode() if cfg is not None and isinstance(
+            cfg[()], bytes) else (cfg[()] if cfg is not None else None)
+    return d
+
+
+PARAM_NAMES = ("pos_x_m", "pos_y_m", "pos_z_m", "vel_x_mps", "vel_y_mps", "vel_z_mps",
+               "acc_x_mps2", "acc_y_mps2", "acc_z_mps2")
+PARAM_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "m/s^2", "m/s^2", "m/s^2")
+
+
+def write_estimate(path, det, est, summary, overwrite=False, parent_path=None):
+    """est: fsrsim.estimators.Estimate (B = 1); summary: the JSON dict of the command."""
+    with contextlib.ExitStack() as stack:
+        pf = stack.enter_context(h5py.File(parent_path, "r")) if parent_path else None
+        with atomic_h5(path, overwrite) as f:
+            write_header(f, "fsrsim/estimate", "estimate",
+                         pf.attrs.get("source", "simulation") if pf else "simulation",
+                         parent=(parent_path, pf) if pf else None)
+            _write_geometry(f, det)
+            g = f.create_group("estimate")
+            g.attrs["method"] = est.method
+            g.attrs["model"] = str(est.model[0])
+            g.attrs["t_ref_s"] = float(est.t_ref_s[0])
+            g.attrs["chi2"] = float(est.chi2[0])
+            g.attrs["dof"] = int(est.dof)
+            put(g, "param_names", list(PARAM_NAMES), "1", "names of theta's components", ["p"])
+            put(g, "param_units", list(PARAM_UNITS), "1", "units of theta's components", ["p"])
+            put(g, "theta", est.theta[0], "see param_units",
+                "position and velocity at t_ref_s (the first crossing), acceleration", ["p"])
+            put(g, "covariance", est.cov[0], "products of param_units",
+                "covariance of theta from first-order error propagation", ["p", "p"])
+            put(g, "pos_m", est.pos_m[0], "m", "position at t_ref_s")
+            put(g, "vel_mps", est.vel_mps[0], "m/s", "velocity at t_ref_s")
+            put(g, "acc_mps2", est.acc_mps2[0], "m/s^2", "acceleration")
+            put(g, "used", est.used, "1", "baselines used by the estimator", ["tx", "rx"])
+            if det.get("truth") is not None:
+                _write_truth(f, det["truth"])
+                put(f["truth"], "theta_at_t_ref", summary["truth_theta"], "see param_units",
+                    "true position and velocity at the first true crossing, acceleration",
+                    ["p"])
+                put(f["truth"], "error", summary["error_theta"], "see param_units",
+                    "estimate minus truth", ["p"])
+            put(f, "summary_json", json.dumps(summary), "1", "the command's JSON summary")
+
+
+def read_estimate(path):
+    f = open_checked(path, "fsrsim/estimate")
+    with f:
+        return dict(theta=need(f, "estimate/theta", None, (9,)),
+                    covariance=need(f, "estimate/covariance", None, (9, 9)),
+                    method=f["estimate"].attrs["method"],
+                    t_ref_s=float(f["estimate"].attrs["t_ref_s"]))

@@ -1,0 +1,225 @@
+"""`fsr montecarlo`: crossing-time-level Monte Carlo sweeps of the estimators.
+
+Trials run in chunks of ``[montecarlo] chunk_trials``; chunk c of every sweep point draws
+from the stream keyed (seed, c) (``fsrsim.montecarlo.draws``), so the result is the same
+for any number of workers. Chunks are spread over ``--workers`` processes.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import os
+import sys
+
+import numpy as np
+
+from fsrsim import montecarlo as mc
+from fsrsim.crlb import motion_crlb
+from fsrsim.estimators import DIM, METHODS, GeometryError
+
+from . import h5io
+from .config import ConfigError, Scenario, with_overrides_raw
+
+SERIAL_BELOW_TRIALS = 20000  # total trials under which a process pool costs more than it saves
+
+
+def _worker(task):
+    net, tr, err, methods, model, seed, chunk, n = task
+    return mc.run_chunk(net, tr, err, methods, model, seed, chunk, n)
+
+
+def resolve_methods(spec: str):
+    if spec == "all":
+        return list(METHODS), False
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    for m in names:
+        if m not in METHODS:
+            raise ConfigError(f"--method: unknown estimator {m!r}; known: {', '.join(METHODS)}"
+                              " or 'all'")
+    return names, True
+
+
+def sweep_scenarios(base: Scenario, raw: dict, sweep):
+    """The scenario of each sweep point (the base alone when there is no sweep)."""
+    if sweep is None:
+        return [None], [base]
+    key, values = sweep
+    out = []
+    for v in values:
+        out.append(with_overrides_raw(raw, base.source, base.text,
+                                      list(base.overrides) + [(key, repr(v))]))
+    return values, out
+
+
+def run(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="all",
+        model=None, workers=0, progress=True):
+    """Run the sweep; returns a dict of arrays and the JSON summary."""
+    names, explicit = resolve_methods(methods)
+    model = model or base.estimate["model"]
+    values, scs = sweep_scenarios(base, raw, sweep)
+    chunk_trials = base.montecarlo["chunk_trials"]
+    sizes = mc.chunk_sizes(trials, chunk_trials)
+    points = []
+    for sc in scs:
+        net, tgt, err = sc.network(), sc.target(), sc.error_model()
+        tr = mc.truth(net, tgt, sc.duration_s)
+        if not np.any(np.isfinite(tr.crossing_time_s)):
+            raise GeometryError("the target crosses no baseline within the scenario's "
+                                f"duration (0 .. {sc.duration_s} s)")
+        ok, refused = mc.check_methods(net, tr, err, names, model)
+        if explicit and refused:
+            m = next(iter(refused))
+            raise GeometryError(refused[m])
+        if not ok:
+            raise GeometryError("no estimator can solve this geometry: "
+                                + "; ".join(refused.values()))
+        points.append(dict(sc=sc, net=net, tgt=tgt, err=err, tr=tr, ok=ok, refused=refused))
+    tasks = [(pi, ci, (pt["net"], pt["tr"], pt["err"], pt["ok"], model, seed, ci, n))
+             for pi, pt in enumerate(points) for ci, n in enumerate(sizes)]
+    n_workers = workers or os.cpu_count() or 1
+    results = {}
+    bar = _bar(len(tasks), progress)
+    if n_workers == 1 or trials * len(points) < SERIAL_BELOW_TRIALS:
+        for pi, ci, t in tasks:
+            results[pi, ci] = _worker(t)
+            bar.update()
+    else:
+        with cf.ProcessPoolExecutor(max_workers=n_workers) as ex:
+            futs = {ex.submit(_worker, t): (pi, ci) for pi, ci, t in tasks}
+            for fut in cf.as_completed(futs):
+                results[futs[fut]] = fut.result()
+                bar.update()
+    bar.close()
+    return _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base)
+
+
+def _bar(total, progress):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="monte carlo chunks", unit="chunk", file=sys.stderr,
+                delay=2.0, disable=not progress, leave=False)
+
+
+def _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base):
+    n_pt = len(points)
+    out = dict(values=np.array([np.nan if v is None else v for v in values], float),
+               truth_theta=np.stack([p["tr"].theta for p in points]),
+               crossing_time_s=np.stack([p["tr"].crossing_time_s for p in points]),
+               t_first_s=np.array([p["tr"].t_first_s for p in points]),
+               chunk=np.concatenate([np.full(n, c) for c, n in enumerate(sizes)]),
+               methods={}, crlb={})
+    crlb_model = "cv" if model == "cv" else "ca"
+    for constraint in ("plane", "3d"):
+        std = np.full((n_pt, 9), np.nan)
+        for pi, p in enumerate(points):
+            sc, tr = p["sc"], p["tr"]
+            try:
+                r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, sc.target_pos_m,
+                                sc.target_vel_mps, sc.target_acc_mps2, 0.0, tr.crossing_time_s,
+                                p["err"].crossing_time_s, p["err"].receiver_pos_m,
+                                p["err"].transmitter_pos_m, model=crlb_model,
+                                constraint=constraint)
+                std[pi] = r["std"]
+            except GeometryError:
+                pass
+        out["crlb"][constraint] = std
+    for m in names:
+        if not any(m in p["ok"] for p in points):
+            continue
+        th = np.full((n_pt, trials, 9), np.nan)
+        cv = np.zeros((n_pt, trials), bool)
+        for pi, p in enumerate(points):
+            if m not in p["ok"]:
+                continue
+            th[pi] = np.concatenate([results[pi, c][m][0] for c in range(len(sizes))])
+            cv[pi] = np.concatenate([results[pi, c][m][1] for c in range(len(sizes))])
+        err = th - out["truth_theta"][:, None, :]
+        mse = np.mean(err**2, axis=1)
+        bound = out["crlb"]["plane" if DIM[m] == 2 else "3d"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            eff = bound**2 / mse
+        out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=np.mean(err, axis=1),
+                                 efficiency=eff, cv_fraction=np.mean(cv, axis=1))
+    refused = {m: why for p in points for m, why in p["refused"].items()}
+    primary = next(m for m in names if m in out["methods"])
+    summary = dict(trials=trials, seed=seed, sweep=None if sweep is None else sweep[0],
+                   primary_method=primary, model=model,
+                   points=_points(out, primary), refused=refused,
+                   methods={m: _points(out, m) for m in out["methods"]},
+                   crlb={c: [dict(value=_v(out, i), std_pos_m=_l(out["crlb"][c][i, 0:3]),
+                                  std_vel_mps=_l(out["crlb"][c][i, 3:6]),
+                                  std_acc_mps2=_l(out["crlb"][c][i, 6:9]))
+                             for i in range(n_pt)] for c in out["crlb"]})
+    out["summary"] = summary
+    out["scenarios"] = [p["sc"] for p in points]
+    return out
+
+
+def _l(x):
+    return [None if not math.isfinite(v) else float(v) for v in x]
+
+
+def _v(out, i):
+    v = out["values"][i]
+    return None if not math.isfinite(v) else float(v)
+
+
+def _points(out, m):
+    r = out["methods"][m]
+    return [dict(value=_v(out, i), rmse_pos_m=_l(r["rmse"][i, 0:3]),
+                 rmse_vel_mps=_l(r["rmse"][i, 3:6]), rmse_acc_mps2=_l(r["rmse"][i, 6:9]),
+                 bias_pos_m=_l(r["bias"][i, 0:3]), efficiency=_l(r["efficiency"][i]),
+                 cv_fraction=float(r["cv_fraction"][i]))
+            for i in range(len(out["values"]))]
+
+
+def write(path, out, base: Scenario, overwrite=False, store_trials=True):
+    import json
+
+    with h5io.atomic_h5(path, overwrite) as f:
+        h5io.write_header(f, "fsrsim/montecarlo", "montecarlo", "simulation", base,
+                          out["summary"]["seed"],
+                          extra=dict(chunk_trials=int(base.montecarlo["chunk_trials"]),
+                                     rng="numpy PCG64, SeedSequence(seed, spawn_key=(chunk,))"))
+        sw = f.create_group("sweep")
+        sw.attrs["key"] = out["summary"]["sweep"] or ""
+        sw.attrs["model"] = out["summary"]["model"]
+        sw.attrs["trials"] = out["summary"]["trials"]
+        h5io.put(sw, "value", out["values"], "see key", "value of the swept key at each point "
+                 "(NaN without a sweep)", ["point"])
+        h5io.put(sw, "truth_theta", out["truth_theta"], "see /methods param_units",
+                 "true position and velocity at the first crossing, acceleration",
+                 ["point", "p"])
+        h5io.put(sw, "crossing_time_s", out["crossing_time_s"], "s",
+                 "true crossing times; NaN where none", ["point", "tx", "rx"])
+        h5io.put(sw, "t_first_s", out["t_first_s"], "s", "true first crossing time", ["point"])
+        h5io.put(sw, "scenario_resolved_json",
+                 [sc.resolved_json() for sc in out["scenarios"]], "1",
+                 "resolved scenario of each point", ["point"])
+        tg = f.create_group("trials")
+        h5io.put(tg, "chunk", out["chunk"], "1", "random-stream chunk (spawn key) of each trial "
+                 "(reproduce any trial from the seed and this key)", ["trial"])
+        cg = f.create_group("crlb")
+        for c, std in out["crlb"].items():
+            h5io.put(cg, f"{c}_std", std, "see /methods param_units",
+                     f"square root of the Cramer-Rao bound ({c} parameterisation)",
+                     ["point", "p"])
+        mg = f.create_group("methods")
+        h5io.put(mg, "param_names", list(h5io.PARAM_NAMES), "1", "parameter names", ["p"])
+        h5io.put(mg, "param_units", list(h5io.PARAM_UNITS), "1", "parameter units", ["p"])
+        for m, r in out["methods"].items():
+            g = mg.create_group(m)
+            g.attrs["description"] = METHODS[m]
+            if store_trials:
+                h5io.put(g, "theta", r["theta"], "see param_units", "estimate of every trial",
+                         ["point", "trial", "p"], compress=True)
+            h5io.put(g, "rmse", r["rmse"], "see param_units", "root mean square error",
+                     ["point", "p"])
+            h5io.put(g, "bias", r["bias"], "see param_units", "mean error", ["point", "p"])
+            h5io.put(g, "efficiency", r["efficiency"], "1",
+                     "CRLB / MSE per parameter (plane bound for plane methods, 3-D for 3-D)",
+                     ["point", "p"])
+            h5io.put(g, "cv_fraction", r["cv_fraction"], "1",
+                     "fraction of trials where the constant-velocity model was kept", ["point"])
+        h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")
