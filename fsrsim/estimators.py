@@ -53,7 +53,7 @@ from scipy import stats
 from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
 
 RANK_RTOL = 1e-10
-GN_MAX_ITER = 20
+GN_MAX_ITER = 40
 GN_TOL = 1e-10
 GLS_ITER = 3
 MODEL_ALPHA = 0.01
@@ -195,14 +195,24 @@ def check_geometry(cr: Crossings, n_unknown: int, what: str):
     return used, n_idx, k_idx
 
 
-def _check_rank(A, n_unknown, what):
-    """A: (B, m, n) design (whitened). Raise if column-scaled rank < n (element 0)."""
-    A0 = A[0]
-    scale = np.linalg.norm(A0, axis=0)
-    if np.any(scale == 0):
+def _orders(n_par, dim):
+    """Time order of each unknown (0 position, 1 velocity, 2 acceleration)."""
+    per = [0, 0, 1, 1, 2, 2] if dim == 2 else [0, 0, 0, 1, 1, 1, 2, 2, 2]
+    return np.array(per[:n_par])
+
+
+def _check_rank(A, n_unknown, what, orders, span_s):
+    """Raise if the design A (B, m, n) is rank-deficient (batch element 0).
+
+    Columns are put in comparable physical units first (an unknown of time order j is
+    scaled by span_s^j, span_s the spread of the crossing times), so a column that is
+    zero up to rounding, e.g. motion the crossings cannot see, stays small.
+    """
+    A0 = A[0] * (max(float(span_s), 1e-3) ** orders)[None, :]
+    if np.any(np.linalg.norm(A0, axis=0) == 0):
         raise GeometryError(f"{what}: rank-deficient geometry (a column of the design matrix "
                             "is zero, e.g. baselines perpendicular to the ground and parallel)")
-    s = np.linalg.svd(A0 / scale, compute_uv=False)
+    s = np.linalg.svd(A0, compute_uv=False)
     rank = int(np.sum(s > RANK_RTOL * s[0]))
     if rank < n_unknown:
         raise GeometryError(f"{what}: rank-deficient geometry (rank {rank} of {n_unknown} "
@@ -219,8 +229,12 @@ def _lstsq(A, b):
     As = A / scale[..., None, :]
     Q, Rm = np.linalg.qr(As)
     y = np.einsum("...mi,...m->...i", Q, b)
-    xs = np.linalg.solve(Rm, y[..., None])[..., 0]
-    Rinv = np.linalg.inv(Rm)
+    try:
+        Rinv = np.linalg.inv(Rm)
+    except np.linalg.LinAlgError:
+        # a singular trial in a batch: pseudo-inverse, so the others are unaffected
+        Rinv = np.linalg.pinv(Rm)
+    xs = np.einsum("...ij,...j->...i", Rinv, y)
     covs = Rinv @ np.swapaxes(Rinv, -1, -2)
     x = xs / scale
     cov = covs / scale[..., :, None] / scale[..., None, :]
@@ -416,7 +430,7 @@ def _plane_family(cr: Crossings, model: str, weighting: str):
     used, n_idx, k_idx = check_geometry(cr, n_par, what)
     s = _plane_setup(cr, n_idx, k_idx)
     C, F = _paper_design(s, n_par)
-    _check_rank(C, n_par, what)
+    _check_rank(C, n_par, what, _orders(n_par, 2), np.ptp(s["t"][0]))
     X, covLS = _lstsq(C, F)  # eq. (8)
     if weighting == "paper":
         Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
@@ -484,7 +498,7 @@ def _line3d(cr: Crossings, model: str):
     blocks = [E, E * tt, 0.5 * E * tt**2][: n_par // 3]
     A = np.concatenate(blocks, axis=-1).reshape(B, -1, n_par)
     b = np.einsum("bpji,bpi->bpj", E, R).reshape(B, -1)
-    _check_rank(A, n_par, what)
+    _check_rank(A, n_par, what, _orders(n_par, 3), np.ptp(t[0]))
     x, cov = _lstsq(A, b)
     chi2 = np.zeros(B)
     L = np.linalg.norm(T - R, axis=-1)
@@ -540,34 +554,98 @@ def _ml(cr: Crossings, model: str, plane: bool):
                         cr.rx_pos_m)
     t_meas = cr.time_s
     sig_t = cr.sigma_s[n_idx, k_idx]
-    t_hat = np.where(used, t_meas, np.nan)
-    converged = np.zeros(B, bool)
-    it = 0
-    for it in range(1, GN_MAX_ITER + 1):
+
+    def evaluate(q, t_guess, L=None):
+        """Whitened residuals and Jacobian at q; weights of q's geometry unless L is given."""
         th = c + np.einsum("bij,bj->bi", M, q)
         t_hat = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
-                                        np.where(used, t_hat, np.nan))
+                                        t_guess)
         part = crossing_time_partials(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_hat)
         J = np.einsum("bpi,bij->bpj", part["theta"][:, n_idx, k_idx], M)
         r = (t_meas - t_hat)[:, n_idx, k_idx]
-        Sigma = np.eye(n_idx.size) * sig_t**2 + _station_cov_3d(
-            cr, n_idx, k_idx, part["rx"][:, n_idx, k_idx], part["tx"][:, n_idx, k_idx])
-        dq, cov, chi2, _ = _gls(J, r, Sigma)
-        q = q + dq
-        scale = np.maximum(np.abs(q), 1.0)
-        converged = np.all(np.abs(dq) <= GN_TOL * scale, axis=-1)
+        if L is None:
+            Sigma = np.eye(n_idx.size) * sig_t**2 + _station_cov_3d(
+                cr, n_idx, k_idx, part["rx"][:, n_idx, k_idx], part["tx"][:, n_idx, k_idx])
+            L = _whitener(Sigma)
+        Jw = np.linalg.solve(L, J)
+        rw = np.linalg.solve(L, r[..., None])[..., 0]
+        cost = np.sum(rw**2, axis=-1)
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        return dict(t_hat=t_hat, J=J, Jw=Jw, rw=rw, r=r, cost=cost, L=L)
+
+    st = evaluate(q, np.where(used, t_meas, np.nan))
+    _check_rank(st["J"], n_par, what + (
+        ": the stations are coplanar, so the crossing times cannot see motion out "
+        "of their plane; use 'mlplane'" if not plane else ""),
+        _orders(n_par, dim), np.ptp(t_meas[0][used]))
+    # Levenberg-Marquardt: a Gauss-Newton step, damped per trial until the cost drops
+    lam = np.full(B, 1e-6)
+    converged = np.zeros(B, bool)
+    it = 0
+    for it in range(1, GN_MAX_ITER + 1):
+        A = np.einsum("bpi,bpj->bij", st["Jw"], st["Jw"])
+        g = np.einsum("bpi,bp->bi", st["Jw"], st["rw"])
+        d = np.sqrt(np.diagonal(A, axis1=-2, axis2=-1))
+        d = np.where(d > 0, d, 1.0)
+        As = A / d[:, :, None] / d[:, None, :]
+        dq = np.linalg.solve(As + lam[:, None, None] * np.eye(n_par), (g / d)[..., None])
+        dq = dq[..., 0] / d
+        dq = np.where(converged[:, None], 0.0, dq)
+        # judge the step with the current weights, then re-weight at the accepted point
+        new = evaluate(q + dq, np.where(used, st["t_hat"], np.nan), st["L"])
+        better = (new["cost"] <= st["cost"] * (1 + 1e-9) + 1e-300) & ~converged
+        if np.any(better):
+            new = evaluate(q + dq, new["t_hat"])
+        q = np.where(better[:, None], q + dq, q)
+        for key in st:
+            st[key] = np.where(better.reshape((B,) + (1,) * (st[key].ndim - 1)), new[key],
+                               st[key])
+        lam = np.where(better, np.maximum(lam / 10, 1e-12), np.minimum(lam * 10, 1e12))
+        small = np.all(np.abs(dq) <= GN_TOL * np.maximum(np.abs(q), 1.0), axis=-1)
+        converged |= better & small
         if np.all(converged):
             break
+    if not np.all(converged):
+        q, st = _polish(q, st, ~converged, evaluate, used)
+        converged[:] = True
     th = c + np.einsum("bij,bj->bi", M, q)
-    # chi2 at the final point
-    t_hat = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
-                                    np.where(used, t_hat, np.nan))
-    r = (t_meas - t_hat)[:, n_idx, k_idx]
-    chi2 = _chi2(r, Sigma)
+    _, cov = _lstsq(st["Jw"], st["rw"])
     cov9 = M @ cov @ np.swapaxes(M, -1, -2)
-    return _finish(method, model, None, th[:, 0:3], th[:, 3:6], th[:, 6:9], cov9, chi2,
+    return _finish(method, model, None, th[:, 0:3], th[:, 3:6], th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t_ref, n_iter=it,
-                   extra=dict(converged=converged, residual_s=r))
+                   extra=dict(converged=converged, residual_s=st["r"]))
+
+
+def _polish(q, st, todo, evaluate, used):
+    """Finish the trials the batched Levenberg-Marquardt left unconverged (narrow curved
+    valleys of nearly coplanar networks) with scipy's trust-region least squares, one by
+    one, with the analytic Jacobian and the weights of the current point."""
+    from scipy.optimize import least_squares
+
+    q = q.copy()
+    for b in np.nonzero(todo)[0]:
+        sl = slice(b, b + 1)
+        L = st["L"][sl]
+        guess = [np.where(used, st["t_hat"][sl], np.nan)]
+
+        def fun(x):
+            e = evaluate(x[None], guess[0], L)
+            guess[0] = np.where(np.isfinite(e["t_hat"]), e["t_hat"], guess[0])
+            return np.where(np.isfinite(e["rw"][0]), e["rw"][0], 1e6)
+
+        def jac(x):
+            e = evaluate(x[None], guess[0], L)
+            return -e["Jw"][0]
+
+        res = least_squares(fun, q[b], jac=jac, method="trf", x_scale="jac", xtol=1e-15,
+                            ftol=1e-15, gtol=1e-15, max_nfev=2000)
+        e = evaluate(res.x[None], guess[0])
+        if e["cost"][0] <= st["cost"][b]:
+            q[b] = res.x
+            for key in st:
+                st[key] = st[key].copy()
+                st[key][b] = e[key][0]
+    return q, st
 
 
 _IMPL = {

@@ -1,0 +1,238 @@
+"""Estimators: noiseless recovery, the paper's appendix A, refusals, model selection."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from fsrsim import montecarlo as mc
+from fsrsim.estimators import (METHODS, GeometryError, _paper_design, _plane_setup,
+                               estimate, plane_basis, single)
+from fsrsim.geometry import PairGeometry, crossing_times_s, target_state
+
+from conftest import NOISELESS_RTOL, SCENARIOS, rel_err, rotation
+
+
+def _truth_and_crossings(tx, rx, p, v, a, duration, txv=None, sig=(3e-4, 5.0, 1000.0)):
+    txv = np.zeros_like(tx) if txv is None else txv
+    geom = PairGeometry(tx, txv, rx)
+    tc = crossing_times_s(geom, p, v, a, 0.0, 0.0, duration)
+    t1 = np.nanmin(tc)
+    P, V = target_state(p, v, a, t1)
+    cr = single(tx, rx, tc, sig[0], sig[1], sig[2], txv)
+    return cr, (P, V, a), tc
+
+
+def _check(e, truth, rtol=NOISELESS_RTOL):
+    P, V, A = truth
+    assert rel_err(e.pos_m[0], P) < rtol
+    assert rel_err(e.vel_mps[0], V) < rtol
+    assert rel_err(e.acc_mps2[0], A) < rtol
+
+
+def _table3_coplanar(sc):
+    """Table 3 with R2 and R3 moved (by 35 mm) into the plane of R1, T1 and T2."""
+    rx = sc.rx_pos_m.copy()
+    o, ex, ey = (x[0] for x in plane_basis(rx[None], sc.tx_pos_m[None]))
+    return o + np.outer((rx - o) @ ex, ex) + np.outer((rx - o) @ ey, ey)
+
+
+@pytest.mark.parametrize("method", ["paper", "wls", "gls", "mlplane", "line3d"])
+def test_noiseless_table3(table3, method):
+    """Every estimator recovers Table 3's motion to 1e-6 relative. Table 3 as printed is not
+    exactly coplanar (R2 and R3 are 35 mm off the satellites' plane, so the target misses
+    their baselines by 35 mm): the plane and line models carry that as model error, which is
+    1e-6 in position and velocity but up to 2.4e-6 in acceleration (1.2e-4 m/s^2) for the
+    paper's equations, and centimetres for line3d's 3-D lines; the exact Doppler-zero model (mlplane) has none.
+    With the receivers moved into the plane every estimator is exact to 1e-6."""
+    sc = table3
+    p, v, a = map(np.array, (sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2))
+    cr, truth, _ = _truth_and_crossings(sc.tx_pos_m, sc.rx_pos_m, p, v, a, sc.duration_s)
+    e = estimate(cr, method, "ca")
+    if method == "line3d":
+        # 3-D lines: the 35 mm misses are fitted as out-of-plane motion (a model error far
+        # below Table 3's noise: CRLB 208 m in z0, 49 m/s^2 in acceleration)
+        assert np.linalg.norm(e.pos_m[0] - truth[0]) < 0.05
+        assert np.linalg.norm(e.acc_mps2[0] - truth[2]) < 0.1
+    else:
+        tol = NOISELESS_RTOL if method == "mlplane" else 5e-6
+        assert rel_err(e.pos_m[0], truth[0]) < NOISELESS_RTOL
+        assert rel_err(e.vel_mps[0], truth[1]) < NOISELESS_RTOL
+        assert rel_err(e.acc_mps2[0], truth[2]) < tol
+    cr, truth, _ = _truth_and_crossings(sc.tx_pos_m, _table3_coplanar(sc), p, v, a,
+                                        sc.duration_s)
+    _check(estimate(cr, method, "ca"), truth)
+
+
+def test_ml3d_refused_on_table3(table3):
+    sc = table3
+    cr, _, _ = _truth_and_crossings(sc.tx_pos_m, sc.rx_pos_m, *map(np.array, (
+        sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2)), sc.duration_s)
+    with pytest.raises(GeometryError, match="6 crossings for 9 unknowns"):
+        estimate(cr, "ml3d", "ca")
+
+
+def test_noiseless_network_4x4_ml3d():
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "network_4x4.toml")
+    cr, truth, _ = _truth_and_crossings(sc.tx_pos_m, sc.rx_pos_m, *map(np.array, (
+        sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2)), sc.duration_s)
+    _check(estimate(cr, "ml3d", "ca"), truth)
+    # the plane methods carry the model error of a non-coplanar network (metres, not mm)
+    assert np.linalg.norm(estimate(cr, "paper", "ca").pos_m[0] - truth[0]) > 1.0
+
+
+coplanar = dict(
+    n_tx=st.integers(2, 4), n_rx=st.integers(2, 4), h=st.floats(1000, 10000),
+    speed=st.floats(150, 600), acc=st.floats(-20, 60), vy=st.floats(-15, 15),
+    ay=st.floats(-3, 3), sat_sep=st.floats(2e5, 3e6), rx_sep=st.floats(200, 1200),
+    ang=st.tuples(*(st.floats(0, 6.28),) * 3), seed=st.integers(0, 2**31))
+
+
+def _coplanar_case(n_tx, n_rx, h, speed, acc, vy, ay, sat_sep, rx_sep, ang, seed):
+    rng = np.random.default_rng(seed)
+    M = rotation(*ang)[:, :2]
+    rx2 = np.stack([np.arange(n_rx) * rx_sep + rng.uniform(-50, 50, n_rx),
+                    rng.uniform(-15, 15, n_rx)], axis=1)
+    rx2[0] = 0.0
+    tx2 = np.stack([rng.uniform(-1, 1, n_tx) * sat_sep, np.full(n_tx, 2.02e7)], axis=1)
+    tx2[1] = tx2[0] + sat_sep  # at least two distinct directions
+    # the target starts before every pierce point at height h
+    pierce = rx2[:, None, 0] + (tx2[None, :, 0] - rx2[:, None, 0]) * h / 2.02e7
+    x0 = pierce.min() - 50.0 - speed * 0.2
+    p2, v2, a2 = np.array([x0, h]), np.array([speed, vy]), np.array([acc, ay])
+    off = rng.uniform(-1e3, 1e3, 3)
+    to3 = lambda x: x @ M.T  # noqa: E731
+    return (to3(tx2) + off, to3(rx2) + off, to3(p2) + off, to3(v2), to3(a2))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(**coplanar)
+def test_noiseless_random_coplanar(**kw):
+    """Random solvable coplanar networks (2-4 x 2-4, at least 6 crossings): every estimator
+    that applies recovers the motion to 1e-6 relative."""
+    assume(kw["n_tx"] * kw["n_rx"] >= 6)
+    tx, rx, p, v, a = _coplanar_case(**kw)
+    cr, truth, tc = _truth_and_crossings(tx, rx, p, v, a, 30.0)
+    assume(np.all(np.isfinite(tc)))
+    # genuine crossings: the target meets every baseline (a decelerating target may stop
+    # short of one, and the minimum of its excess path is then not a crossing)
+    from fsrsim.geometry import excess_path_m
+
+    assume(np.all(excess_path_m(PairGeometry(tx, np.zeros_like(tx), rx), p, v, a, 0.0, tc)
+                  < 1e-6))
+    for m in METHODS:
+        try:
+            e = estimate(cr, m, "ca")
+        except GeometryError as exc:
+            # coplanar stations: the 3-D closest-approach model cannot see out-of-plane motion
+            assert m == "ml3d" and ("unknowns" in str(exc) or "rank" in str(exc))
+            continue
+        _check(e, truth)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(n_tx=st.integers(3, 4), n_rx=st.integers(3, 4), h=st.floats(2000, 9000),
+       speed=st.floats(150, 400), acc=st.floats(-5, 5), spread=st.floats(0.05, 0.2),
+       seed=st.integers(0, 2**31))
+def test_noiseless_random_3d(n_tx, n_rx, h, speed, acc, spread, seed):
+    """Random non-coplanar networks with at least 12 crossings: ml3d recovers the motion to
+    1e-6 relative (the trajectory misses the baselines: closest approach, not intersection).
+    With exactly 9 crossings for 9 unknowns the closest-approach equations can have several
+    exact solutions, so 12 is the smallest network this asserts on."""
+    assume(n_tx * n_rx >= 12)
+    rng = np.random.default_rng(seed)
+    az = np.radians(45) + rng.uniform(-spread, spread, n_tx)
+    el = rng.uniform(np.radians(50), np.radians(85), n_tx)
+    tx = 2.02e7 * np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], 1)
+    d = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    rx = np.outer(np.arange(n_rx) * 400.0, d) + rng.uniform(-20, 20, (n_rx, 3)) * [1, 1, 0.2]
+    p = np.array([0, 0, h]) - d * (h / np.tan(np.radians(50)) + 500)
+    v = d * speed + np.array([0, 0, rng.uniform(-5, 5)])
+    a = d * acc
+    cr, truth, tc = _truth_and_crossings(tx, rx, p, v, a, 120.0, sig=(1e-3, 0.1, 2.0))
+    assume(np.all(np.isfinite(tc)))
+    # misses of at most about 150 m (excess path below 2 m): farther "closest approaches"
+    # leave line3d's starting point outside the basin of the exact model. (Satellites spread
+    # over 6-23 degrees of azimuth: with a narrower fan the 3-D motion is barely observable,
+    # the CRLB is kilometres across track, and the noiseless optimum is flat.)
+    from fsrsim.geometry import excess_path_m
+
+    assume(np.all(excess_path_m(PairGeometry(tx, np.zeros_like(tx), rx), p, v, a, 0.0, tc)
+                  < 2.0))
+    _check(estimate(cr, "ml3d", "ca"), truth)
+
+
+def test_appendix_a_rank_five():
+    """Paper appendix A: one transmitter and six receivers gives a rank-5 C whatever the
+    receivers' placement; the null vector is the trajectory scaled about the transmitter."""
+    # receivers anywhere in the vertical plane through the satellite (off the x axis too)
+    tx = np.array([[150e3, 150e3, 20200e3]])
+    rx = np.array([[0, 0, 0], [300, 300, 2], [650, 650, -3], [900, 900, 1], [1300, 1300, 0],
+                   [1600, 1600, 4.0]])
+    d = (rx[-1] - rx[0]) / np.linalg.norm(rx[-1] - rx[0])
+    p = np.array([0, 0, 7000.0]) - 100 * d
+    geom = PairGeometry(tx, np.zeros((1, 3)), rx)
+    tc = crossing_times_s(geom, p, 350 * d, 50 * d, 0.0, 0.0, 10.0)
+    cr = single(tx, rx, tc)
+    used = cr.used
+    n_idx, k_idx = np.nonzero(used)
+    s = _plane_setup(cr, n_idx, k_idx)
+    C, F = _paper_design(s, 6)
+    Cs = C[0] / np.linalg.norm(C[0], axis=0)
+    sv = np.linalg.svd(Cs, compute_uv=False)
+    assert sv[-1] / sv[0] < 1e-9 and sv[-2] / sv[0] > 1e-9  # rank exactly 5
+    with pytest.raises(GeometryError, match="one transmitter"):
+        estimate(cr, "paper")
+    # and the reverse: six transmitters, one receiver
+    tx6 = np.array([[x, 200e3 + x, 20200e3] for x in np.linspace(-3e6, 3e6, 6)])
+    geom = PairGeometry(tx6, np.zeros((6, 3)), rx[:1])
+    tc6 = crossing_times_s(geom, np.array([-3000.0, -3000, 7000]), 350 * d, 0 * d, 0.0, 0, 60)
+    with pytest.raises(GeometryError, match="one receiver"):
+        estimate(single(tx6, rx[:1], tc6), "gls")
+
+
+def test_refusals_parallel_and_missing():
+    tx = np.array([[0, 0, 2.0e7], [0, 0, 2.1e7]])
+    rx = np.array([[0, 0, 0], [0, 0, 10.0], [0, 0, 20.0]])
+    t = np.arange(6.0).reshape(2, 3)
+    with pytest.raises(GeometryError, match="parallel"):
+        estimate(single(tx, rx, t), "paper")
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_table3.toml")
+    cr, _, tc = _truth_and_crossings(sc.tx_pos_m, sc.rx_pos_m, *map(np.array, (
+        sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2)), sc.duration_s)
+    tc[1, 2] = np.nan
+    with pytest.raises(GeometryError, match=r"5 crossings for 6 unknowns.*T2-R3"):
+        estimate(single(sc.tx_pos_m, sc.rx_pos_m, tc, tx_id=sc.tx_id, rx_id=sc.rx_id), "paper")
+    # a constant-velocity model needs only 4: it runs
+    e = estimate(single(sc.tx_pos_m, sc.rx_pos_m, tc), "paper", "cv")
+    assert np.all(e.acc_mps2 == 0)
+
+
+def test_model_selection_false_alarm_and_power():
+    """On a constant-velocity truth the likelihood-ratio rule keeps 'cv' in 1 - alpha of the
+    trials (binomial band, 4 sigma); with the 50 m/s^2 of Table 3 it picks 'ca' every time
+    (receiver errors 0.5 m and satellite errors 10 m; with Table 3's 5 m and 1000 m the
+    acceleration's own bound is 49 m/s^2 and 50 m/s^2 cannot be told from zero)."""
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_3t2r.toml", [("target.acceleration_mps2", "0.0"),
+                                              ("errors.receiver_pos_m", "0.5"),
+                                              ("errors.transmitter_pos_m", "10.0")])
+    net, tgt, err = sc.network(), sc.target(), sc.error_model()
+    tr = mc.truth(net, tgt, sc.duration_s)
+    n = 4000
+    cr = mc.perturbed(net, tr, err, *mc.draws(7, 0, n, 3, 2))
+    alpha = 0.05
+    e = estimate(cr, "mlplane", "auto", alpha=alpha)
+    frac_cv = np.mean(e.model == "cv")
+    band = 4 * np.sqrt(alpha * (1 - alpha) / n)
+    assert abs(frac_cv - (1 - alpha)) < band, (frac_cv, band)
+    sc2 = load(SCENARIOS / "paper_3t2r.toml", [("errors.receiver_pos_m", "0.5"),
+                                               ("errors.transmitter_pos_m", "10.0")])
+    tr2 = mc.truth(sc2.network(), sc2.target(), sc2.duration_s)
+    cr2 = mc.perturbed(sc2.network(), tr2, sc2.error_model(), *mc.draws(7, 0, 500, 3, 2))
+    assert np.all(estimate(cr2, "mlplane", "auto", alpha=alpha).model == "ca")
