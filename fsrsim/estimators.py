@@ -57,6 +57,7 @@ GN_MAX_ITER = 40
 GN_TOL = 1e-10
 GLS_ITER = 3
 MODEL_ALPHA = 0.01
+MISS_START_M = 30.0
 
 
 class GeometryError(ValueError):
@@ -204,11 +205,12 @@ def _orders(n_par, dim):
 def _check_rank(A, n_unknown, what, orders, span_s):
     """Raise if the design A (B, m, n) is rank-deficient (batch element 0).
 
-    Columns are put in comparable physical units first (an unknown of time order j is
-    scaled by span_s^j, span_s the spread of the crossing times), so a column that is
-    zero up to rounding, e.g. motion the crossings cannot see, stays small.
+    Columns are put in comparable physical units first (an unknown of time order j has
+    the scale L / span_s^j, span_s the spread of the crossing times, so its column is
+    multiplied by span_s^-j), so a column that is zero up to rounding, e.g. motion the
+    crossings cannot see, stays small.
     """
-    A0 = A[0] * (max(float(span_s), 1e-3) ** orders)[None, :]
+    A0 = A[0] * (max(float(span_s), 1e-3) ** (-orders.astype(float)))[None, :]
     if np.any(np.linalg.norm(A0, axis=0) == 0):
         raise GeometryError(f"{what}: rank-deficient geometry (a column of the design matrix "
                             "is zero, e.g. baselines perpendicular to the ground and parallel)")
@@ -538,6 +540,8 @@ def _ml(cr: Crossings, model: str, plane: bool):
     what = f"method '{method}' ({model})"
     used, n_idx, k_idx = check_geometry(cr, n_par, what)
     B = cr.time_s.shape[0]
+    if not plane:
+        _check_not_coplanar(cr, n_idx, k_idx, what)
     init = _plane_family(cr, model, "gls") if plane else _line3d(cr, model)
     t_ref = init.t_ref_s
     if plane:
@@ -547,9 +551,21 @@ def _ml(cr: Crossings, model: str, plane: bool):
         c[:, 0:3] = s["origin"]
         q = init.extra["X"].copy()
     else:
+        q = init.theta[:, :n_par].copy()
+        # line3d's start meets every baseline, where the crossing times cannot tell a pass
+        # on one side of the baselines from one on the other: start also 30 m to each side
+        u = cr.tx_pos_m[:, n_idx] - cr.rx_pos_m[:, k_idx]
+        u = _unit(np.sum(_unit(u), axis=1))
+        side = _unit(np.cross(init.vel_mps, u)) * MISS_START_M
+        starts = [q, q.copy(), q.copy()]
+        starts[1][:, 0:3] += side
+        starts[2][:, 0:3] -= side
+        q = np.concatenate(starts)
+        B1, B = B, 3 * B
+        t_ref = np.tile(t_ref, 3)
+        cr = _tile(cr, 3)
         M = np.broadcast_to(np.eye(9)[:, :n_par], (B, 9, n_par))
         c = np.zeros((B, 9))
-        q = init.theta[:, :n_par].copy()
     geom = PairGeometry(cr.tx_pos_m, np.broadcast_to(cr.tx_vel_mps, cr.tx_pos_m.shape),
                         cr.rx_pos_m)
     t_meas = cr.time_s
@@ -574,10 +590,6 @@ def _ml(cr: Crossings, model: str, plane: bool):
         return dict(t_hat=t_hat, J=J, Jw=Jw, rw=rw, r=r, cost=cost, L=L)
 
     st = evaluate(q, np.where(used, t_meas, np.nan))
-    _check_rank(st["J"], n_par, what + (
-        ": the stations are coplanar, so the crossing times cannot see motion out "
-        "of their plane; use 'mlplane'" if not plane else ""),
-        _orders(n_par, dim), np.ptp(t_meas[0][used]))
     # Levenberg-Marquardt: a Gauss-Newton step, damped per trial until the cost drops
     lam = np.full(B, 1e-6)
     converged = np.zeros(B, bool)
@@ -608,12 +620,48 @@ def _ml(cr: Crossings, model: str, plane: bool):
     if not np.all(converged):
         q, st = _polish(q, st, ~converged, evaluate, used)
         converged[:] = True
+    if not plane:  # keep the best of the three starts
+        best = np.argmin(st["cost"].reshape(3, B1), axis=0) * B1 + np.arange(B1)
+        q = q[best]
+        st = {k: v[best] for k, v in st.items()}
+        converged = converged[best]
+        B, M, c, t_ref = B1, M[:B1], c[:B1], t_ref[:B1]
+        t_meas = t_meas[best]
+    # the rank is judged at the solution: at line3d's start, a trajectory that meets every
+    # baseline, the crossing times are blind to miss distance to first order
+    _check_rank(st["J"], n_par, what + (
+        ": the stations are (nearly) coplanar, so the crossing times cannot see motion out "
+        "of their plane; use 'mlplane'" if not plane else ""),
+        _orders(n_par, dim), np.ptp(t_meas[0][used]))
     th = c + np.einsum("bij,bj->bi", M, q)
     _, cov = _lstsq(st["Jw"], st["rw"])
     cov9 = M @ cov @ np.swapaxes(M, -1, -2)
     return _finish(method, model, None, th[:, 0:3], th[:, 3:6], th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t_ref, n_iter=it,
                    extra=dict(converged=converged, residual_s=st["r"]))
+
+
+def _check_not_coplanar(cr, n_idx, k_idx, what):
+    """Refuse the 3-D model when every baseline lies in one plane (element 0): the times
+    then carry no information on motion out of it (first order)."""
+    R = cr.rx_pos_m[0][k_idx]
+    u = _unit(cr.tx_pos_m[0][n_idx] - R)
+    o, ex, ey = (x[0] for x in plane_basis(cr.rx_pos_m[:1], cr.tx_pos_m[:1]))
+    nrm = np.cross(ex, ey)
+    off_rx = np.abs((R - o) @ nrm)  # metres
+    off_dir = np.abs(u @ nrm)  # radians
+    if np.all(off_rx < 1e-6) and np.all(off_dir < 1e-12):
+        raise GeometryError(f"{what}: all baselines lie in one plane, so the crossing times "
+                            "cannot see motion out of it; use 'mlplane' or 'line3d'")
+
+
+def _tile(cr: Crossings, n: int) -> Crossings:
+    """The batch repeated n times along its leading axis."""
+    vel = np.asarray(cr.tx_vel_mps)
+    return replace(cr, tx_pos_m=np.concatenate([cr.tx_pos_m] * n),
+                   rx_pos_m=np.concatenate([cr.rx_pos_m] * n),
+                   time_s=np.concatenate([cr.time_s] * n),
+                   tx_vel_mps=np.concatenate([vel] * n) if vel.ndim == 3 else vel)
 
 
 def _polish(q, st, todo, evaluate, used):

@@ -22,7 +22,9 @@ def _closed_form_2d(R, T0, U, p, v, a, t_lo, t_hi):
         return x[0] * y[1] - x[1] * y[0]
 
     coeffs = [cr(C, E), cr(C, D) + cr(B, E), cr(B, D) + cr(A, E), cr(A, D)]
-    roots = np.roots(np.trim_zeros(np.array(coeffs), "f"))
+    coeffs = np.array(coeffs)
+    coeffs[np.abs(coeffs) < 1e-12 * np.max(np.abs(coeffs))] = 0.0  # vanishing terms
+    roots = np.roots(np.trim_zeros(coeffs, "f"))
     roots = roots[np.abs(roots.imag) < 1e-9].real
     roots = roots[(roots > t_lo) & (roots < t_hi)]
     # keep the root at which the target is between R and T (on the segment)
