@@ -1,0 +1,148 @@
+"""The fsr command line end to end: outputs, JSON, exit codes, files never damaged."""
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from pipeline import cli
+from pipeline import montecarlo as mcstage
+
+from conftest import SCENARIOS
+
+T3 = str(SCENARIOS / "paper_table3.toml")
+
+
+def run(capsys, *argv):
+    rc = cli.main(list(map(str, argv)))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_crossings_then_estimate(tmp_path, capsys):
+    det = tmp_path / "det.h5"
+    rc, out, _ = run(capsys, "crossings", T3, "-o", det, "--json")
+    assert rc == 0 and json.loads(out)["channels"] == 6
+    est = tmp_path / "est.h5"
+    rc, out, _ = run(capsys, "estimate", det, "-o", est, "--json", "--method", "paper")
+    s = json.loads(out)
+    assert rc == 0 and s["method"] == "paper"
+    assert np.linalg.norm(s["error_pos_m"]) < 1e-3  # noiseless crossings
+    assert set(s) >= {"method", "t_ref_s", "pos_m", "vel_mps", "acc_mps2", "cov"}
+    rc, out, _ = run(capsys, "inspect", est, "--json")
+    assert rc == 0 and json.loads(out)["attrs"]["schema"] == "fsrsim/estimate"
+    with h5py.File(est) as f:
+        assert f["estimate/theta"].attrs["units"] == "see param_units"
+        assert "provenance/parents/detect/provenance/config_toml" in f
+
+
+def test_perturbed_estimate_within_its_uncertainty(tmp_path, capsys):
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", T3, "-o", det, "--perturb", "--seed", "3")
+    rc, out, _ = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json",
+                     "--method", "mlplane")
+    s = json.loads(out)
+    z = np.array(s["error_pos_m"]) / np.array(s["std_pos_m"])
+    assert rc == 0 and np.all(np.abs(z) < 4.5)
+
+
+def test_estimate_refuses_missing_crossings(tmp_path, capsys):
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", T3, "-o", det)
+    with h5py.File(det, "r+") as f:
+        d = f["detections/detected"][()]
+        d[1, 2] = False
+        f["detections/detected"][...] = d
+    rc, _, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5")
+    assert rc == 2 and "T2-R3" in err and "fewer crossings than unknowns" in err
+    assert not (tmp_path / "e.h5").exists()
+
+
+def test_bad_files_exit_3(tmp_path, capsys):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    rc, _, err = run(capsys, "estimate", junk, "-o", tmp_path / "e.h5")
+    assert rc == 3 and "junk.h5" in err
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", T3, "-o", det)
+    trunc = tmp_path / "trunc.h5"
+    trunc.write_bytes(det.read_bytes()[:2000])
+    rc, _, err = run(capsys, "estimate", trunc, "-o", tmp_path / "e.h5")
+    assert rc == 3 and "trunc.h5" in err
+    with h5py.File(det, "r+") as f:
+        f.attrs["schema_version"] = "2.0"
+    rc, _, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5")
+    assert rc == 3 and "2.0" in err and "1.0" in err
+    with h5py.File(det, "r+") as f:
+        f.attrs["schema"] = "fsrsim/estimate"
+        f.attrs["schema_version"] = "1.0"
+    rc, _, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5")
+    assert rc == 3 and "fsrsim/detections" in err and "fsrsim/estimate" in err
+    assert not list(tmp_path.glob("*.partial")) and not (tmp_path / "e.h5").exists()
+
+
+def test_outputs_never_overwritten_or_partial(tmp_path, capsys):
+    out = tmp_path / "mc.h5"
+    out.write_bytes(b"precious")
+    rc, _, err = run(capsys, "montecarlo", T3, "--trials", "10", "-o", out, "--quiet")
+    assert rc == 2 and "--overwrite" in err and out.read_bytes() == b"precious"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(T3).read_text().replace("receiver_pos_m = 5.0", "receiver_pos_m = -5.0"))
+    out2 = tmp_path / "mc2.h5"
+    rc, _, err = run(capsys, "montecarlo", bad, "--trials", "10", "-o", out2)
+    assert rc == 2 and "receiver_pos_m" in err and not out2.exists()
+    rc, _, err = run(capsys, "montecarlo", T3, "--trials", "10", "-o", out2,
+                     "--sweep", "errors.crossing_time_s=1e-4,-1e-4")
+    assert rc == 2 and "crossing_time_s" in err and not out2.exists()
+    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_unsolvable_geometry_exit_2(tmp_path, capsys):
+    text = Path(T3).read_text()
+    one_tx = text.replace('[[transmitter]]\nid = "T2"\npos_m = [200e3, 300e3, 20200e3]\n', "")
+    for k in (4, 5, 6):  # one transmitter, six receivers: enough crossings, rank 5
+        one_tx = one_tx.replace("[target]", f'[[receiver]]\nid = "R{k}"\n'
+                                f"pos_m = [{400.0 * (k - 1)}, {400.0 * (k - 1)}, 0.0]\n\n"
+                                "[target]", 1)
+    f = tmp_path / "one.toml"
+    f.write_text(one_tx)
+    rc, _, err = run(capsys, "montecarlo", f, "--trials", "10", "-o", tmp_path / "m.h5",
+                     "--method", "paper")
+    assert rc == 2 and "one transmitter" in err
+
+
+def test_montecarlo_json_and_file(tmp_path, capsys):
+    out = tmp_path / "mc.h5"
+    rc, txt, _ = run(capsys, "montecarlo", T3, "--trials", "300", "--seed", "5", "-o", out,
+                     "--sweep", "errors.crossing_time_s=1e-4,1e-3", "--json", "--quiet")
+    s = json.loads(txt)
+    assert rc == 0 and s["trials"] == 300 and len(s["points"]) == 2
+    assert set(s["points"][0]) >= {"value", "rmse_pos_m", "rmse_vel_mps", "rmse_acc_mps2"}
+    assert (tmp_path / "mc.png").stat().st_size > 10000
+    with h5py.File(out) as f:
+        assert f.attrs["schema"] == "fsrsim/montecarlo"
+        assert f["methods/paper/theta"].shape == (2, 300, 9)
+        assert f["provenance"].attrs["seed_root"] == "5"
+        assert "config_toml" in f["provenance"]
+
+
+def test_same_seed_any_workers(tmp_path):
+    """Chunks are keyed by index: one process and two processes give identical trials."""
+    from pipeline.config import load
+    import tomllib
+
+    sc = load(T3, [("montecarlo.chunk_trials", "64")])
+    raw = tomllib.loads(sc.text)
+    old = mcstage.SERIAL_BELOW_TRIALS
+    try:
+        mcstage.SERIAL_BELOW_TRIALS = 0
+        a = mcstage.run(sc, raw, 200, 9, None, "paper,gls", "ca", workers=1, progress=False)
+        b = mcstage.run(sc, raw, 200, 9, None, "paper,gls", "ca", workers=2, progress=False)
+    finally:
+        mcstage.SERIAL_BELOW_TRIALS = old
+    for m in ("paper", "gls"):
+        np.testing.assert_array_equal(a["methods"][m]["theta"], b["methods"][m]["theta"])
+    c = mcstage.run(sc, raw, 200, 10, None, "paper", "ca", workers=1, progress=False)
+    assert not np.array_equal(a["methods"]["paper"]["theta"], c["methods"]["paper"]["theta"])

@@ -1,0 +1,123 @@
+"""Scenario files: every bad input named precisely; derived keys do what they say."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline import config as C
+
+from conftest import SCENARIOS
+
+BASE = (SCENARIOS / "paper_table3.toml").read_text()
+
+
+def test_bundled_scenarios_load():
+    for f in SCENARIOS.glob("*.toml"):
+        sc = C.load(f)
+        assert sc.tx_pos_m.shape[1] == 3 and sc.rx_pos_m.shape[1] == 3
+
+
+def test_table3_interpretation(table3):
+    """Table 3 as documented in the file: 7000 m up, 350 m/s and 50 m/s^2 along the
+    receivers' line, in the plane of the satellites (paper section 4)."""
+    from fsrsim.estimators import plane_basis
+
+    sc = table3
+    o, ex, ey = (x[0] for x in plane_basis(sc.rx_pos_m[None], sc.tx_pos_m[None]))
+    p, v, a = map(np.array, (sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2))
+    assert p[2] == pytest.approx(7000.0, abs=1e-9)
+    assert np.linalg.norm(v) == pytest.approx(350.0, rel=1e-12)
+    assert np.linalg.norm(a) == pytest.approx(50.0, rel=1e-12)
+    n = np.cross(ex, ey)
+    assert abs((p - o) @ n) < 1e-9 and abs(v @ n) < 1e-9 and abs(a @ n) < 1e-9
+    assert np.allclose(v / 350.0, ex, atol=1e-12)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (("duration_s = 10.0", "duration_s = -1.0"), ["[scenario]", "duration_s", "positive",
+                                                   "-1.0"]),
+    (("duration_s = 10.0", "duration_s = nan"), ["duration_s", "finite", "nan"]),
+    (("duration_s = 10.0", "duration_s = inf"), ["duration_s", "finite"]),
+    (("duration_s = 10.0", 'duration_s = "ten"'), ["duration_s", "expected a number",
+                                                    "string 'ten'"]),
+    (("receiver_pos_m = 5.0", "receiver_pos_m = -5.0"), ["[errors]", "receiver_pos_m",
+                                                         ">= 0", "-5.0"]),
+    (("seed = 1", "seed = 1\ncolour = 3"), ["[scenario]", "unknown key 'colour'"]),
+    (('[estimate]\nmethod = "paper"', '[estimate]\nmethod = "magic"'),
+     ["[estimate]", "method", "one of", "'magic'"]),
+    (("pos_m = [0.0, 0.0, 0.0]", "pos_m = [0.0, 0.0]"), ["[receiver 0]", "pos_m",
+                                                         "array of 3", "array of 2"]),
+    (("length_m = 40.0", "length_m = 0.0"), ["[target.part 0]", "length_m", "positive"]),
+    (('id = "R2"', 'id = "R1"'), ["[[receiver]]", "unique", "R1"]),
+    (("[scenario]", "[scenario"), ["malformed TOML"]),
+    (("[errors]", "[erors]"), ["unknown table [erors]"]),
+])
+def test_bad_scenarios_are_named(edit, words):
+    text = BASE.replace(*edit, 1)
+    assert text != BASE
+    with pytest.raises(C.ConfigError) as exc:
+        C.loads(text, "s.toml")
+    for w in words:
+        assert w in str(exc.value), (w, str(exc.value))
+
+
+def test_receiver_on_satellite():
+    text = BASE.replace("pos_m = [800.0, 800.0, -10.0]", "pos_m = [100e3, 200e3, 20200e3]")
+    with pytest.raises(C.ConfigError, match="on top of transmitter 'T1'"):
+        C.loads(text)
+
+
+def test_overrides_and_derived_keys(table3):
+    sc = C.loads(BASE, overrides=[("errors.crossing_time_s", "1e-3"),
+                                  ("receiver.1.pos_m", "[1.0, 2.0, 3.0]"),
+                                  ("geometry.rx_spacing_m", "1000.0"),
+                                  ("target.speed_mps", "500"),
+                                  ("target.acceleration_mps2", "10"),
+                                  ("target.height_m", "3000")])
+    assert sc.errors["crossing_time_s"] == 1e-3
+    d = np.linalg.norm(np.diff(sc.rx_pos_m, axis=0), axis=1)
+    assert d.mean() == pytest.approx(1000.0)
+    assert np.linalg.norm(sc.target_vel_mps) == pytest.approx(500.0)
+    assert np.linalg.norm(sc.target_acc_mps2) == pytest.approx(10.0)
+    assert sc.target_pos_m[2] == pytest.approx(3000.0)
+    # the height moves the target inside the baselines' plane (Table 3 stays coplanar)
+    from fsrsim.estimators import plane_basis
+
+    sc2 = C.loads(BASE, overrides=[("target.height_m", "2000")])
+    o, ex, ey = (x[0] for x in plane_basis(sc2.rx_pos_m[None], sc2.tx_pos_m[None]))
+    assert abs((np.array(sc2.target_pos_m) - o) @ np.cross(ex, ey)) < 1e-9
+    sc3 = C.loads(BASE, overrides=[("geometry.tx_spacing_m", "500e3")])
+    assert np.linalg.norm(sc3.tx_pos_m[1] - sc3.tx_pos_m[0]) == pytest.approx(500e3)
+    with pytest.raises(C.ConfigError, match="errors.receiver_pos_m|receiver_pos_m"):
+        C.loads(BASE, overrides=[("errors.receiver_pos_m", "-1")])
+    with pytest.raises(C.ConfigError, match="unknown table 'nope'"):
+        C.loads(BASE, overrides=[("nope.x", "1")])
+    with pytest.raises(C.ConfigError, match="no element"):
+        C.loads(BASE, overrides=[("receiver.7.pos_m", "[0, 0, 0]")])
+
+
+toml_values = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
+                        st.text(max_size=5), st.booleans(),
+                        st.lists(st.floats(-1e3, 1e3), max_size=4))
+
+
+@settings(max_examples=150, deadline=None)
+@given(table=st.sampled_from(["scenario", "errors", "target", "signal", "estimate"]),
+       key=st.sampled_from(["duration_s", "seed", "name", "crossing_time_s", "pos_m",
+                            "vel_mps", "cn0_dbhz", "method", "bogus"]),
+       value=toml_values)
+def test_parser_never_crashes(table, key, value):
+    """Any value of any type under any key gives a Scenario or a ConfigError, nothing else."""
+    import tomllib
+
+    raw = tomllib.loads(BASE)
+    raw.setdefault(table, {})[key] = value
+    try:
+        sc = C.from_dict(raw, "h.toml")
+    except C.ConfigError as exc:
+        assert "h.toml" in str(exc)
+        return
+    assert math.isfinite(sc.duration_s) and sc.duration_s > 0
