@@ -53,8 +53,10 @@ from scipy import stats
 from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
 
 RANK_RTOL = 1e-10
-GN_MAX_ITER = 40
+GN_MAX_ITER = 60
 GN_TOL = 1e-10
+CHI2_TOL = 1e-9
+POLISH_MAX_BATCH = 48  # single estimates (3 starts x 16); Monte Carlo batches use LM only
 GLS_ITER = 3
 MODEL_ALPHA = 0.01
 MISS_START_M = 30.0
@@ -612,12 +614,17 @@ def _ml(cr: Crossings, model: str, plane: bool):
         for key in st:
             st[key] = np.where(better.reshape((B,) + (1,) * (st[key].ndim - 1)), new[key],
                                st[key])
+        lam_step = lam
         lam = np.where(better, np.maximum(lam / 10, 1e-12), np.minimum(lam * 10, 1e12))
+        # stop on a negligible step (accepted or not: a stationary point to rounding) or
+        # when no damping gives descent; trials still moving at the end are polished
         small = np.all(np.abs(dq) <= GN_TOL * np.maximum(np.abs(q), 1.0), axis=-1)
-        converged |= better & small
+        # or when the step's predicted decrease of chi-square is negligible (chi2 units)
+        flat = (np.einsum("bi,bi->b", g, dq) < CHI2_TOL) & better & (lam_step < 1e-2)
+        converged |= small | flat | (lam >= 1e10)
         if np.all(converged):
             break
-    if not np.all(converged):
+    if not np.all(converged) and B <= POLISH_MAX_BATCH:
         q, st = _polish(q, st, ~converged, evaluate, used)
         converged[:] = True
     if not plane:  # keep the best of the three starts
