@@ -52,7 +52,7 @@ from scipy import stats
 
 from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
 
-RANK_RTOL = 1e-10
+RANK_RTOL = 1e-7
 GN_MAX_ITER = 60
 GN_TOL = 1e-10
 CHI2_TOL = 1e-9
@@ -565,6 +565,7 @@ def _ml(cr: Crossings, model: str, plane: bool):
         q = np.concatenate(starts)
         B1, B = B, 3 * B
         t_ref = np.tile(t_ref, 3)
+        cr_one = cr
         cr = _tile(cr, 3)
         M = np.broadcast_to(np.eye(9)[:, :n_par], (B, 9, n_par))
         c = np.zeros((B, 9))
@@ -634,6 +635,9 @@ def _ml(cr: Crossings, model: str, plane: bool):
         converged = converged[best]
         B, M, c, t_ref = B1, M[:B1], c[:B1], t_ref[:B1]
         t_meas = t_meas[best]
+        cr = cr_one
+        geom = PairGeometry(cr.tx_pos_m, np.broadcast_to(cr.tx_vel_mps, cr.tx_pos_m.shape),
+                            cr.rx_pos_m)
     # the rank is judged at the solution: at line3d's start, a trajectory that meets every
     # baseline, the crossing times are blind to miss distance to first order
     _check_rank(st["J"], n_par, what + (
@@ -643,8 +647,32 @@ def _ml(cr: Crossings, model: str, plane: bool):
     th = c + np.einsum("bij,bj->bi", M, q)
     _, cov = _lstsq(st["Jw"], st["rw"])
     cov9 = M @ cov @ np.swapaxes(M, -1, -2)
-    return _finish(method, model, None, th[:, 0:3], th[:, 3:6], th[:, 6:9], cov9, st["cost"],
-                   n_idx.size - n_par, used, t_ref, n_iter=it,
+    # Report the state where the fitted trajectory crosses the first baseline (the paper's
+    # estimand, the intersection with it), not at its noisy measured time: tau1 is the
+    # fitted crossing time of that pair, and the covariance follows through d tau1/d theta.
+    ref = np.argmin(t_meas[:, n_idx, k_idx], axis=-1)
+    nr, kr = n_idx[ref], k_idx[ref]
+    bi = np.arange(B)
+    t1 = st["t_hat"][bi, nr, kr]
+    tau = (t1 - t_ref)[:, None]
+    pos = th[:, 0:3] + th[:, 3:6] * tau + 0.5 * th[:, 6:9] * tau**2
+    vel = th[:, 3:6] + th[:, 6:9] * tau
+    part = crossing_time_partials(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, st["t_hat"])
+    dt1 = part["theta"][bi, nr, kr]  # (B, 9)
+    G = np.zeros((B, 9, 9))
+    eye = np.eye(3)
+    t_ = tau[:, :, None]
+    G[:, 0:3, 0:3] = eye
+    G[:, 0:3, 3:6] = eye * t_
+    G[:, 0:3, 6:9] = 0.5 * eye * t_**2
+    G[:, 3:6, 3:6] = eye
+    G[:, 3:6, 6:9] = eye * t_
+    G[:, 6:9, 6:9] = eye
+    G[:, 0:3, :] += vel[:, :, None] * dt1[:, None, :]
+    G[:, 3:6, :] += th[:, 6:9, None] * dt1[:, None, :]
+    cov9 = G @ cov9 @ np.swapaxes(G, -1, -2)
+    return _finish(method, model, None, pos, vel, th[:, 6:9], cov9, st["cost"],
+                   n_idx.size - n_par, used, t1, n_iter=it,
                    extra=dict(converged=converged, residual_s=st["r"]))
 
 

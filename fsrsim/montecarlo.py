@@ -47,9 +47,10 @@ class Target:
 
 @dataclass(frozen=True)
 class Errors:
-    """1-sigma of the crossing times (s) and of each station coordinate (m, per axis)."""
+    """1-sigma of the crossing times (s; a number or (n_tx, n_rx)) and of each station
+    coordinate (m, per axis)."""
 
-    crossing_time_s: float
+    crossing_time_s: object
     receiver_pos_m: float
     transmitter_pos_m: float
 
@@ -92,7 +93,7 @@ def perturbed(net: Network, tr: Truth, err: Errors, z_t, z_rx, z_tx) -> Crossing
         tx_vel_mps=np.asarray(net.tx_vel_mps, float),
         rx_pos_m=net.rx_pos_m[None] + err.receiver_pos_m * z_rx,
         time_s=tr.crossing_time_s[None] + err.crossing_time_s * z_t,
-        sigma_s=np.full((n_tx, n_rx), float(err.crossing_time_s)),
+        sigma_s=np.broadcast_to(np.asarray(err.crossing_time_s, float), (n_tx, n_rx)).copy(),
         rx_sigma_m=np.full(n_rx, float(err.receiver_pos_m)),
         tx_sigma_m=np.full(n_tx, float(err.transmitter_pos_m)),
         tx_id=tuple(net.tx_id), rx_id=tuple(net.rx_id))

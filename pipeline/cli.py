@@ -127,7 +127,8 @@ def cmd_crossings(args):
     obj = dict(output=str(args.output), channels=int(n_tx * n_rx),
                crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
                                time_s=None if not det[n, k] else float(t[n, k]),
-                               sigma_s=float(err.crossing_time_s) if det[n, k] else None,
+                               sigma_s=float(np.broadcast_to(err.crossing_time_s, t.shape)
+                                             [n, k]) if det[n, k] else None,
                                detected=bool(det[n, k]))
                           for n in range(n_tx) for k in range(n_rx)])
     _emit(args, obj, "\n".join([f"{c['tx']}-{c['rx']}: " + (f"{c['time_s']:.9f} s" if

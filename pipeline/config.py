@@ -93,7 +93,9 @@ SPEC = {
         Key("offset_m", "vec2", (0.0, 0.0), "m", "along, across offset from the reference point"),
     ],
     "errors": [
-        Key("crossing_time_s", "float", 0.0, "s", "1-sigma crossing-time error", "nonneg"),
+        Key("crossing_time_s", "float_or_matrix", 0.0, "s", "1-sigma crossing-time error: "
+            "one number, or an n_tx x n_rx array (row per transmitter) of per-crossing sigmas",
+            "nonneg"),
         Key("receiver_pos_m", "float", 0.0, "m", "1-sigma receiver position error per axis",
             "nonneg"),
         Key("transmitter_pos_m", "float", 0.0, "m",
@@ -192,8 +194,9 @@ class Scenario:
     def error_model(self):
         from fsrsim.montecarlo import Errors
 
-        return Errors(self.errors["crossing_time_s"], self.errors["receiver_pos_m"],
-                      self.errors["transmitter_pos_m"])
+        ct = np.broadcast_to(np.array(self.errors["crossing_time_s"], float),
+                             (len(self.transmitters), len(self.receivers))).copy()
+        return Errors(ct, self.errors["receiver_pos_m"], self.errors["transmitter_pos_m"])
 
     def resolved(self) -> dict:
         d = dataclasses.asdict(self)
@@ -241,6 +244,15 @@ def _value(src, table, key: Key, v):
             raise ConfigError(f"{where}: expected one of {', '.join(key.choices)}, "
                               f"found {v!r}")
         return v
+    if key.kind == "float_or_matrix" and isinstance(v, list):
+        if not v or not all(isinstance(r, list) and r and len(r) == len(v[0]) for r in v):
+            raise bad(f"a number or a rectangular array of arrays of numbers in {key.units}")
+        rows = tuple(tuple(num(x, f"numbers in {key.units}") for x in r) for r in v)
+        if key.check == "nonneg" and any(x < 0 for r in rows for x in r):
+            raise ConfigError(f"{where}: expected values >= 0, found a negative one")
+        return rows
+    if key.kind == "float_or_matrix":
+        key = dataclasses.replace(key, kind="float")
     if key.kind == "int":
         if isinstance(v, bool) or not isinstance(v, int):
             raise bad("an integer")
@@ -312,6 +324,12 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
                           f"{_describe(parts_raw)}")
     parts = tuple(Part(**_table(src, f"target.part {i}", SPEC["target.part"], p))
                   for i, p in enumerate(parts_raw))
+    ct = tabs["errors"]["crossing_time_s"]
+    shape = (len(stations["transmitter"]), len(stations["receiver"]))
+    if isinstance(ct, tuple) and (len(ct), len(ct[0])) != shape:
+        raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected a number or an "
+                          f"array of {shape[0]} rows (transmitters) of {shape[1]} values "
+                          f"(receivers), found {len(ct)} rows of {len(ct[0])}")
     for r in stations["receiver"]:
         for s in stations["transmitter"]:
             if np.linalg.norm(np.subtract(r.pos_m, s.pos_m)) < 1.0:
