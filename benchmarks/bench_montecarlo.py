@@ -6,8 +6,11 @@ process, one after the other, so the ratio is measured in one run on one machine
 
 The loop is what one would write first: per trial, draw the errors, fit the plane, build
 C and F, call numpy.linalg.lstsq, map back to 3-D. The vectorised side is
-fsrsim.montecarlo.run_chunk over chunks of 4096 trials (one core). --full also times the
-loop at 10^6 trials (minutes); otherwise the loop is timed at 2000 and 20000 trials.
+fsrsim.montecarlo.run_chunk over chunks of 4096 trials on one core (the paper's method
+through the compiled kernel of fsrsim.kernels), and the command's own path with two worker
+processes (what `fsr montecarlo --workers 2` does, the bound and the summaries included).
+--full also times the loop at 10^6 trials (minutes); otherwise the loop is timed at 2000
+and 20000 trials, and its rate does not depend on the count.
 """
 
 import argparse
@@ -91,6 +94,15 @@ def main():
     for n in (2000, 10**6):
         r, dt = timed(vectorised, net, tr, err, n, 1)
         rows.append(("vectorised paper", n, n / dt, r))
+    # the command's own path (pipeline.montecarlo.run): chunks over a pool of 2 processes
+    import tomllib
+
+    from pipeline import montecarlo as mcstage
+
+    raw = tomllib.loads(sc.text)
+    for n in (2000, 10**6):
+        _, dt = timed(mcstage.run, sc, raw, n, 1, None, "paper", "ca", 2, False)
+        rows.append(("fsr montecarlo, 2 workers", n, n / dt, None))
     loops = (2000, 20000, 10**6) if args.full else (2000, 20000)
     for n in loops:
         r, dt = timed(loop_paper, net, tr, err, n, 1)
@@ -99,9 +111,9 @@ def main():
         _, dt = timed(vectorised, net, tr, err, 20000, 1, (m,))
         rows.append((f"vectorised {m}", 20000, 20000 / dt, None))
     loop_rate = np.median([r[2] for r in rows if r[0].startswith("per-trial")])
-    print(f"{'implementation':<24} {'trials':>9} {'trials/s':>12} {'x loop':>8}")
+    print(f"{'implementation':<27} {'trials':>9} {'trials/s':>12} {'x loop':>8}")
     for name, n, rate, _ in rows:
-        print(f"{name:<24} {n:>9} {rate:>12.0f} {rate / loop_rate:>8.1f}")
+        print(f"{name:<27} {n:>9} {rate:>12.0f} {rate / loop_rate:>8.1f}")
     # same statistics from both implementations (different random streams)
     v = [r for r in rows if r[0] == "vectorised paper" and r[1] == 10**6][0][3]
     lp = [r for r in rows if r[0].startswith("per-trial") and r[1] == 20000][0][3]

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .estimators import Crossings, GeometryError, estimate
 from .geometry import PairGeometry, crossing_times_s, target_state
 
@@ -111,9 +112,22 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n):
     cr = perturbed(net, tr, err, *z)
     out = {}
     for m in methods:
+        if m == "paper" and model in ("ca", "cv"):
+            out[m] = (_paper_fast(cr, model), np.full(n, model == "cv"))
+            continue
         e = estimate(cr, m, model)
         out[m] = (e.theta, e.model == "cv")
     return out
+
+
+def _paper_fast(cr: Crossings, model: str):
+    """The paper's estimator through the compiled kernel (no covariance needed here)."""
+    n_idx, k_idx = np.nonzero(cr.used)
+    t = cr.time_s[:, n_idx, k_idx]
+    tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * np.mean(t, axis=-1)[:, None, None]
+    theta, _ = kernels.paper_batch(tx_now, cr.rx_pos_m, t, n_idx, k_idx,
+                                   6 if model == "ca" else 4)
+    return theta
 
 
 def check_methods(net, tr, err, methods, model):

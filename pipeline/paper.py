@@ -64,7 +64,7 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
         plots.sweep_figure(out, out_dir / f"{n}.png", f"{sc.name}: {n} ({key})")
         res["sweeps"][n] = out["summary"]
     (out_dir / "summary.json").write_text(json.dumps(res, indent=1))
-    (out_dir / "paper_comparison.md").write_text(markdown_table(res))
+    (out_dir / "paper_comparison.md").write_text(markdown_table(res) + "\n" + sweep_tables(res))
     return res
 
 
@@ -118,14 +118,14 @@ def markdown_table(res):
     add("position, receiver error 5 m (3-D RMSE, m)", "< 280", "fig3_receiver_error", 5.0)
     add("position, satellite error 1000 m (3-D RMSE, m)", "< 100", "fig3_satellite_error",
         1000.0)
-    add("velocity, crossing-time error 1.3 ms (|RMSE|, m/s)", "> 200", "fig3_crossing_time",
+    add("velocity, crossing-time error 1.3 ms (3-D RMSE, m/s)", "> 200", "fig3_crossing_time",
         1.3e-3, "rmse_vel_mps")
-    add("velocity, receiver error 5 m (|RMSE|, m/s)", "> 200", "fig3_receiver_error", 5.0,
+    add("velocity, receiver error 5 m (3-D RMSE, m/s)", "> 200", "fig3_receiver_error", 5.0,
         "rmse_vel_mps")
-    add("acceleration, receiver error 5 m (|RMSE|, m/s^2)", "> 200", "fig3_receiver_error",
+    add("acceleration, receiver error 5 m (3-D RMSE, m/s^2)", "> 200", "fig3_receiver_error",
         5.0, "rmse_acc_mps2")
     add("z0 at 10 km height (RMSE, m)", "420.5 (4.2 %)", "fig4_height", 10000.0, comp=2)
-    add("z0 at 7 km, 350 m/s, Table 3 errors (RMSE, m)", "about 260", "fig6_speed", 350.0,
+    add("z0 at 7 km, 350 m/s, Table 3 errors (RMSE, m)", "about 260", "fig4_height", 7000.0,
         comp=2)
     add("z0 at 1000 m/s (RMSE, m)", "about 260", "fig6_speed", 1000.0, comp=2)
     add("position, receiver spacing 500 m (3-D RMSE, m)", "flattens beyond 500 m",
@@ -135,7 +135,7 @@ def markdown_table(res):
         "fig4_satellite_spacing", 70e3)
     add("position, satellite spacing 1000 km (3-D RMSE, m)", "", "fig4_satellite_spacing",
         1000e3)
-    add("acceleration, satellite spacing 1000 km (|RMSE|, m/s^2)", "about 10 per axis",
+    add("acceleration, satellite spacing 1000 km (3-D RMSE, m/s^2)", "about 10 per axis",
         "fig4_satellite_spacing", 1000e3, "rmse_acc_mps2")
     add("position, acceleration 10 m/s^2 (3-D RMSE, m)", "little effect", "fig6_acceleration",
         10.0)
@@ -146,3 +146,23 @@ def markdown_table(res):
             "| quantity | paper | ours, method `paper` | best other estimator | CRLB (plane) |",
             "|---|---|---|---|---|"]
     return "\n".join(head + rows) + "\n"
+
+
+def sweep_tables(res):
+    """Per-sweep tables: the paper's estimator at every point, beside the plane CRLB."""
+    from .plots import AXES
+
+    out = []
+    for name, sm in res["sweeps"].items():
+        label, scale = AXES.get(sm["sweep"], (sm["sweep"], 1.0))
+        out += [f"### {name}: {label}", "",
+                "| value | RMSE x0 | y0 | z0 (m) | CRLB z0 (m) | RMSE v, 3-D (m/s) | "
+                "RMSE a, 3-D (m/s^2) | efficiency z0 |", "|---|---|---|---|---|---|---|---|"]
+        for p, c in zip(sm["methods"]["paper"], sm["crlb"]["plane"]):
+            r = p["rmse_pos_m"]
+            out.append(f"| {p['value'] * scale:.4g} | {_f(r[0], 2)} | {_f(r[1], 2)} | "
+                       f"{_f(r[2], 1)} | {_f(c['std_pos_m'][2], 1)} | "
+                       f"{_f(_norm(p['rmse_vel_mps']), 1)} | {_f(_norm(p['rmse_acc_mps2']), 1)}"
+                       f" | {_f(p['efficiency'][2], 2)} |")
+        out.append("")
+    return "\n".join(out)
