@@ -146,3 +146,20 @@ def test_same_seed_any_workers(tmp_path):
         np.testing.assert_array_equal(a["methods"][m]["theta"], b["methods"][m]["theta"])
     c = mcstage.run(sc, raw, 200, 10, None, "paper", "ca", workers=1, progress=False)
     assert not np.array_equal(a["methods"]["paper"]["theta"], c["methods"]["paper"]["theta"])
+
+
+def test_format_md_example_writer_replays(tmp_path, capsys, monkeypatch):
+    """docs/FORMAT.md's minimal writer produces a file that fsr estimate accepts."""
+    import re
+
+    from conftest import ROOT
+
+    text = (ROOT / "docs" / "FORMAT.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "FORMAT.md", "exec"), {})
+    rc, out, err = run(capsys, "estimate", tmp_path / "mydet.h5", "-o", tmp_path / "est.h5",
+                       "--method", "gls", "--json")
+    assert rc == 0, err
+    s = json.loads(out)
+    assert abs(s["pos_m"][2] - 7000) < 2000  # a target near the paper's 7 km

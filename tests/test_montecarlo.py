@@ -1,0 +1,67 @@
+"""Monte Carlo against the Cramer-Rao bound (band from the trial count) and the paper."""
+
+import tomllib
+
+import numpy as np
+
+from pipeline import montecarlo as mcstage
+from pipeline.config import load
+
+from conftest import SCENARIOS, mc_band
+
+MIXED = [("errors.crossing_time_s", "[[1e-4,1e-4,1e-4],[3e-4,3e-4,3e-4],[3e-3,3e-3,3e-3]]"),
+         ("errors.receiver_pos_m", "0.05"), ("errors.transmitter_pos_m", "1.0")]
+
+
+def _run(name, trials, methods, overrides=(), sweep=None, seed=11):
+    sc = load(SCENARIOS / f"{name}.toml", list(overrides))
+    return mcstage.run(sc, tomllib.loads(sc.text), trials, seed, sweep, methods, "ca", 1,
+                       progress=False)
+
+
+def test_paper_estimator_is_efficient_on_table3():
+    """MSE of every parameter within the chi-square band of the plane CRLB (4000 trials)."""
+    n = 4000
+    out = _run("paper_table3", n, "paper")
+    mse = out["methods"]["paper"]["rmse"][0] ** 2
+    bound = out["crlb"]["plane"][0] ** 2
+    lo, hi = mc_band(n)
+    ratio = mse / bound
+    assert np.all((ratio > lo) & (ratio < hi)), ratio
+
+
+def test_gls_reaches_the_bound_where_paper_does_not():
+    """Nine crossings with unequal timing (0.1, 0.3, 3 ms): gls and mlplane at the bound in
+    z0, the paper's unweighted rows far from it."""
+    n = 1500
+    out = _run("paper_3t3r", n, "paper,gls,mlplane", MIXED)
+    bound_z = out["crlb"]["plane"][0, 2] ** 2
+    lo, hi = mc_band(n)
+    for m in ("gls", "mlplane"):
+        r = out["methods"][m]["rmse"][0, 2] ** 2 / bound_z
+        assert lo < r < hi, (m, r)
+    assert out["methods"]["paper"]["rmse"][0, 2] ** 2 / bound_z > 5.0
+
+
+def test_paper_statements_section4():
+    """The paper's section 4 statements that our reading reproduces (2000 trials a point):
+    position error below 280 m for receiver errors up to 5 m, below 100 m for satellite
+    errors up to 1000 m, growing linearly with the crossing-time error; decreasing with the
+    receiver spacing and flattening beyond 500 m; velocity error above 200 m/s at 1.3 ms."""
+    z = [("errors.transmitter_pos_m", "0"), ("errors.crossing_time_s", "0")]
+    out = _run("paper_table3", 2000, "paper", z, ("errors.receiver_pos_m", [1.0, 3.0, 5.0]))
+    pos = np.sqrt(np.sum(out["methods"]["paper"]["rmse"][:, 0:3] ** 2, axis=1))
+    assert np.all(pos < 280) and np.all(np.diff(pos) > 0)
+    z = [("errors.receiver_pos_m", "0"), ("errors.crossing_time_s", "0")]
+    out = _run("paper_table3", 2000, "paper", z, ("errors.transmitter_pos_m", [500.0, 1000.0]))
+    assert np.all(np.sqrt(np.sum(out["methods"]["paper"]["rmse"][:, 0:3] ** 2, axis=1)) < 100)
+    z = [("errors.receiver_pos_m", "0"), ("errors.transmitter_pos_m", "0")]
+    out = _run("paper_table3", 2000, "paper", z, ("errors.crossing_time_s", [6.5e-4, 1.3e-3]))
+    r = out["methods"]["paper"]["rmse"]
+    np.testing.assert_allclose(r[1, 0:3] / r[0, 0:3], 2.0, rtol=0.02)  # linear
+    assert np.sqrt(np.sum(r[1, 3:6] ** 2)) > 200
+    out = _run("paper_table3", 2000, "paper", (),
+               ("geometry.rx_spacing_m", [100.0, 300.0, 500.0, 700.0, 1000.0]))
+    p = np.sqrt(np.sum(out["methods"]["paper"]["rmse"][:, 0:3] ** 2, axis=1))
+    assert np.all(np.diff(p) < 0)
+    assert (p[0] - p[2]) > 3 * (p[2] - p[4])  # most of the fall happens before 500 m
