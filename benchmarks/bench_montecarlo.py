@@ -77,9 +77,18 @@ def vectorised(net, tr, err, n, seed, methods=("paper",)):
 
 
 def timed(fn, *a):
+    """Result and wall time; short runs are repeated and the median time is kept."""
     t0 = time.perf_counter()
     r = fn(*a)
-    return r, time.perf_counter() - t0
+    dt = time.perf_counter() - t0
+    if dt < 1.0:
+        reps = [dt]
+        for _ in range(max(2, min(9, int(1.0 / max(dt, 1e-3))))):
+            t0 = time.perf_counter()
+            fn(*a)
+            reps.append(time.perf_counter() - t0)
+        dt = float(np.median(reps))
+    return r, dt
 
 
 def main():

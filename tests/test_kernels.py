@@ -1,5 +1,7 @@
 """Every compiled kernel against its numpy twin."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -32,5 +34,6 @@ def test_paper_kernel_matches_numpy_twin(name, n_par):
     np.testing.assert_allclose(e.theta / scale, b / scale, rtol=0, atol=1e-9)
 
 
+@pytest.mark.skipif(bool(os.environ.get("FSRSIM_NO_NUMBA")), reason="numpy twin requested")
 def test_kernel_is_compiled():
     assert kernels.HAVE_NUMBA, "numba is a dependency; the compiled path must be tested"
