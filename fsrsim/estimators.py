@@ -420,7 +420,7 @@ def _n_par(model, dim):
     return {("ca", 2): 6, ("cv", 2): 4, ("ca", 3): 9, ("cv", 3): 6}[(model, dim)]
 
 
-def _finish(method, model, s_or_none, pos, vel, acc, cov9, chi2, dof, used, t_ref, n_iter=0,
+def _finish(method, model, pos, vel, acc, cov9, chi2, dof, used, t_ref, n_iter=0,
             extra=None):
     B = pos.shape[0]
     return Estimate(method=method, model=np.full(B, model), t_ref_s=t_ref, pos_m=pos,
@@ -453,7 +453,7 @@ def _plane_family(cr: Crossings, model: str, weighting: str):
     chi2 = _chi2(F - np.einsum("bpi,bi->bp", C, X), Sigma)
     pos, vel, acc, M = _plane_to_3d(X, s, n_par)
     cov9 = M @ covX @ np.swapaxes(M, -1, -2)
-    return _finish(weighting, model, s, pos, vel, acc, cov9, chi2,
+    return _finish(weighting, model, pos, vel, acc, cov9, chi2,
                    C.shape[-2] - n_par, used, s["t_ref"], extra=dict(plane=s, X=X))
 
 
@@ -530,7 +530,7 @@ def _line3d(cr: Crossings, model: str):
     xf[:, :n_par] = x
     cov9 = np.zeros((B, 9, 9))
     cov9[:, :n_par, :n_par] = cov
-    return _finish("line3d", model, None, xf[:, 0:3], xf[:, 3:6], xf[:, 6:9], cov9, chi2,
+    return _finish("line3d", model, xf[:, 0:3], xf[:, 3:6], xf[:, 6:9], cov9, chi2,
                    A.shape[-2] - n_par, used, t_ref)
 
 
@@ -671,7 +671,7 @@ def _ml(cr: Crossings, model: str, plane: bool):
     G[:, 0:3, :] += vel[:, :, None] * dt1[:, None, :]
     G[:, 3:6, :] += th[:, 6:9, None] * dt1[:, None, :]
     cov9 = G @ cov9 @ np.swapaxes(G, -1, -2)
-    return _finish(method, model, None, pos, vel, th[:, 6:9], cov9, st["cost"],
+    return _finish(method, model, pos, vel, th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t1, n_iter=it,
                    extra=dict(converged=converged, residual_s=st["r"]))
 

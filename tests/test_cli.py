@@ -5,7 +5,6 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import pytest
 
 from pipeline import cli
 from pipeline import montecarlo as mcstage

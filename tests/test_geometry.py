@@ -54,8 +54,10 @@ def test_crossing_time_matches_closed_form(h, speed, acc, vy, sat_x, sat_u, rx_x
     p2 = np.array([x_at_h - speed * 5.0 - 0.5 * acc * 25.0, h - vy * 5.0])
     v2 = np.array([speed, vy])
     a2 = np.array([acc, 0.0])
-    truth = _closed_form_2d(R2, T2, U2, p2, v2, a2, 0.5, 9.5)
-    assume(len(truth) == 1)  # a single clean crossing in the window
+    truth = _closed_form_2d(R2, T2, U2, p2, v2, a2, 0.0, 10.0)
+    # a single clean crossing in the window, not at its ends (a reversing target can meet
+    # the baseline twice)
+    assume(len(truth) == 1 and 0.5 < truth[0] < 9.5)
     M = _rotation(*ang)[:, :2]  # embeds the plane in 3-D
     off = np.array([120.0, -40.0, 3.0])
     to3 = lambda x: M @ x  # noqa: E731
