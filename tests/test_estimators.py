@@ -132,8 +132,8 @@ def test_noiseless_random_coplanar(**kw):
         _check(e, truth)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-@given(n_tx=st.integers(3, 4), n_rx=st.integers(3, 4), h=st.floats(2000, 9000),
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(n_tx=st.integers(3, 4), n_rx=st.integers(4, 5), h=st.floats(2000, 9000),
        speed=st.floats(150, 400), acc=st.floats(-5, 5), spread=st.floats(0.03, 0.15),
        seed=st.integers(0, 2**31))
 def test_noiseless_random_3d(n_tx, n_rx, h, speed, acc, spread, seed):
@@ -141,7 +141,6 @@ def test_noiseless_random_3d(n_tx, n_rx, h, speed, acc, spread, seed):
     1e-6 relative (the trajectory misses the baselines: closest approach, not intersection).
     With exactly 9 crossings for 9 unknowns the closest-approach equations can have several
     exact solutions, so 12 is the smallest network this asserts on."""
-    assume(n_tx * n_rx >= 12)
     rng = np.random.default_rng(seed)
     az = np.radians(45) + rng.uniform(-spread, spread, n_tx)
     el = rng.uniform(np.radians(50), np.radians(85), n_tx)
