@@ -200,6 +200,48 @@ def cmd_paper(args):
     return 0
 
 
+# ------------------------------------------------------------------------------ acquire
+
+
+def cmd_acquire(args):
+    from fsrsim import signals
+    from fsrsim.acquisition import acquire
+
+    from .recordings import read
+
+    try:
+        sig = signals.get(args.signal)
+    except ValueError as exc:
+        raise cfgmod.ConfigError(f"--signal: {exc}") from None
+    if not args.sample_rate_hz > sig.chip_rate_hz:
+        raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not above the "
+                                 f"{sig.name} chip rate {sig.chip_rate_hz:g} Hz")
+    prns = None
+    if args.prn:
+        prns = [int(p) for p in args.prn.split(",")]
+        bad = [p for p in prns if p not in sig.prns]
+        if bad:
+            raise cfgmod.ConfigError(f"--prn: {sig.name} has no PRN {bad[0]} (PRNs "
+                                     f"{sig.prns[0]}-{sig.prns[-1]})")
+    n_per = int(round(args.sample_rate_hz * sig.code_period_s))
+    x = read(args.file, args.format, max_samples=n_per * args.max_periods)
+    if x.size < n_per:
+        raise cfgmod.ConfigError(f"{args.file}: {x.size} samples, less than one code period "
+                                 f"({n_per} samples at {args.sample_rate_hz:g} Hz)")
+    found, res = acquire(x, args.sample_rate_hz, sig.name, prns,
+                         doppler_max_hz=args.doppler_max_hz, p_fa=args.p_fa)
+    obj = dict(satellites=[dict(prn=r.prn, doppler_hz=r.doppler_hz,
+                                code_phase_samples=r.code_phase_samples, metric=r.metric)
+                           for r in found],
+               threshold=res[0].threshold, p_fa=args.p_fa, searched=[r.prn for r in res])
+    human = [f"{sig.name}: {len(found)} of {len(res)} PRNs above the threshold "
+             f"{res[0].threshold:.2f} (false-alarm probability {args.p_fa:g} per PRN)"]
+    human += [f"  PRN {r.prn:2d}  Doppler {r.doppler_hz:9.1f} Hz  code phase "
+              f"{r.code_phase_samples:7d}  metric {r.metric:8.1f}" for r in found]
+    _emit(args, obj, "\n".join(human))
+    return 0
+
+
 # --------------------------------------------------------------------- config / inspect
 
 
@@ -314,6 +356,20 @@ def build_parser():
     f.add_argument("--only", help="comma-separated sweep names (default: all eight)")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(func=cmd_paper)
+
+    a = sub.add_parser("acquire", help="acquire the satellites of a raw IF recording")
+    a.add_argument("file", type=Path)
+    a.add_argument("--signal", required=True, help="gps-l1ca, bds-b1i or bds-b3i")
+    a.add_argument("--sample-rate-hz", type=float, required=True)
+    a.add_argument("--format", default="gr_complex", help="gr_complex, int16 or int8")
+    a.add_argument("--prn", help="comma-separated PRNs (default: all)")
+    a.add_argument("--doppler-max-hz", type=float, default=10e3)
+    a.add_argument("--p-fa", type=float, default=1e-3,
+                   help="false-alarm probability of one PRN's whole search grid")
+    a.add_argument("--max-periods", type=int, default=10,
+                   help="code periods read (non-coherent sum of 1 ms blocks)")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=cmd_acquire)
 
     g = sub.add_parser("config", help="print the resolved scenario, or every key")
     g.add_argument("scenario", type=Path, nargs="?")

@@ -1,0 +1,88 @@
+"""Acquisition: parallel code-phase search by FFT over a Doppler grid.
+
+For each Doppler bin the complex baseband block of one code period is wiped by the carrier
+and circularly correlated with the sampled code by FFT (all code phases at once); coherent
+blocks of ``n_coh`` periods are summed in amplitude, ``n_noncoh`` of them in power.
+
+Detection metric: the peak cell's power over the mean power of the whole search grid. In
+noise alone every cell's power, normalised by its mean, is Gamma(n_noncoh, 1/n_noncoh)
+distributed, and the grid holds ``n_cells`` nearly independent cells; the threshold is set so
+that the probability that any cell of a noise-only grid crosses it is ``p_fa``:
+    P(max > g) = 1 - F(g)^n_cells = p_fa.
+
+Conventions (DESIGN.md section 7): Doppler is the carrier frequency in the complex baseband
+(positive above nominal); code phase is the sample index in [0, samples per code period)
+at which chip 0 starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from .codes import bipolar
+from .signals import get
+
+
+def sampled_code(signal: str, prn: int, fs_hz: float, n: int, code_phase_chips=0.0):
+    """The code sampled at fs_hz for n samples (nearest chip), float32."""
+    sig = get(signal)
+    c = bipolar(signal, prn)
+    idx = np.floor(code_phase_chips + np.arange(n) * (sig.chip_rate_hz / fs_hz)).astype(np.int64)
+    return c[idx % sig.code_length]
+
+
+def threshold(p_fa: float, n_cells: int, n_noncoh: int) -> float:
+    """Metric threshold for a grid false-alarm probability p_fa (see module docstring)."""
+    per_cell = 1.0 - (1.0 - p_fa) ** (1.0 / n_cells)
+    return float(stats.gamma.isf(per_cell, a=n_noncoh, scale=1.0 / n_noncoh))
+
+
+@dataclass(frozen=True)
+class Acquisition:
+    prn: int
+    doppler_hz: float
+    code_phase_samples: int
+    metric: float
+    threshold: float
+    detected: bool
+
+
+def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=None, n_coh=1,
+           n_noncoh=None, p_fa=1e-3):
+    """Search one PRN. samples: complex (n,), at least n_coh * n_noncoh code periods."""
+    sig = get(signal)
+    n_per = int(round(fs_hz * sig.code_period_s))
+    blk = n_per * n_coh
+    avail = samples.size // blk
+    if avail < 1:
+        raise ValueError(f"{signal}: {samples.size} samples hold no whole block of "
+                         f"{blk} ({n_coh} code periods at {fs_hz} Hz)")
+    n_noncoh = avail if n_noncoh is None else min(n_noncoh, avail)
+    step = doppler_step_hz or 0.5 / (n_coh * sig.code_period_s)
+    dopplers = np.arange(-doppler_max_hz, doppler_max_hz + 0.5 * step, step)
+    code = sampled_code(signal, prn, fs_hz, n_per)
+    code_f = np.conj(np.fft.fft(np.tile(code, n_coh)))
+    t = np.arange(blk) / fs_hz
+    x = np.asarray(samples[: n_noncoh * blk], np.complex128).reshape(n_noncoh, blk)
+    power = np.zeros((dopplers.size, n_per))
+    for i, fd in enumerate(dopplers):
+        wiped = x * np.exp(-2j * np.pi * fd * t)[None, :]
+        corr = np.fft.ifft(np.fft.fft(wiped, axis=1) * code_f[None, :], axis=1)
+        # the n_coh periods of one coherent block fold onto one code period
+        power[i] = np.sum(np.abs(corr[:, :n_per]) ** 2, axis=0)
+    metric_grid = power / np.mean(power)
+    i, k = np.unravel_index(np.argmax(metric_grid), metric_grid.shape)
+    g = threshold(p_fa, power.size, n_noncoh)
+    m = float(metric_grid[i, k])
+    return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g)
+
+
+def acquire(samples, fs_hz, signal, prns=None, **kw):
+    """Search every PRN; returns the detected ones sorted by metric (and all results)."""
+    sig = get(signal)
+    res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
+    found = sorted((r for r in res if r.detected), key=lambda r: -r.metric)
+    return found, res
