@@ -1,0 +1,198 @@
+"""Fused IF synthesis and correlation (first version): one satellite seen by one receiver,
+a direct path plus a scattered path plus noise, correlated early/prompt/late against a
+replica, one code period (block) at a time, without ever holding the samples.
+
+Model of sample n of block m (t = n / fs from the block start), complex baseband:
+
+    s[n] = b_m [ c(tau_d(t)) e^{j theta_d(t)} + a_m c(tau_s(t)) e^{j theta_s(t)} ] + w[n]
+
+    tau_d(t) = code0_d + rate_d t (chips), theta_d(t) = 2 pi (ph0_d + f_d t + fdot_d t^2 / 2)
+    tau_s, theta_s: the same with the scattered path's excess delay and Doppler offset
+    w: complex noise of variance fs / (C/N0) per sample (unit direct amplitude)
+
+and the outputs E, P, L = (1/N) sum_n s[n] c(tau_r(t) + {+d, 0, -d}) e^{-j theta_r(t)}.
+Block parameters are float64 arrays over blocks (the trajectory reduced to one row per
+code period); phases are re-anchored at each block start in float64.
+
+Noise is counter-based (lowbias32 hash of seed, channel, block, sample; each component the
+sum of two uniforms scaled to the variance): the same for any thread count or chunking.
+``correlate_numpy`` is the plain-numpy twin of ``correlate``; tests hold them together.
+``block0`` is the absolute index of the first block passed, so that the noise of a block
+does not depend on how a recording is cut into calls.
+Performance techniques of ../shared/PERFORMANCE.md (polynomial sincos, fixed-point code
+NCO, residual phasors) are the next step: this version uses libm sincos.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kernels import HAVE_NUMBA
+
+BLOCK_FIELDS = ("code0_d", "rate_d", "ph0_d", "f_d", "fdot_d", "bit", "amp_s_re", "amp_s_im",
+                "code0_s", "rate_s", "ph0_s", "f_s", "code0_r", "rate_r", "ph0_r", "f_r")
+
+
+def _u32(x):
+    return np.uint32(x & 0xFFFFFFFF)
+
+
+def hash32_numpy(x):
+    """lowbias32 (Chris Wellons), uint32 -> uint32, vectorised."""
+    x = np.asarray(x, np.uint32).copy()
+    x ^= x >> np.uint32(16)
+    x *= np.uint32(0x7FEB352D)
+    x ^= x >> np.uint32(15)
+    x *= np.uint32(0x846CA68B)
+    x ^= x >> np.uint32(16)
+    return x
+
+
+def _noise_numpy(seed, channel, block, n, sigma):
+    """Complex noise of one block: per component the sum of two uniforms (variance sigma^2/2)."""
+    with np.errstate(over="ignore"):
+        base = hash32_numpy(hash32_numpy(np.uint32(seed) ^ hash32_numpy(np.uint32(channel)))
+                            ^ np.uint32(block))
+        k = np.arange(4 * n, dtype=np.uint32) + base * np.uint32(4 * n)
+        u = hash32_numpy(k).astype(np.float64) * (1.0 / 4294967296.0)
+    u = u.reshape(n, 4)
+    s = sigma * math.sqrt(3.0)  # Var(u1 + u2 - 1) = 1/6; times 6 * sigma^2 / 2 -> sigma^2/2
+    return s * (u[:, 0] + u[:, 1] - 1.0) + 1j * s * (u[:, 2] + u[:, 3] - 1.0)
+
+
+def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None,
+                    seed=0, channel=0, block0=0):
+    """The twin: E, P, L (n_blocks, 3) complex128 with whole-array numpy per block.
+
+    code: bipolar float (L,); blocks: (n_blocks, 16) float64 in BLOCK_FIELDS order.
+    """
+    L = code.size
+    t = np.arange(n_per_block) / fs_hz
+    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    out = np.empty((blocks.shape[0], 3), np.complex128)
+    for m, p in enumerate(blocks):
+        (c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_, c0r, rr, p0r, fr) = p
+
+        def c(tau):
+            return code[np.floor(tau).astype(np.int64) % L]
+
+        th_d = 2 * np.pi * (p0d + fd * t + 0.5 * fdd * t * t)
+        th_s = 2 * np.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
+        s = bit * (c(c0d + rd * t) * np.exp(1j * th_d)
+                   + (ar + 1j * ai) * c(c0s + rs * t) * np.exp(1j * th_s))
+        if sigma:
+            s = s + _noise_numpy(seed, channel, block0 + m, n_per_block, sigma)
+        rot = np.exp(-2j * np.pi * (p0r + fr * t))
+        tau_r = c0r + rr * t
+        for j, d in enumerate((spacing_chips, 0.0, -spacing_chips)):
+            out[m, j] = np.sum(s * rot * c(tau_r + d)) / n_per_block
+    return out
+
+
+if HAVE_NUMBA:
+    import numba
+
+    @numba.njit(cache=True, inline="always")
+    def _hash32(x):
+        x = (x ^ (x >> 16)) & 0xFFFFFFFF
+        x = (x * 0x7FEB352D) & 0xFFFFFFFF
+        x = (x ^ (x >> 15)) & 0xFFFFFFFF
+        x = (x * 0x846CA68B) & 0xFFFFFFFF
+        return (x ^ (x >> 16)) & 0xFFFFFFFF
+
+    @numba.njit(cache=True, error_model="numpy")
+    def _correlate_kernel(code, fs_hz, n, blocks, spacing, sigma, seed, channel, block0, out):
+        L = code.size
+        inv_n = 1.0 / n
+        s3 = sigma * math.sqrt(3.0)
+        for m in range(blocks.shape[0]):
+            c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
+                blocks[m, 4]
+            bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]
+            c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
+            c0r, rr, p0r, fr = blocks[m, 12], blocks[m, 13], blocks[m, 14], blocks[m, 15]
+            base = _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
+                           ^ np.uint64(block0 + m))
+            e_re = e_im = p_re = p_im = l_re = l_im = 0.0
+            for k in range(n):
+                t = k / fs_hz
+                # direct and scattered paths
+                th_d = 2 * math.pi * (p0d + fd * t + 0.5 * fdd * t * t)
+                th_s = 2 * math.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
+                cd = code[int(math.floor(c0d + rd * t)) % L]
+                cs = code[int(math.floor(c0s + rs * t)) % L]
+                sr = bit * (cd * math.cos(th_d) + cs * (ar * math.cos(th_s)
+                                                       - ai * math.sin(th_s)))
+                si = bit * (cd * math.sin(th_d) + cs * (ar * math.sin(th_s)
+                                                       + ai * math.cos(th_s)))
+                if sigma > 0.0:
+                    kk = (np.uint64(k) * 4 + base * np.uint64(4 * n)) & 0xFFFFFFFF
+                    u0 = _hash32(kk) * (1.0 / 4294967296.0)
+                    u1 = _hash32((kk + 1) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
+                    u2 = _hash32((kk + 2) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
+                    u3 = _hash32((kk + 3) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
+                    sr += s3 * (u0 + u1 - 1.0)
+                    si += s3 * (u2 + u3 - 1.0)
+                # replica carrier wipe-off
+                th_r = 2 * math.pi * (p0r + fr * t)
+                cr, sn = math.cos(th_r), -math.sin(th_r)
+                xr = sr * cr - si * sn
+                xi = sr * sn + si * cr
+                tau = c0r + rr * t
+                ce = code[int(math.floor(tau + spacing)) % L]
+                cp = code[int(math.floor(tau)) % L]
+                cl = code[int(math.floor(tau - spacing)) % L]
+                e_re += xr * ce
+                e_im += xi * ce
+                p_re += xr * cp
+                p_im += xi * cp
+                l_re += xr * cl
+                l_im += xi * cl
+            out[m, 0] = complex(e_re * inv_n, e_im * inv_n)
+            out[m, 1] = complex(p_re * inv_n, p_im * inv_n)
+            out[m, 2] = complex(l_re * inv_n, l_im * inv_n)
+
+
+def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None, seed=0,
+              channel=0, block0=0):
+    """E, P, L per block (compiled; the numpy twin without numba). See the module docstring."""
+    if not HAVE_NUMBA:
+        return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
+                               seed, channel, block0)
+    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    out = np.empty((blocks.shape[0], 3), np.complex128)
+    _correlate_kernel(np.ascontiguousarray(code, np.float64), float(fs_hz), int(n_per_block),
+                      np.ascontiguousarray(blocks, np.float64), float(spacing_chips), sigma,
+                      int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
+    return out
+
+
+def static_blocks(n_blocks, code_length, chip_rate_hz, fs_hz, code0_chips=0.0, doppler_hz=0.0,
+                  phase0_cycles=0.0, bits=None, scatter_amp=0.0, scatter_delay_chips=0.0,
+                  scatter_doppler_hz=0.0, replica_code_error_chips=0.0,
+                  replica_doppler_error_hz=0.0):
+    """Block parameters of a constant-Doppler signal and a replica with constant errors
+    (code Doppler neglected). For tests and benchmarks; fs * code period must be whole."""
+    T = code_length / chip_rate_hz
+    m = np.arange(n_blocks)
+    b = np.ones(n_blocks) if bits is None else np.asarray(bits, float)
+    rate = chip_rate_hz  # code Doppler neglected in this helper
+    blocks = np.zeros((n_blocks, 16))
+    blocks[:, 0] = code0_chips  # one block is one code period: the same phase each block
+    blocks[:, 1] = rate
+    blocks[:, 2] = (phase0_cycles + doppler_hz * T * m) % 1.0
+    blocks[:, 3] = doppler_hz
+    blocks[:, 5] = b
+    blocks[:, 6] = np.real(scatter_amp)
+    blocks[:, 7] = np.imag(scatter_amp)
+    blocks[:, 8] = code0_chips - scatter_delay_chips
+    blocks[:, 9] = rate
+    blocks[:, 10] = (phase0_cycles + (doppler_hz + scatter_doppler_hz) * T * m) % 1.0
+    blocks[:, 11] = doppler_hz + scatter_doppler_hz
+    blocks[:, 12] = code0_chips + replica_code_error_chips
+    blocks[:, 13] = rate
+    blocks[:, 14] = (phase0_cycles + (doppler_hz + replica_doppler_error_hz) * T * m) % 1.0
+    blocks[:, 15] = doppler_hz + replica_doppler_error_hz
+    return blocks
