@@ -19,8 +19,9 @@ sum of two uniforms scaled to the variance): the same for any thread count or ch
 ``correlate_numpy`` is the plain-numpy twin of ``correlate``; tests hold them together.
 ``block0`` is the absolute index of the first block passed, so that the noise of a block
 does not depend on how a recording is cut into calls.
-Performance techniques of ../shared/PERFORMANCE.md (polynomial sincos, fixed-point code
-NCO, residual phasors) are the next step: this version uses libm sincos.
+Techniques from ../shared/PERFORMANCE.md: residual phasors (the signal's phase less the
+replica's, two sincos per sample, the noise not rotated: the same distribution for white
+circular noise), a polynomial sincos, and a code three periods long indexed without modulo.
 """
 
 from __future__ import annotations
@@ -78,16 +79,18 @@ def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbh
         def c(tau):
             return code[np.floor(tau).astype(np.int64) % L]
 
-        th_d = 2 * np.pi * (p0d + fd * t + 0.5 * fdd * t * t)
-        th_s = 2 * np.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
-        s = bit * (c(c0d + rd * t) * np.exp(1j * th_d)
-                   + (ar + 1j * ai) * c(c0s + rs * t) * np.exp(1j * th_s))
+        # residual phasors: the signal's phase less the replica's (the replica's carrier
+        # wipe-off folded in); white circular noise is added after it, which has the same
+        # distribution as rotating it (PERFORMANCE.md section 2)
+        dth_d = 2 * np.pi * (p0d - p0r + (fd - fr) * t + 0.5 * fdd * t * t)
+        dth_s = 2 * np.pi * (p0s - p0r + (fs_ - fr) * t + 0.5 * fdd * t * t)
+        x = bit * (c(c0d + rd * t) * np.exp(1j * dth_d)
+                   + (ar + 1j * ai) * c(c0s + rs * t) * np.exp(1j * dth_s))
         if sigma:
-            s = s + _noise_numpy(seed, channel, block0 + m, n_per_block, sigma)
-        rot = np.exp(-2j * np.pi * (p0r + fr * t))
+            x = x + _noise_numpy(seed, channel, block0 + m, n_per_block, sigma)
         tau_r = c0r + rr * t
         for j, d in enumerate((spacing_chips, 0.0, -spacing_chips)):
-            out[m, j] = np.sum(s * rot * c(tau_r + d)) / n_per_block
+            out[m, j] = np.sum(x * c(tau_r + d)) / n_per_block
     return out
 
 
@@ -102,48 +105,71 @@ if HAVE_NUMBA:
         x = (x * 0x846CA68B) & 0xFFFFFFFF
         return (x ^ (x >> 16)) & 0xFFFFFFFF
 
+    @numba.njit(cache=True, inline="always")
+    def _sincos2pi(x):
+        """sin and cos of 2 pi x (x in cycles): reduction to an octant, odd/even Taylor
+        polynomials to degree 11/12 (error below 1e-11), quadrant by selection."""
+        r = x - math.floor(x + 0.5)  # [-0.5, 0.5)
+        q = math.floor(4.0 * r + 0.5)  # quadrant -2..2
+        a = 2.0 * math.pi * (r - 0.25 * q)  # [-pi/4, pi/4]
+        a2 = a * a
+        sn = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
+            1.0 / 362880 + a2 * (-1.0 / 39916800))))))
+        cs = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
+            -1.0 / 3628800 + a2 * (1.0 / 479001600))))))
+        k = int(q) & 3
+        if k == 0:
+            return sn, cs
+        if k == 1:
+            return cs, -sn
+        if k == 2:
+            return -sn, -cs
+        return -cs, sn
+
     @numba.njit(cache=True, error_model="numpy")
-    def _correlate_kernel(code, fs_hz, n, blocks, spacing, sigma, seed, channel, block0, out):
-        L = code.size
+    def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
+                          out):
+        """code3: the code three times over (index floor(tau) + L, no modulo)."""
         inv_n = 1.0 / n
         s3 = sigma * math.sqrt(3.0)
+        inv32 = 1.0 / 4294967296.0
+        dt = 1.0 / fs_hz
         for m in range(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
                 blocks[m, 4]
             bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]
             c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
             c0r, rr, p0r, fr = blocks[m, 12], blocks[m, 13], blocks[m, 14], blocks[m, 15]
+            # code phases at the block start folded into [0, L) (the same chips)
+            c0d -= L * math.floor(c0d / L)
+            c0s -= L * math.floor(c0s / L)
+            c0r -= L * math.floor(c0r / L)
+            dp_d, dp_s = p0d - p0r, p0s - p0r
+            df_d, df_s = fd - fr, fs_ - fr
             base = _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
                            ^ np.uint64(block0 + m))
+            kb = (base * np.uint64(4 * n)) & 0xFFFFFFFF
             e_re = e_im = p_re = p_im = l_re = l_im = 0.0
             for k in range(n):
-                t = k / fs_hz
-                # direct and scattered paths
-                th_d = 2 * math.pi * (p0d + fd * t + 0.5 * fdd * t * t)
-                th_s = 2 * math.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
-                cd = code[int(math.floor(c0d + rd * t)) % L]
-                cs = code[int(math.floor(c0s + rs * t)) % L]
-                sr = bit * (cd * math.cos(th_d) + cs * (ar * math.cos(th_s)
-                                                       - ai * math.sin(th_s)))
-                si = bit * (cd * math.sin(th_d) + cs * (ar * math.sin(th_s)
-                                                       + ai * math.cos(th_s)))
+                t = k * dt
+                sd, cd_ = _sincos2pi(dp_d + df_d * t + 0.5 * fdd * t * t)
+                ss, cs_ = _sincos2pi(dp_s + df_s * t + 0.5 * fdd * t * t)
+                chd = code3[int(c0d + rd * t + L)]
+                chs = code3[int(c0s + rs * t + L)]
+                xr = bit * (chd * cd_ + chs * (ar * cs_ - ai * ss))
+                xi = bit * (chd * sd + chs * (ar * ss + ai * cs_))
                 if sigma > 0.0:
-                    kk = (np.uint64(k) * 4 + base * np.uint64(4 * n)) & 0xFFFFFFFF
-                    u0 = _hash32(kk) * (1.0 / 4294967296.0)
-                    u1 = _hash32((kk + 1) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
-                    u2 = _hash32((kk + 2) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
-                    u3 = _hash32((kk + 3) & 0xFFFFFFFF) * (1.0 / 4294967296.0)
-                    sr += s3 * (u0 + u1 - 1.0)
-                    si += s3 * (u2 + u3 - 1.0)
-                # replica carrier wipe-off
-                th_r = 2 * math.pi * (p0r + fr * t)
-                cr, sn = math.cos(th_r), -math.sin(th_r)
-                xr = sr * cr - si * sn
-                xi = sr * sn + si * cr
-                tau = c0r + rr * t
-                ce = code[int(math.floor(tau + spacing)) % L]
-                cp = code[int(math.floor(tau)) % L]
-                cl = code[int(math.floor(tau - spacing)) % L]
+                    kk = (np.uint64(4 * k) + kb) & 0xFFFFFFFF
+                    u0 = _hash32(kk) * inv32
+                    u1 = _hash32((kk + 1) & 0xFFFFFFFF) * inv32
+                    u2 = _hash32((kk + 2) & 0xFFFFFFFF) * inv32
+                    u3 = _hash32((kk + 3) & 0xFFFFFFFF) * inv32
+                    xr += s3 * (u0 + u1 - 1.0)
+                    xi += s3 * (u2 + u3 - 1.0)
+                tau = c0r + rr * t + L
+                ce = code3[int(tau + spacing)]
+                cp = code3[int(tau)]
+                cl = code3[int(tau - spacing)]
                 e_re += xr * ce
                 e_im += xi * ce
                 p_re += xr * cp
@@ -163,7 +189,9 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
                                seed, channel, block0)
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     out = np.empty((blocks.shape[0], 3), np.complex128)
-    _correlate_kernel(np.ascontiguousarray(code, np.float64), float(fs_hz), int(n_per_block),
+    code = np.asarray(code, np.float64)
+    _correlate_kernel(np.ascontiguousarray(np.tile(code, 3)), float(code.size), float(fs_hz),
+                      int(n_per_block),
                       np.ascontiguousarray(blocks, np.float64), float(spacing_chips), sigma,
                       int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
     return out
