@@ -60,8 +60,10 @@ def motion_crlb(tx_pos_m, tx_vel_mps, rx_pos_m, p_m, v_mps, a_mps2, t_ref_s, t_c
     a1 = np.asarray(a_mps2, float)
     n_acc = 3 if model == "ca" else 0
 
-    def frame(rx_s, tx_s):
-        o, ex, ey = plane_basis(rx_s[None], (tx_s + txv * np.nanmean(tc))[None])
+    uk, un = np.unique(k_idx), np.unique(n_idx)
+
+    def frame(rx_s, tx_s):  # the plane of the crossed baselines (used stations only)
+        o, ex, ey = plane_basis(rx_s[uk][None], (tx_s + txv * np.nanmean(tc))[un][None])
         return o[0], ex[0], ey[0]
 
     if constraint == "plane":

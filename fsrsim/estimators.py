@@ -348,7 +348,8 @@ def _plane_setup(cr: Crossings, n_idx, k_idx):
     t = cr.time_s[:, n_idx, k_idx]  # (B, P)
     t_mid = np.mean(t, axis=-1)
     tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * t_mid[:, None, None]
-    origin, ex, ey = plane_basis(cr.rx_pos_m, tx_now)
+    # the plane of the crossed baselines: stations without a used crossing take no part
+    origin, ex, ey = plane_basis(cr.rx_pos_m[:, np.unique(k_idx)], tx_now[:, np.unique(n_idx)])
     xt, yt = to_plane(tx_now, origin, ex, ey)
     xr, yr = to_plane(cr.rx_pos_m, origin, ex, ey)
     iref = _ref_index(t)
@@ -525,7 +526,9 @@ def _line3d(cr: Crossings, model: str):
         w = 1.0 / _floor_var(np.diagonal(Sigma, axis1=-2, axis2=-1))
         x, covW = _lstsq(A * np.sqrt(w)[..., None], b * np.sqrt(w))
     cov = _sandwich(A, covW, w, Sigma)
-    chi2 = _chi2(b - np.einsum("bmn,bn->bm", A, x), Sigma)
+    # chi-square in the metric of the fit (its diagonal weights), so that the ca and cv fits
+    # are nested and the model-selection test compares like with like
+    chi2 = np.sum(w * (b - np.einsum("bmn,bn->bm", A, x)) ** 2, axis=-1)
     xf = np.zeros((B, 9))
     xf[:, :n_par] = x
     cov9 = np.zeros((B, 9, 9))
@@ -544,7 +547,11 @@ def _ml(cr: Crossings, model: str, plane: bool):
     B = cr.time_s.shape[0]
     if not plane:
         _check_not_coplanar(cr, n_idx, k_idx, what)
-    init = _plane_family(cr, model, "gls") if plane else _line3d(cr, model)
+    try:
+        init = _plane_family(cr, model, "gls") if plane else _line3d(cr, model)
+    except GeometryError as exc:  # name the method the user asked for
+        raise GeometryError(str(exc).replace("method 'gls'", f"method '{method}'")
+                            .replace("method 'line3d'", f"method '{method}'")) from None
     t_ref = init.t_ref_s
     if plane:
         s = init.extra["plane"]
@@ -681,7 +688,8 @@ def _check_not_coplanar(cr, n_idx, k_idx, what):
     then carry no information on motion out of it (first order)."""
     R = cr.rx_pos_m[0][k_idx]
     u = _unit(cr.tx_pos_m[0][n_idx] - R)
-    o, ex, ey = (x[0] for x in plane_basis(cr.rx_pos_m[:1], cr.tx_pos_m[:1]))
+    o, ex, ey = (x[0] for x in plane_basis(cr.rx_pos_m[:1, np.unique(k_idx)],
+                                           cr.tx_pos_m[:1, np.unique(n_idx)]))
     nrm = np.cross(ex, ey)
     off_rx = np.abs((R - o) @ nrm)  # metres
     off_dir = np.abs(u @ nrm)  # radians
@@ -773,8 +781,11 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
         setattr(out, name, np.where(keep_cv[:, None], getattr(cv, name), getattr(ca, name)))
     out.cov = np.where(keep_cv[:, None, None], cv.cov, ca.cov)
     out.chi2 = np.where(keep_cv, cv.chi2, ca.chi2)
+    out.t_ref_s = np.where(keep_cv, cv.t_ref_s, ca.t_ref_s)
     out.model = np.where(keep_cv, "cv", "ca")
-    out.extra = dict(lrt_statistic=cv.chi2 - ca.chi2, lrt_critical=crit, alpha=alpha)
+    out.dof = cv.dof if np.all(keep_cv) else ca.dof  # per trial: ca.dof + dp where cv kept
+    out.extra = dict(lrt_statistic=cv.chi2 - ca.chi2, lrt_critical=crit, alpha=alpha,
+                     dof_ca=ca.dof, dof_cv=cv.dof, ca=ca.extra, cv=cv.extra)
     return out
 
 

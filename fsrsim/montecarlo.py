@@ -125,7 +125,10 @@ def _paper_fast(cr: Crossings, model: str):
     n_idx, k_idx = np.nonzero(cr.used)
     t = cr.time_s[:, n_idx, k_idx]
     tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * np.mean(t, axis=-1)[:, None, None]
-    theta, _ = kernels.paper_batch(tx_now, cr.rx_pos_m, t, n_idx, k_idx,
+    # only the stations of used pairs: the plane is that of the crossed baselines
+    un, n_sub = np.unique(n_idx, return_inverse=True)
+    uk, k_sub = np.unique(k_idx, return_inverse=True)
+    theta, _ = kernels.paper_batch(tx_now[:, un], cr.rx_pos_m[:, uk], t, n_sub, k_sub,
                                    6 if model == "ca" else 4)
     return theta
 

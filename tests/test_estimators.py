@@ -240,3 +240,40 @@ def test_model_selection_false_alarm_and_power():
     tr2 = mc.truth(sc2.network(), sc2.target(), sc2.duration_s)
     cr2 = mc.perturbed(sc2.network(), tr2, sc2.error_model(), *mc.draws(7, 0, 500, 3, 2))
     assert np.all(estimate(cr2, "mlplane", "auto", alpha=alpha).model == "ca")
+
+
+@pytest.mark.parametrize("method", ["paper", "gls", "mlplane", "line3d"])
+def test_station_without_crossings_does_not_bend_the_plane(table3, method):
+    """A third satellite none of whose crossings was detected takes no part in the plane
+    (the paper builds it from the crossed baselines); the estimate is the one without it."""
+    sc = table3
+    p, v, a = map(np.array, (sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2))
+    tx = np.vstack([sc.tx_pos_m, [[-3e6, 2e6, 2.0e7]]])
+    geom = PairGeometry(tx, np.zeros_like(tx), sc.rx_pos_m)
+    tc = crossing_times_s(geom, p, v, a, 0.0, 0.0, sc.duration_s)
+    tc[2] = np.nan
+    base = estimate(single(sc.tx_pos_m, sc.rx_pos_m, tc[:2], 3e-4, 5.0, 1000.0), method)
+    e = estimate(single(tx, sc.rx_pos_m, tc, 3e-4, 5.0, 1000.0), method)
+    np.testing.assert_allclose(e.theta, base.theta, rtol=0, atol=1e-6)
+    # and the Monte Carlo kernel agrees
+    from fsrsim import montecarlo as mcm
+
+    if method == "paper":
+        cr = single(tx, sc.rx_pos_m, tc, 3e-4, 5.0, 1000.0)
+        np.testing.assert_allclose(mcm._paper_fast(cr, "ca"), base.theta, rtol=0, atol=1e-6)
+
+
+def test_auto_reports_the_chosen_models_reference_and_dof():
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_table3.toml", [("target.acceleration_mps2", "0.0")])
+    tr = mc.truth(sc.network(), sc.target(), sc.duration_s)
+    cr = mc.perturbed(sc.network(), tr, sc.error_model(), *mc.draws(2, 0, 50, 2, 3))
+    e = estimate(cr, "mlplane", "auto")
+    cv = estimate(cr, "mlplane", "cv")
+    keep = e.model == "cv"
+    assert keep.mean() > 0.9
+    np.testing.assert_array_equal(e.t_ref_s[keep], cv.t_ref_s[keep])
+    # line3d's chi-square is in its own metric, so ca and cv are nested: LRT statistic >= 0
+    e3 = estimate(cr, "line3d", "auto")
+    assert np.all(e3.extra["lrt_statistic"] > -1e-6)
