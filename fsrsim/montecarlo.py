@@ -105,7 +105,7 @@ def chunk_sizes(n_trials: int, chunk_trials: int = CHUNK_TRIALS):
     return [chunk_trials] * full + ([rest] if rest else [])
 
 
-def run_chunk(net, tr, err, methods, model, seed, chunk, n):
+def run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha=0.01):
     """Estimates of one chunk: {method: theta (n, 9)} plus the chosen model per trial."""
     n_tx, n_rx = tr.crossing_time_s.shape
     z = draws(seed, chunk, n, n_tx, n_rx)
@@ -115,7 +115,7 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n):
         if m == "paper" and model in ("ca", "cv"):
             out[m] = (_paper_fast(cr, model), np.full(n, model == "cv"))
             continue
-        e = estimate(cr, m, model)
+        e = estimate(cr, m, model, alpha)
         out[m] = (e.theta, e.model == "cv")
     return out
 

@@ -49,10 +49,14 @@ def cmd_montecarlo(args):
     from . import plots
 
     sc, raw = _scenario(args)
-    if args.output.exists() and not args.overwrite:
-        raise h5io.OutputExists(f"{args.output}: exists; refusing to overwrite it without "
-                                "--overwrite")
-    trials = args.trials or sc.montecarlo["trials"]
+    fig = args.figure or args.output.with_suffix(".png")
+    _check_outputs(args, [args.output, fig])
+    trials = sc.montecarlo["trials"] if args.trials is None else args.trials
+    if trials < 1:
+        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {trials}")
+    if args.workers < 0:
+        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
+                                 f"{args.workers}")
     seed = sc.seed if args.seed is None else args.seed
     sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
     if sweep is not None:
@@ -61,14 +65,30 @@ def cmd_montecarlo(args):
     out = mcstage.run(sc, raw, trials, seed, sweep, args.method, args.model, args.workers,
                       progress=not args.quiet)
     mcstage.write(args.output, out, sc, args.overwrite, store_trials=not args.no_trials)
-    fig = args.figure or args.output.with_suffix(".png")
     title = f"{sc.name}: " + (f"sweep of {sweep[0]}" if sweep else "one scenario")
-    (plots.sweep_figure if sweep else plots.point_figure)(out, fig, title)
+    plots.save_atomic(plots.sweep_figure if sweep else plots.point_figure, out, fig, title)
     s = out["summary"]
     s["output"] = str(args.output)
     s["figure"] = str(fig)
     _emit(args, s, _mc_table(s))
     return 0
+
+
+def _check_outputs(args, paths, inputs=()):
+    """Refuse existing outputs without --overwrite, an output named twice, and an output
+    that is one of the inputs (exit 2): checked before any work, so nothing is touched."""
+    import os
+
+    res = [Path(p).resolve() for p in paths]
+    if len(set(res)) != len(res):
+        raise cfgmod.ConfigError(f"outputs {', '.join(map(str, paths))}: the same file twice")
+    for p in paths:
+        for q in inputs:
+            if Path(p).exists() and os.path.samefile(p, q):
+                raise cfgmod.ConfigError(f"{p}: is the input file; choose another output")
+        if Path(p).exists() and not args.overwrite:
+            raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
+                                    "--overwrite")
 
 
 def _mc_table(s):
@@ -105,6 +125,7 @@ def cmd_crossings(args):
     from fsrsim import montecarlo as mc
 
     sc, _ = _scenario(args)
+    _check_outputs(args, [args.output])
     net, tgt, err = sc.network(), sc.target(), sc.error_model()
     tr = mc.truth(net, tgt, sc.duration_s)
     seed = sc.seed if args.seed is None else args.seed
@@ -169,8 +190,9 @@ def estimate_summary(d, est):
 
 
 def cmd_estimate(args):
+    _check_outputs(args, [args.output], [args.detections])
     d = h5io.read_detections(args.detections)
-    est = estimate_from_detections(d, args.method, args.model)
+    est = estimate_from_detections(d, args.method, args.model, args.alpha)
     s = estimate_summary(d, est)
     h5io.write_estimate(args.output, d, est, s, args.overwrite, parent_path=args.detections)
     s["output"] = str(args.output)
@@ -260,8 +282,9 @@ def cmd_inspect(args):
     import h5py
 
     path = Path(args.file)
-    if not path.exists():
-        raise h5io.InputError(f"{path}: no such file")
+    if not path.is_file():
+        raise h5io.InputError(f"{path}: no such file" if not path.exists() else
+                              f"{path}: is not a file")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -345,6 +368,8 @@ def build_parser():
     common(e, scenario=False)
     e.add_argument("--method", choices=list(METHODS), default="paper")
     e.add_argument("--model", choices=MODELS, default="ca")
+    e.add_argument("--alpha", type=float, default=0.01,
+                   help="false-alarm level of the model-selection test (--model auto)")
     e.add_argument("-o", "--output", type=Path, required=True, help="estimate.h5")
     e.set_defaults(func=cmd_estimate)
 
@@ -375,7 +400,8 @@ def build_parser():
     g.add_argument("scenario", type=Path, nargs="?")
     g.add_argument("--set", action="append", metavar="KEY=VALUE")
     g.add_argument("--keys", action="store_true", help="list every key with units and doc")
-    g.set_defaults(func=cmd_config, json=False)
+    g.add_argument("--json", action="store_true", help="(the resolved scenario is JSON)")
+    g.set_defaults(func=cmd_config)
 
     i = sub.add_parser("inspect", help="print and validate one of our HDF5 files")
     i.add_argument("file")

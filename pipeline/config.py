@@ -360,11 +360,16 @@ def _set_raw(raw: dict, key: str, value):
     for i, p in enumerate(parts[:-1]):
         if isinstance(node, list):
             try:
+                if int(p) < 0:
+                    raise ValueError
                 node = node[int(p)]
             except (ValueError, IndexError):
                 raise ConfigError(f"override '{key}': no element {p!r} in "
-                                  f"[[{'.'.join(parts[:i])}]]") from None
+                                  f"[[{'.'.join(parts[:i])}]] (0-based index)") from None
             continue
+        if not isinstance(node, dict):
+            raise ConfigError(f"override '{key}': '{'.'.join(parts[:i])}' is a value, not a "
+                              "table")
         if p not in node:
             if p in SPEC and p not in ARRAY_TABLES:
                 node[p] = {}
@@ -373,6 +378,8 @@ def _set_raw(raw: dict, key: str, value):
         node = node[p]
     if isinstance(node, list):
         raise ConfigError(f"override '{key}': name an element, e.g. '{parts[0]}.0.{parts[-1]}'")
+    if not isinstance(node, dict):
+        raise ConfigError(f"override '{key}': '{'.'.join(parts[:-1])}' is a value, not a table")
     node[parts[-1]] = value
 
 
@@ -449,7 +456,11 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
     if key == "target.acceleration_mps2":
         a = np.array(sc.target_acc_mps2)
         n = np.linalg.norm(a)
-        d = a / n if n > 0 else np.array(sc.target_vel_mps) / np.linalg.norm(sc.target_vel_mps)
+        nv = np.linalg.norm(sc.target_vel_mps)
+        if n == 0 and nv == 0:
+            raise ConfigError(f"derived key '{key}': the target's acceleration and velocity "
+                              "are both zero, so the acceleration has no direction")
+        d = a / n if n > 0 else np.array(sc.target_vel_mps) / nv
         return dataclasses.replace(sc, target_acc_mps2=tuple(map(float, d * value)))
     raise ConfigError(f"unknown derived key '{key}'")
 

@@ -55,10 +55,14 @@ def atomic_h5(path, overwrite=False):
         raise OutputExists(f"{path}: exists; refusing to overwrite it without --overwrite")
     if path.is_dir():
         raise OutputExists(f"{path}: is a directory")
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
     try:
-        with h5py.File(tmp, "w") as f:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = h5py.File(tmp, "w")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the output here ({exc})") from None
+    try:
+        with f:
             yield f
         os.replace(tmp, path)
     except BaseException:
@@ -123,7 +127,8 @@ def write_header(f, schema, stage, source="simulation", scenario=None, seed=None
     if parent is not None:
         path, pf = parent
         g = prov.create_group(f"parents/{pf.attrs.get('stage', 'parent')}")
-        pf.copy(pf["provenance"], g, name="provenance")
+        if "provenance" in pf:  # a third party's file may carry none
+            pf.copy(pf["provenance"], g, name="provenance")
         g.attrs["path"] = str(path)
         g.attrs["sha256"] = _sha256(path)
         g.attrs["schema"] = pf.attrs["schema"]

@@ -25,8 +25,8 @@ SERIAL_BELOW_TRIALS = 20000  # total trials under which a process pool costs mor
 
 
 def _worker(task):
-    net, tr, err, methods, model, seed, chunk, n = task
-    return mc.run_chunk(net, tr, err, methods, model, seed, chunk, n)
+    net, tr, err, methods, model, seed, chunk, n, alpha = task
+    return mc.run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha)
 
 
 def resolve_methods(spec: str):
@@ -56,6 +56,8 @@ def run(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="
         model=None, workers=0, progress=True):
     """Run the sweep; returns a dict of arrays and the JSON summary."""
     names, explicit = resolve_methods(methods)
+    if not names:
+        raise ConfigError("--method: no estimator named")
     model = model or base.estimate["model"]
     values, scs = sweep_scenarios(base, raw, sweep)
     chunk_trials = base.montecarlo["chunk_trials"]
@@ -75,7 +77,8 @@ def run(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="
             raise GeometryError("no estimator can solve this geometry: "
                                 + "; ".join(refused.values()))
         points.append(dict(sc=sc, net=net, tgt=tgt, err=err, tr=tr, ok=ok, refused=refused))
-    tasks = [(pi, ci, (pt["net"], pt["tr"], pt["err"], pt["ok"], model, seed, ci, n))
+    alpha = base.estimate["alpha"]
+    tasks = [(pi, ci, (pt["net"], pt["tr"], pt["err"], pt["ok"], model, seed, ci, n, alpha))
              for pi, pt in enumerate(points) for ci, n in enumerate(sizes)]
     n_workers = workers or os.cpu_count() or 1
     results = {}

@@ -46,12 +46,11 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
     for n in names:
         if n not in SWEEPS:
             raise ConfigError(f"--only: unknown sweep {n!r}; known: {', '.join(SWEEPS)}")
-    for n in names:
-        for ext in (".h5", ".png"):
-            p = out_dir / (n + ext)
-            if p.exists() and not overwrite:
-                raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
-                                        "--overwrite")
+    for p in [out_dir / (n + ext) for n in names for ext in (".h5", ".png")] + [
+            out_dir / "summary.json", out_dir / "paper_comparison.md"]:
+        if p.exists() and not overwrite:
+            raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
+                                    "--overwrite")
     out_dir.mkdir(parents=True, exist_ok=True)
     res = dict(trials=trials, seed=seed, scenario=str(sc.source), sweeps={})
     for n in names:
@@ -61,10 +60,14 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
         out = mcstage.run(base, raw, trials, seed, (key, values), "all", "ca", workers,
                           progress)
         mcstage.write(out_dir / f"{n}.h5", out, base, overwrite, store_trials=False)
-        plots.sweep_figure(out, out_dir / f"{n}.png", f"{sc.name}: {n} ({key})")
+        plots.save_atomic(plots.sweep_figure, out, out_dir / f"{n}.png",
+                          f"{sc.name}: {n} ({key})")
         res["sweeps"][n] = out["summary"]
-    (out_dir / "summary.json").write_text(json.dumps(res, indent=1))
-    (out_dir / "paper_comparison.md").write_text(markdown_table(res) + "\n" + sweep_tables(res))
+    for name, text in (("summary.json", json.dumps(res, indent=1)),
+                       ("paper_comparison.md", markdown_table(res) + "\n" + sweep_tables(res))):
+        tmp = out_dir / (name + ".partial")
+        tmp.write_text(text)
+        tmp.replace(out_dir / name)
     return res
 
 

@@ -19,6 +19,22 @@ AXES = {
 }
 
 
+def save_atomic(fn, out, path, title):
+    """Draw with fn into NAME.partial.png and rename it to path when complete."""
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".partial" + (path.suffix or ".png"))
+    try:
+        fn(out, tmp, title)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
 def _plt():
     import matplotlib
 

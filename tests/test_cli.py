@@ -162,3 +162,43 @@ def test_format_md_example_writer_replays(tmp_path, capsys, monkeypatch):
     assert rc == 0, err
     s = json.loads(out)
     assert abs(s["pos_m"][2] - 7000) < 2000  # a target near the paper's 7 km
+
+
+def test_more_bad_inputs_exit_2(tmp_path, capsys):
+    """Found in review: each a clear message and exit 2, nothing written or damaged."""
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", T3, "-o", det)
+    before = det.read_bytes()
+    rc, _, err = run(capsys, "estimate", det, "-o", det, "--overwrite")
+    assert rc == 2 and "input file" in err and det.read_bytes() == before
+    cases = [
+        (["montecarlo", T3, "--trials", "0", "-o", tmp_path / "a.h5"], "--trials"),
+        (["montecarlo", T3, "--trials", "-5", "-o", tmp_path / "a.h5"], "--trials"),
+        (["montecarlo", T3, "--trials", "5", "--workers", "-1", "-o", tmp_path / "a.h5"],
+         "--workers"),
+        (["montecarlo", T3, "--trials", "5", "--method", ",", "-o", tmp_path / "a.h5"],
+         "no estimator"),
+        (["montecarlo", T3, "--trials", "5", "--set", "scenario.name.x=1", "-o",
+          tmp_path / "a.h5"], "not a table"),
+        (["montecarlo", T3, "--trials", "5", "--set", "transmitter.-1.pos_m=[0,0,0]", "-o",
+          tmp_path / "a.h5"], "no element"),
+        (["montecarlo", T3, "--trials", "5", "-o", tmp_path / "a.png"], "same file twice"),
+        (["inspect", tmp_path], "not a file"),
+        (["estimate", det, "-o", "/proc/fsrsim_no/e.h5"], "cannot write"),
+    ]
+    for argv, words in cases:
+        rc, _, err = run(capsys, *argv)
+        assert rc == 2 and words in err, (argv, rc, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["det.h5"]
+    (tmp_path / "b.png").write_bytes(b"keep")
+    rc, _, err = run(capsys, "montecarlo", T3, "--trials", "5", "-o", tmp_path / "b.h5")
+    assert rc == 2 and "b.png" in err and (tmp_path / "b.png").read_bytes() == b"keep"
+
+
+def test_third_party_detections_without_provenance(tmp_path, capsys):
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", T3, "-o", det)
+    with h5py.File(det, "r+") as f:
+        del f["provenance"]
+    rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json")
+    assert rc == 0, err
