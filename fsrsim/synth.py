@@ -94,6 +94,30 @@ def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbh
     return out
 
 
+def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0,
+                     block0=0):
+    """The twin of ``synthesize``: complex baseband samples (n_blocks * n_per_block,)
+    complex64 of the model above (direct + scattered path + noise; no replica)."""
+    L = code.size
+    t = np.arange(n_per_block) / fs_hz
+    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    out = np.empty(blocks.shape[0] * n_per_block, np.complex64)
+    for m, p in enumerate(blocks):
+        c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_ = p[:12]
+
+        def c(tau):
+            return code[np.floor(tau).astype(np.int64) % L]
+
+        th_d = 2 * np.pi * (p0d + fd * t + 0.5 * fdd * t * t)
+        th_s = 2 * np.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
+        x = bit * (c(c0d + rd * t) * np.exp(1j * th_d)
+                   + (ar + 1j * ai) * c(c0s + rs * t) * np.exp(1j * th_s))
+        if sigma:
+            x = x + _noise_numpy(seed, channel, block0 + m, n_per_block, sigma)
+        out[m * n_per_block:(m + 1) * n_per_block] = x
+    return out
+
+
 if HAVE_NUMBA:
     import numba
 
@@ -180,6 +204,37 @@ if HAVE_NUMBA:
             out[m, 1] = complex(p_re * inv_n, p_im * inv_n)
             out[m, 2] = complex(l_re * inv_n, l_im * inv_n)
 
+    @numba.njit(cache=True, error_model="numpy")
+    def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
+        s3 = sigma * math.sqrt(3.0)
+        inv32 = 1.0 / 4294967296.0
+        dt = 1.0 / fs_hz
+        for m in range(blocks.shape[0]):
+            c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
+                blocks[m, 4]
+            bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]
+            c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
+            c0d -= L * math.floor(c0d / L)
+            c0s -= L * math.floor(c0s / L)
+            base = _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
+                           ^ np.uint64(block0 + m))
+            kb = (base * np.uint64(4 * n)) & 0xFFFFFFFF
+            for k in range(n):
+                t = k * dt
+                sd, cd_ = _sincos2pi(p0d + fd * t + 0.5 * fdd * t * t)
+                ss, cs_ = _sincos2pi(p0s + fs_ * t + 0.5 * fdd * t * t)
+                chd = code3[int(c0d + rd * t + L)]
+                chs = code3[int(c0s + rs * t + L)]
+                xr = bit * (chd * cd_ + chs * (ar * cs_ - ai * ss))
+                xi = bit * (chd * sd + chs * (ar * ss + ai * cs_))
+                if sigma > 0.0:
+                    kk = (np.uint64(4 * k) + kb) & 0xFFFFFFFF
+                    xr += s3 * (_hash32(kk) * inv32 + _hash32((kk + 1) & 0xFFFFFFFF) * inv32
+                                - 1.0)
+                    xi += s3 * (_hash32((kk + 2) & 0xFFFFFFFF) * inv32
+                                + _hash32((kk + 3) & 0xFFFFFFFF) * inv32 - 1.0)
+                out[m * n + k] = complex(xr, xi)
+
 
 def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None, seed=0,
               channel=0, block0=0):
@@ -224,3 +279,19 @@ def static_blocks(n_blocks, code_length, chip_rate_hz, fs_hz, code0_chips=0.0, d
     blocks[:, 14] = (phase0_cycles + (doppler_hz + replica_doppler_error_hz) * T * m) % 1.0
     blocks[:, 15] = doppler_hz + replica_doppler_error_hz
     return blocks
+
+
+def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0, block0=0):
+    """Complex baseband samples (n_blocks * n_per_block,) complex64 of the direct and the
+    scattered path plus noise (compiled; the numpy twin without numba). Call it block range
+    by block range (``block0`` the first block's absolute index) to stream a long file."""
+    if not HAVE_NUMBA:
+        return synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz, seed, channel,
+                                block0)
+    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    code = np.asarray(code, np.float64)
+    out = np.empty(blocks.shape[0] * int(n_per_block), np.complex64)
+    _synth_kernel(np.ascontiguousarray(np.tile(code, 3)), float(code.size), float(fs_hz),
+                  int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
+                  int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
+    return out

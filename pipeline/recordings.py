@@ -35,3 +35,36 @@ def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
     raw = np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,))
     x = np.asarray(raw, np.float32).reshape(n, 2)
     return (x[:, 0] + 1j * x[:, 1]).astype(np.complex64)
+
+
+def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False):
+    """Stream sample blocks (an iterable of complex arrays) to a recording of format fmt.
+
+    int16 / int8 quantise with ``full_scale`` mapped to the format's largest value (values
+    beyond it clip). Written to NAME.partial, renamed when complete; returns the count."""
+    import os
+
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format: unknown sample format {fmt!r}; known: "
+                          f"{', '.join(FORMATS)}")
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise ConfigError(f"{path}: exists; refusing to overwrite it without --overwrite")
+    dtype, _ = FORMATS[fmt]
+    top = 1.0 if fmt == "gr_complex" else float(np.iinfo(dtype).max)
+    tmp = path.with_name(path.name + ".partial")
+    n = 0
+    try:
+        with open(tmp, "wb") as fh:
+            for x in blocks_iter:
+                iq = np.empty((x.size, 2), np.float32)
+                iq[:, 0], iq[:, 1] = x.real, x.imag
+                if fmt != "gr_complex":
+                    iq = np.clip(np.rint(iq * (top / full_scale)), -top, top)
+                fh.write(iq.astype(dtype).tobytes())
+                n += x.size
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return n

@@ -53,3 +53,42 @@ def test_prompt_noise_variance_is_one_over_cn0_t():
     other = synth.correlate(c, FS, N, b[700:720], cn0_dbhz=40.0, seed=1, channel=1,
                             block0=700)
     assert abs(np.corrcoef(other[:, 1].real, out[700:720, 1].real)[0, 1]) < 0.8
+
+
+def _synth_to_recording_and_acquire(tmp_path):
+    """Samples from the kernel equal the twin's; streamed to an int16 recording in 1 ms
+    blocks, `fsr acquire` finds the PRN at the synthesised Doppler and code phase."""
+    import json
+
+    from pipeline import cli, recordings
+
+    code = codes.bipolar("gps-l1ca", 7).astype(float)
+    fs, n = 4.092e6, 4092
+    # chip 0 at sample 1234.4 (off the sample grid: no floor() ties at chip boundaries)
+    b = _blocks(8, code0_chips=-1234.4 / 4.0, doppler_hz=2345.0, phase0_cycles=0.3,
+                scatter_amp=0.2j, scatter_delay_chips=0.1)
+    a = synth.synthesize(code, fs, n, b, cn0_dbhz=48.0, seed=4)
+    t = synth.synthesize_numpy(code, fs, n, b, cn0_dbhz=48.0, seed=4)
+    np.testing.assert_allclose(a, t, rtol=0, atol=2e-6)
+    rec = tmp_path / "rec.dat"
+    blocks = (synth.synthesize(code, fs, n, b[m:m + 1], 48.0, 4, 0, m) for m in range(8))
+    # per-sample noise sigma 8 at 48 dB-Hz; sum-of-uniforms noise is bounded by 13.9: no clip
+    assert recordings.write(rec, blocks, "int16", full_scale=16.0) == 8 * n
+    # within half a quantisation step in each component
+    np.testing.assert_allclose(recordings.read(rec, "int16") * (16.0 / 32767), a,
+                               atol=np.sqrt(2) * 0.5 * 16.0 / 32767 + 1e-6)
+    rc = cli.main(["acquire", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", str(fs),
+                   "--format", "int16", "--prn", "7,8", "--json"])
+    return rc
+
+
+def test_closed_loop_acquisition(tmp_path, capsys):
+    """Synthesise, stream to int16, acquire: the PRN at its Doppler and code phase."""
+    import json
+
+    rc = _synth_to_recording_and_acquire(tmp_path)
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and [d["prn"] for d in s["satellites"]] == [7]
+    d = s["satellites"][0]
+    assert abs(d["doppler_hz"] - 2345.0) <= 250  # half the 500 Hz step of a 1 ms search
+    assert abs(d["code_phase_samples"] - 1234.4) <= 1
