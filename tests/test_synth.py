@@ -58,8 +58,6 @@ def test_prompt_noise_variance_is_one_over_cn0_t():
 def _synth_to_recording_and_acquire(tmp_path):
     """Samples from the kernel equal the twin's; streamed to an int16 recording in 1 ms
     blocks, `fsr acquire` finds the PRN at the synthesised Doppler and code phase."""
-    import json
-
     from pipeline import cli, recordings
 
     code = codes.bipolar("gps-l1ca", 7).astype(float)
