@@ -118,6 +118,20 @@ def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, ch
     return out
 
 
+def correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips=0.5):
+    """The twin of ``correlate_samples``: E, P, L of one block of recorded samples.
+
+    samples: complex (n,); replica: (code phase at the block's first sample in chips, chip
+    rate in chips/s, carrier phase in cycles, carrier frequency in Hz)."""
+    c0, rate, ph0, f = replica
+    L = code.size
+    t = np.arange(samples.size) / fs_hz
+    x = samples * np.exp(-2j * np.pi * (ph0 + f * t))
+    tau = c0 + rate * t
+    return np.array([np.sum(x * code[np.floor(tau + d).astype(np.int64) % L])
+                     for d in (spacing_chips, 0.0, -spacing_chips)]) / samples.size
+
+
 if HAVE_NUMBA:
     import numba
 
@@ -235,6 +249,31 @@ if HAVE_NUMBA:
                                 + _hash32((kk + 3) & 0xFFFFFFFF) * inv32 - 1.0)
                 out[m * n + k] = complex(xr, xi)
 
+    @numba.njit(cache=True, error_model="numpy")
+    def _corr_samples_kernel(x, fs_hz, code3, L, c0, rate, ph0, f, spacing, out):
+        c0 -= L * math.floor(c0 / L)
+        dt = 1.0 / fs_hz
+        e_re = e_im = p_re = p_im = l_re = l_im = 0.0
+        for k in range(x.size):
+            t = k * dt
+            sn, cs = _sincos2pi(ph0 + f * t)
+            xr = x[k].real * cs + x[k].imag * sn
+            xi = x[k].imag * cs - x[k].real * sn
+            tau = c0 + rate * t + L
+            ce = code3[int(tau + spacing)]
+            cp = code3[int(tau)]
+            cl = code3[int(tau - spacing)]
+            e_re += xr * ce
+            e_im += xi * ce
+            p_re += xr * cp
+            p_im += xi * cp
+            l_re += xr * cl
+            l_im += xi * cl
+        n = x.size
+        out[0] = complex(e_re / n, e_im / n)
+        out[1] = complex(p_re / n, p_im / n)
+        out[2] = complex(l_re / n, l_im / n)
+
 
 def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None, seed=0,
               channel=0, block0=0):
@@ -294,4 +333,18 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
     _synth_kernel(np.ascontiguousarray(np.tile(code, 3)), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
                   int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
+    return out
+
+
+def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=None):
+    """E, P, L (3,) complex of one block of recorded samples against a replica (compiled;
+    the numpy twin without numba). code3: the code three times over, to reuse."""
+    if not HAVE_NUMBA:
+        return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
+    code = np.asarray(code, np.float64)
+    c3 = np.tile(code, 3) if code3 is None else code3
+    out = np.empty(3, np.complex128)
+    c0, rate, ph0, f = (float(v) for v in replica)
+    _corr_samples_kernel(np.ascontiguousarray(samples, np.complex64), float(fs_hz), c3,
+                         float(code.size), c0, rate, ph0, f, float(spacing_chips), out)
     return out

@@ -264,6 +264,29 @@ def cmd_acquire(args):
     return 0
 
 
+def cmd_ingest(args):
+    from . import ingest
+
+    _check_outputs(args, [args.output], args.files)
+    try:
+        from fsrsim import signals
+
+        sig = signals.get(args.signal)
+    except ValueError as exc:
+        raise cfgmod.ConfigError(f"--signal: {exc}") from None
+    if not args.sample_rate_hz > sig.chip_rate_hz:
+        raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not above the "
+                                 f"{sig.name} chip rate {sig.chip_rate_hz:g} Hz")
+    c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
+                      args.doppler_max_hz)
+    ingest.write(args.output, c, args.overwrite)
+    n = int(np.sum(c["valid"]))
+    _emit(args, dict(output=str(args.output), channels=n, satellites=list(c["tx_id"])),
+          f"{n} channels ({', '.join(c['tx_id'])}) over {len(c['rx_id'])} receivers, "
+          f"{c['t_s'].size} intervals: written {args.output}")
+    return 0
+
+
 # --------------------------------------------------------------------- config / inspect
 
 
@@ -395,6 +418,18 @@ def build_parser():
                    help="code periods read (non-coherent sum of 1 ms blocks)")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=cmd_acquire)
+
+    n = sub.add_parser("ingest", help="recordings (one per receiver) to a correlations file")
+    n.add_argument("files", type=Path, nargs="+")
+    n.add_argument("--signal", required=True)
+    n.add_argument("--sample-rate-hz", type=float, required=True)
+    n.add_argument("--format", default="gr_complex")
+    n.add_argument("--stations", type=Path, required=True, help="stations TOML")
+    n.add_argument("--doppler-max-hz", type=float, default=10e3)
+    n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
+    n.add_argument("--json", action="store_true")
+    n.add_argument("--overwrite", action="store_true")
+    n.set_defaults(func=cmd_ingest)
 
     g = sub.add_parser("config", help="print the resolved scenario, or every key")
     g.add_argument("scenario", type=Path, nargs="?")

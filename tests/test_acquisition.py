@@ -94,3 +94,52 @@ def test_acquire_bad_input(tmp_path, capsys, content, args, words):
     err = capsys.readouterr().err
     assert rc == 2 and words in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.dat"]
+
+
+@needs_rec
+def test_ingest_gsoc_to_correlations_file(tmp_path, capsys):
+    """One recording, one receiver: the acquired satellites tracked into a correlations file
+    of the DESIGN.md schema, prompts normalised to the direct amplitude."""
+    import h5py
+
+    st = tmp_path / "stations.toml"
+    st.write_text('[[receiver]]\nid = "CTTC"\npos_m = [0.0, 0.0, 0.0]\n\n'
+                  '[[transmitter]]\nid = "G29"\npos_m = [1e6, 2e6, 2.0e7]\n')
+    out = tmp_path / "corr.h5"
+    rc = cli.main(["ingest", str(REC / "GSoC_CTTC_capture_2012_07_26_4Msps_4ms.dat"),
+                   "--signal", "gps-l1ca", "--sample-rate-hz", "4e6", "--stations", str(st),
+                   "--doppler-max-hz", "20000", "-o", str(out), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and {"G29", "G25", "G31", "G12"} <= set(s["satellites"])
+    with h5py.File(out) as f:
+        assert f.attrs["schema"] == "fsrsim/correlations"
+        assert f.attrs["source"].startswith("recording:GSoC")
+        ids = [x.decode() for x in f["geometry/tx_id"][()]]
+        P = f["correlations/prompt"][()]
+        assert P.shape == (len(ids), 1, 4) and f["correlations/t_s"][1] == pytest.approx(1e-3)
+        i = ids.index("G29")
+        assert np.mean(np.abs(P[i, 0])) == pytest.approx(1.0, rel=1e-5)
+        assert np.all(np.abs(P[i, 0]) > 0.8)
+        assert f["correlations/cn0_dbhz"][i, 0] > 45  # the strongest satellite
+        np.testing.assert_array_equal(f["geometry/tx_pos_m"][i], [1e6, 2e6, 2.0e7])
+        assert np.all(np.isnan(f["geometry/tx_pos_m"][ids.index("G25")]))
+    rc = cli.main(["inspect", str(out)])
+    assert rc == 0
+
+
+def test_ingest_bad_input(tmp_path, capsys):
+    rec = tmp_path / "r.dat"
+    rec.write_bytes(b"\x00" * 8 * 4000 * 2)
+    st = tmp_path / "st.toml"
+    st.write_text('[[receiver]]\nid = "A"\npos_m = [0.0, 0.0, 0.0]\n')
+    two = tmp_path / "two.toml"
+    two.write_text(st.read_text() + '\n[[receiver]]\nid = "B"\npos_m = [1.0, 0.0, 0.0]\n')
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[receiver]]\nid = "A"\npos_m = [0.0, 0.0]\n')
+    base = ["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4e6", "-o",
+            str(tmp_path / "c.h5")]
+    for stations, words in ((two, "2 [[receiver]] tables for 1 recordings"),
+                            (bad, "pos_m"), (tmp_path / "none.toml", "cannot read")):
+        rc = cli.main(base + ["--stations", str(stations)])
+        assert rc == 2 and words in capsys.readouterr().err
+    assert not (tmp_path / "c.h5").exists()

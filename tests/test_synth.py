@@ -90,3 +90,20 @@ def test_closed_loop_acquisition(tmp_path, capsys):
     d = s["satellites"][0]
     assert abs(d["doppler_hz"] - 2345.0) <= 250  # half the 500 Hz step of a 1 ms search
     assert abs(d["code_phase_samples"] - 1234.4) <= 1
+
+
+def test_sample_correlator_matches_twin_and_the_fused_model():
+    """Correlating synthesised samples equals the twin; without noise it equals the fused
+    synthesis + correlation of the same block (the two routes to E, P, L)."""
+    code = codes.bipolar("gps-l1ca", 3).astype(float)
+    b = _blocks(1, code0_chips=-100.3, doppler_hz=1234.0, phase0_cycles=0.1,
+                scatter_amp=0.2 + 0.1j, scatter_delay_chips=0.2, scatter_doppler_hz=30.0)
+    rep = (-100.2, 1.023e6, 0.15, 1230.0)
+    for cn0 in (None, 45.0):
+        x = synth.synthesize(code, FS, N, b, cn0_dbhz=cn0, seed=1)
+        a = synth.correlate_samples(x, FS, code, rep)
+        t = synth.correlate_samples_numpy(x, FS, code, rep)
+        np.testing.assert_allclose(a, t, rtol=0, atol=1e-6)
+    fused = synth.correlate(code, FS, N, np.concatenate([b[:, :12], [rep]], axis=1))[0]
+    x = synth.synthesize(code, FS, N, b)
+    np.testing.assert_allclose(synth.correlate_samples(x, FS, code, rep), fused, atol=1e-6)

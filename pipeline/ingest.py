@@ -1,0 +1,134 @@
+"""`fsr ingest`: recordings (one per receiver) -> a correlations file (DESIGN.md section 5).
+
+Per recording: acquisition of every PRN of the signal, then tracking of each one found
+(``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
+replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
+of each (satellite, receiver) pair is normalised by its mean magnitude (direct amplitude
+1); C/N0 from the tracking's NWPR estimator when the recording holds 100 ms or more, else
+from the acquisition metric (metric - 1 = C/N0 T for one coherent code period).
+
+Stations (TOML): ``[[receiver]]`` tables, one per recording in the order given, with ``id``
+and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``C32``) and
+``pos_m`` for satellites whose positions are known (others are written as NaN).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from fsrsim import codes, signals, synth, tracking
+from fsrsim.acquisition import acquire
+
+from . import config as cfgmod
+from . import h5io
+from .recordings import read
+
+PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
+
+
+def read_stations(path, n_files):
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise cfgmod.ConfigError(f"{path}: cannot read the stations file ({exc.strerror})") \
+            from None
+    except tomllib.TOMLDecodeError as exc:
+        raise cfgmod.ConfigError(f"{path}: malformed TOML: {exc}") from None
+    for t in raw:
+        if t not in ("receiver", "transmitter"):
+            raise cfgmod.ConfigError(f"{path}: unknown table [{t}] (known: receiver, "
+                                     "transmitter)")
+    rx = [cfgmod._table(str(path), f"receiver {i}", cfgmod.SPEC["receiver"], r)
+          for i, r in enumerate(raw.get("receiver", []))]
+    tx = [cfgmod._table(str(path), f"transmitter {i}", cfgmod.SPEC["transmitter"], r)
+          for i, r in enumerate(raw.get("transmitter", []))]
+    if len(rx) != n_files:
+        raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
+                                 "recordings (one per recording, in the same order)")
+    return rx, {t["id"]: t["pos_m"] for t in tx}
+
+
+def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
+    sig = signals.get(signal)
+    rx, tx_known = read_stations(stations, len(files))
+    n_per = int(round(fs_hz * sig.code_period_s))
+    per_rx = []
+    for f in files:
+        x = read(f, fmt)
+        n_blocks = x.size // n_per
+        if n_blocks < 1:
+            raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
+                                     f"({n_per} samples)")
+        found, _ = acquire(x[: n_per * min(n_blocks, 10)], fs_hz, signal,
+                           doppler_max_hz=doppler_max_hz, p_fa=p_fa)
+        chans = {}
+        for a in found:
+            code = codes.bipolar(signal, a.prn).astype(np.float64)
+            code3 = np.tile(code, 3)
+
+            def corr(m, rep, x=x, code=code, code3=code3):
+                return synth.correlate_samples(x[m * n_per:(m + 1) * n_per], fs_hz, code, rep,
+                                               code3=code3)
+
+            cfg = tracking.LoopConfig(pull_in_ms=min(200, n_blocks))
+            c0 = -a.code_phase_samples * sig.chip_rate_hz / fs_hz
+            r = tracking.track(corr, n_blocks, sig.code_period_s, sig.code_length,
+                               sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg)
+            cn0 = (float(np.mean(r.cn0_dbhz)) if r.cn0_dbhz.size else
+                   10 * np.log10(max(a.metric - 1.0, 1e-3) / sig.code_period_s))
+            chans[f"{PREFIX[signal]}{a.prn:02d}"] = (r, cn0)
+        per_rx.append((chans, n_blocks))
+    tx_id = sorted({k for chans, _ in per_rx for k in chans})
+    n_t = min(n for _, n in per_rx)
+    prompt = np.zeros((len(tx_id), len(rx), n_t), np.complex64)
+    early = np.zeros_like(prompt)
+    late = np.zeros_like(prompt)
+    valid = np.zeros((len(tx_id), len(rx)), bool)
+    cn0 = np.full((len(tx_id), len(rx)), np.nan, np.float32)
+    for k, (chans, _) in enumerate(per_rx):
+        for n, tid in enumerate(tx_id):
+            if tid not in chans:
+                continue
+            r, c = chans[tid]
+            scale = np.mean(np.abs(r.prompt[:n_t]))
+            prompt[n, k] = r.prompt[:n_t] / scale
+            early[n, k] = r.early[:n_t] / scale
+            late[n, k] = r.late[:n_t] / scale
+            valid[n, k] = True
+            cn0[n, k] = c
+    tx_pos = np.array([tx_known.get(t, (np.nan,) * 3) for t in tx_id], float).reshape(-1, 3)
+    return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
+                rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
+                t_s=np.arange(n_t) * sig.code_period_s, prompt=prompt, early=early, late=late,
+                valid=valid, cn0_dbhz=cn0, t_int_s=sig.code_period_s,
+                wavelength_m=sig.wavelength_m, signal=signal,
+                source="recording:" + ",".join(Path(f).name for f in files))
+
+
+def write(path, c, overwrite=False):
+    with h5io.atomic_h5(path, overwrite) as f:
+        h5io.write_header(f, "fsrsim/correlations", "ingest", c["source"])
+        g = f.create_group("geometry")
+        g.attrs["frame"] = "enu"
+        h5io.put(g, "tx_id", list(c["tx_id"]) or np.array([], dtype=object), "1",
+                 "transmitter names (G: GPS, C: BeiDou, then the PRN)", ["tx"])
+        h5io.put(g, "rx_id", list(c["rx_id"]), "1", "receiver names", ["rx"])
+        h5io.put(g, "tx_pos_m", c["tx_pos_m"], "m",
+                 "transmitter positions at t = 0 (ENU); NaN where not given", ["tx", "xyz"])
+        h5io.put(g, "rx_pos_m", c["rx_pos_m"], "m", "receiver positions (ENU)", ["rx", "xyz"])
+        cg = f.create_group("correlations")
+        cg.attrs.update(t_int_s=c["t_int_s"], wavelength_m=c["wavelength_m"],
+                        signal=c["signal"], normalization="direct_unit (mean |prompt|)")
+        h5io.put(cg, "t_s", c["t_s"], "s", "start of each correlation interval, from the "
+                 "recordings' first sample", ["t"])
+        for name in ("prompt", "early", "late"):
+            h5io.put(cg, name, c[name], "1", f"{name} correlator output, direct amplitude 1",
+                     ["tx", "rx", "t"], compress=True)
+        h5io.put(cg, "valid", c["valid"], "1", "the satellite was acquired and tracked at "
+                 "this receiver", ["tx", "rx"])
+        h5io.put(cg, "cn0_dbhz", c["cn0_dbhz"], "dB-Hz", "estimated C/N0 per pair",
+                 ["tx", "rx"])
