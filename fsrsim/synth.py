@@ -143,28 +143,30 @@ if HAVE_NUMBA:
         x = (x * 0x846CA68B) & 0xFFFFFFFF
         return (x ^ (x >> 16)) & 0xFFFFFFFF
 
-    @numba.njit(cache=True, inline="always")
+    # fastmath: lets LLVM reassociate the sums of the inner loops, without which nothing
+    # vectorises (measured: ~25 Msps without, several times that with)
+    _fast = dict(cache=True, error_model="numpy", fastmath=True)
+
+    @numba.njit(cache=True, inline="always", fastmath=True)
     def _sincos2pi(x):
         """sin and cos of 2 pi x (x in cycles): reduction to an octant, odd/even Taylor
         polynomials to degree 11/12 (error below 1e-11), quadrant by selection."""
-        r = x - math.floor(x + 0.5)  # [-0.5, 0.5)
-        q = math.floor(4.0 * r + 0.5)  # quadrant -2..2
+        r = x - np.floor(x + 0.5)  # [-0.5, 0.5)
+        q = np.floor(4.0 * r + 0.5)  # quadrant -2..2
         a = 2.0 * math.pi * (r - 0.25 * q)  # [-pi/4, pi/4]
         a2 = a * a
         sn = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
             1.0 / 362880 + a2 * (-1.0 / 39916800))))))
         cs = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
             -1.0 / 3628800 + a2 * (1.0 / 479001600))))))
-        k = int(q) & 3
-        if k == 0:
-            return sn, cs
-        if k == 1:
-            return cs, -sn
-        if k == 2:
-            return -sn, -cs
-        return -cs, sn
+        odd = q != 2.0 * np.floor(0.5 * q)  # rotate by q quarter turns, by selects
+        s1 = cs if odd else sn
+        c1 = sn if odd else cs
+        neg_s = (q == 2.0) | (q == -1.0) | (q == -2.0)
+        neg_c = (q == 1.0) | (q == 2.0) | (q == -2.0)
+        return (-s1 if neg_s else s1), (-c1 if neg_c else c1)
 
-    @numba.njit(cache=True, error_model="numpy")
+    @numba.njit(**_fast)
     def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
                           out):
         """code3: the code three times over (index floor(tau) + L, no modulo)."""
@@ -218,7 +220,7 @@ if HAVE_NUMBA:
             out[m, 1] = complex(p_re * inv_n, p_im * inv_n)
             out[m, 2] = complex(l_re * inv_n, l_im * inv_n)
 
-    @numba.njit(cache=True, error_model="numpy")
+    @numba.njit(**_fast)
     def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
         s3 = sigma * math.sqrt(3.0)
         inv32 = 1.0 / 4294967296.0
@@ -249,7 +251,7 @@ if HAVE_NUMBA:
                                 + _hash32((kk + 3) & 0xFFFFFFFF) * inv32 - 1.0)
                 out[m * n + k] = complex(xr, xi)
 
-    @numba.njit(cache=True, error_model="numpy")
+    @numba.njit(**_fast)
     def _corr_samples_kernel(x, fs_hz, code3, L, c0, rate, ph0, f, spacing, out):
         c0 -= L * math.floor(c0 / L)
         dt = 1.0 / fs_hz

@@ -1,0 +1,66 @@
+"""Synthesis + E/P/L correlation throughput (Msamples/s), run by hand (not a test).
+
+``python benchmarks/bench_synth.py``: one thread, for GPS L1 C/A at 4.092 Msps and BeiDou
+B3I at 20.46 Msps (direct + scattered path + noise at 45 dB-Hz, E/P/L against a replica
+with errors), against the numpy twin and against this machine's compute-bound rate for a
+tight complex multiply-accumulate loop, all measured in this run (medians of 5 rounds).
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fsrsim import codes, synth  # noqa: E402
+
+
+@numba.njit(cache=True, fastmath=True)
+def _cmac(xr, xi, yr, yi, reps):
+    acc_r = acc_i = 0.0
+    for _ in range(reps):
+        for k in range(xr.size):
+            acc_r += xr[k] * yr[k] - xi[k] * yi[k]
+            acc_i += xr[k] * yi[k] + xi[k] * yr[k]
+    return acc_r, acc_i
+
+
+def median_rate(fn, n_samples, rounds=5):
+    fn()
+    rates = []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        fn()
+        rates.append(n_samples / (time.perf_counter() - t) / 1e6)
+    return float(np.median(rates))
+
+
+def main():
+    rows = []
+    x = np.random.default_rng(0).standard_normal((4, 4096))
+    mac = median_rate(lambda: _cmac(x[0], x[1], x[2], x[3], 2000), 4096 * 2000)
+    for signal, prn, fs, L, fc in (("gps-l1ca", 3, 4.092e6, 1023, 1.023e6),
+                                   ("bds-b3i", 30, 20.46e6, 10230, 10.23e6)):
+        code = codes.bipolar(signal, prn).astype(float)
+        n = int(round(fs * L / fc))
+        n_blocks = 200 if signal == "gps-l1ca" else 40
+        b = synth.static_blocks(n_blocks, L, fc, fs, code0_chips=3.3, doppler_hz=1000.0,
+                                scatter_amp=0.1 + 0.05j, scatter_delay_chips=0.1,
+                                replica_code_error_chips=0.05, replica_doppler_error_hz=5.0)
+        k = median_rate(lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0), n_blocks * n)
+        npy = median_rate(lambda: synth.correlate_numpy(code, fs, n, b[:4], cn0_dbhz=45.0),
+                          4 * n, rounds=3)
+        rows.append((signal, fs, k, npy))
+    print(f"compute-bound complex multiply-accumulate, 1 thread: {mac:.0f} M/s")
+    print(f"{'signal':<10} {'fs (Msps)':>9} {'kernel Msps':>12} {'numpy Msps':>11} "
+          f"{'x numpy':>8} {'/ MAC rate':>10}")
+    for signal, fs, k, npy in rows:
+        print(f"{signal:<10} {fs / 1e6:>9.3f} {k:>12.1f} {npy:>11.1f} {k / npy:>8.1f} "
+              f"{k / mac:>10.2f}")
+
+
+if __name__ == "__main__":
+    main()
