@@ -2,8 +2,9 @@
 
 ``python benchmarks/bench_synth.py``: one thread, for GPS L1 C/A at 4.092 Msps and BeiDou
 B3I at 20.46 Msps (direct + scattered path + noise at 45 dB-Hz, E/P/L against a replica
-with errors), against the numpy twin and against this machine's compute-bound rate for a
-tight complex multiply-accumulate loop, all measured in this run (medians of 5 rounds).
+with errors), one and two threads (prange over blocks), against the numpy twin and against this
+machine's compute-bound rate for a tight complex multiply-accumulate loop, all measured in
+this run (medians of 5 rounds).
 """
 
 import sys
@@ -50,16 +51,20 @@ def main():
         b = synth.static_blocks(n_blocks, L, fc, fs, code0_chips=3.3, doppler_hz=1000.0,
                                 scatter_amp=0.1 + 0.05j, scatter_delay_chips=0.1,
                                 replica_code_error_chips=0.05, replica_doppler_error_hz=5.0)
+        numba.set_num_threads(1)
         k = median_rate(lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0), n_blocks * n)
+        numba.set_num_threads(2)
+        k2 = median_rate(lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0), n_blocks * n)
+        numba.set_num_threads(1)
         npy = median_rate(lambda: synth.correlate_numpy(code, fs, n, b[:4], cn0_dbhz=45.0),
                           4 * n, rounds=3)
-        rows.append((signal, fs, k, npy))
+        rows.append((signal, fs, k, k2, npy))
     print(f"compute-bound complex multiply-accumulate, 1 thread: {mac:.0f} M/s")
-    print(f"{'signal':<10} {'fs (Msps)':>9} {'kernel Msps':>12} {'numpy Msps':>11} "
-          f"{'x numpy':>8} {'/ MAC rate':>10}")
-    for signal, fs, k, npy in rows:
-        print(f"{signal:<10} {fs / 1e6:>9.3f} {k:>12.1f} {npy:>11.1f} {k / npy:>8.1f} "
-              f"{k / mac:>10.2f}")
+    print(f"{'signal':<10} {'fs (Msps)':>9} {'1 thread':>9} {'2 threads':>10} {'x1':>5} "
+          f"{'numpy':>7} {'x numpy':>8}   (Msps)")
+    for signal, fs, k, k2, npy in rows:
+        print(f"{signal:<10} {fs / 1e6:>9.3f} {k:>9.1f} {k2:>10.1f} {k2 / k:>5.2f} "
+              f"{npy:>7.1f} {k / npy:>8.1f}")
 
 
 if __name__ == "__main__":

@@ -146,6 +146,7 @@ if HAVE_NUMBA:
     # fastmath: lets LLVM reassociate the sums of the inner loops, without which nothing
     # vectorises (measured: ~25 Msps without, several times that with)
     _fast = dict(cache=True, error_model="numpy", fastmath=True)
+    _par = dict(_fast, parallel=True)
 
     @numba.njit(cache=True, inline="always", fastmath=True)
     def _sincos2pi(x):
@@ -166,15 +167,17 @@ if HAVE_NUMBA:
         neg_c = (q == 1.0) | (q == 2.0) | (q == -2.0)
         return (-s1 if neg_s else s1), (-c1 if neg_c else c1)
 
-    @numba.njit(**_fast)
+    @numba.njit(**_par)
     def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
                           out):
-        """code3: the code three times over (index floor(tau) + L, no modulo)."""
+        """code3: the code three times over (index floor(tau) + L, no modulo). Blocks run in
+        parallel (open-loop replica); the counter-based noise makes the result the same for
+        any number of threads."""
         inv_n = 1.0 / n
         s3 = sigma * math.sqrt(3.0)
         inv32 = 1.0 / 4294967296.0
         dt = 1.0 / fs_hz
-        for m in range(blocks.shape[0]):
+        for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
                 blocks[m, 4]
             bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]
@@ -220,12 +223,12 @@ if HAVE_NUMBA:
             out[m, 1] = complex(p_re * inv_n, p_im * inv_n)
             out[m, 2] = complex(l_re * inv_n, l_im * inv_n)
 
-    @numba.njit(**_fast)
+    @numba.njit(**_par)
     def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
         s3 = sigma * math.sqrt(3.0)
         inv32 = 1.0 / 4294967296.0
         dt = 1.0 / fs_hz
-        for m in range(blocks.shape[0]):
+        for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
                 blocks[m, 4]
             bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]

@@ -107,3 +107,22 @@ def test_sample_correlator_matches_twin_and_the_fused_model():
     fused = synth.correlate(code, FS, N, np.concatenate([b[:, :12], [rep]], axis=1))[0]
     x = synth.synthesize(code, FS, N, b)
     np.testing.assert_allclose(synth.correlate_samples(x, FS, code, rep), fused, atol=1e-6)
+
+
+def test_same_output_for_any_thread_count():
+    import numba
+
+    code = codes.bipolar("gps-l1ca", 9).astype(float)
+    b = _blocks(8, code0_chips=5.3, doppler_hz=900.0, scatter_amp=0.1)
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = synth.correlate(code, FS, N, b, cn0_dbhz=40.0, seed=2)
+        s1 = synth.synthesize(code, FS, N, b, cn0_dbhz=40.0, seed=2)
+        numba.set_num_threads(max(2, old))
+        two = synth.correlate(code, FS, N, b, cn0_dbhz=40.0, seed=2)
+        s2 = synth.synthesize(code, FS, N, b, cn0_dbhz=40.0, seed=2)
+    finally:
+        numba.set_num_threads(old)
+    np.testing.assert_array_equal(one, two)
+    np.testing.assert_array_equal(s1, s2)
