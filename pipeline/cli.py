@@ -319,7 +319,8 @@ def cmd_inspect(args):
             raise h5io.SchemaError(f"{path}: schema {schema!r} is not one of ours "
                                    f"({', '.join(h5io.SCHEMAS)})")
     # validate through the reader of that schema where there is one
-    readers = {"fsrsim/detections": h5io.read_detections, "fsrsim/estimate": h5io.read_estimate}
+    readers = {"fsrsim/detections": h5io.read_detections, "fsrsim/estimate": h5io.read_estimate,
+               "fsrsim/correlations": h5io.read_correlations}
     if schema in readers:
         readers[schema](path)
     else:

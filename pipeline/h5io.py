@@ -356,3 +356,30 @@ def read_estimate(path):
                     covariance=need(f, "estimate/covariance", None, (9, 9)),
                     method=f["estimate"].attrs["method"],
                     t_ref_s=float(f["estimate"].attrs["t_ref_s"]))
+
+
+def read_correlations(path):
+    """Validated content of a correlations file (for replay and detection)."""
+    f = open_checked(path, "fsrsim/correlations")
+    with f:
+        tx_id = need(f, "geometry/tx_id", dtype_kind="str")
+        rx_id = need(f, "geometry/rx_id", dtype_kind="str")
+        n_tx, n_rx = tx_id.size, rx_id.size
+        t = need(f, "correlations/t_s", "s", (None,))
+        P = need(f, "correlations/prompt", None, (n_tx, n_rx, t.size))
+        d = dict(path=str(path), tx_id=tuple(tx_id), rx_id=tuple(rx_id), t_s=t, prompt=P,
+                 tx_pos_m=need(f, "geometry/tx_pos_m", "m", (n_tx, 3)),
+                 rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
+                 valid=(need(f, "correlations/valid", None, (n_tx, n_rx)).astype(bool)
+                        if "correlations/valid" in f else np.ones((n_tx, n_rx), bool)),
+                 attrs={k: f["correlations"].attrs[k] for k in f["correlations"].attrs})
+    if t.size > 1:
+        dt = np.diff(t)
+        if not np.all(np.isfinite(t)) or np.max(np.abs(dt - dt[0])) > 1e-6 * abs(dt[0]):
+            raise InputError(f"{path}:/correlations/t_s is not a uniform time axis")
+    if not np.all(np.isfinite(P[d["valid"]])):
+        raise InputError(f"{path}:/correlations/prompt has NaN or infinite samples in valid "
+                         "pairs")
+    if not np.all(np.isfinite(d["rx_pos_m"])):
+        raise InputError(f"{path}:/geometry/rx_pos_m has NaN or infinite values")
+    return d

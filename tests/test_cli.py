@@ -5,6 +5,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 from pipeline import cli
 from pipeline import montecarlo as mcstage
@@ -202,3 +203,43 @@ def test_third_party_detections_without_provenance(tmp_path, capsys):
         del f["provenance"]
     rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json")
     assert rc == 0, err
+
+
+def test_correlations_reader_validates(tmp_path, capsys):
+    """A correlations file written by hand in plain h5py: read back, and its faults named."""
+    from pipeline import h5io
+
+    path = tmp_path / "corr.h5"
+
+    def make(t, prompt):
+        with h5py.File(path, "w") as f:
+            f.attrs.update(schema="fsrsim/correlations", schema_version="1.0")
+            g = f.create_group("geometry")
+            for name, data, units in (("tx_id", np.array(["G01"], dtype=h5py.string_dtype()),
+                                       "1"),
+                                      ("rx_id", np.array(["R1"], dtype=h5py.string_dtype()),
+                                       "1"),
+                                      ("tx_pos_m", np.zeros((1, 3)) + 2e7, "m"),
+                                      ("rx_pos_m", np.zeros((1, 3)), "m")):
+                g.create_dataset(name, data=data).attrs["units"] = units
+            c = f.create_group("correlations")
+            c.create_dataset("t_s", data=t).attrs["units"] = "s"
+            c.create_dataset("prompt", data=prompt)
+
+    t = np.arange(100) * 1e-3
+    make(t, np.ones((1, 1, 100), np.complex64))
+    assert h5io.read_correlations(path)["prompt"].shape == (1, 1, 100)
+    assert cli.main(["inspect", str(path)]) == 0
+    t2 = t.copy()
+    t2[50] += 3e-4
+    make(t2, np.ones((1, 1, 100), np.complex64))
+    with pytest.raises(h5io.InputError, match="uniform"):
+        h5io.read_correlations(path)
+    bad = np.ones((1, 1, 100), np.complex64)
+    bad[0, 0, 3] = np.nan
+    make(t, bad)
+    with pytest.raises(h5io.InputError, match="NaN"):
+        h5io.read_correlations(path)
+    make(t, np.ones((1, 1, 99), np.complex64))
+    with pytest.raises(h5io.SchemaError, match="shape"):
+        h5io.read_correlations(path)
