@@ -51,8 +51,13 @@ class Acquisition:
 
 
 def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=None, n_coh=1,
-           n_noncoh=None, p_fa=1e-3):
-    """Search one PRN. samples: complex (n,), at least n_coh * n_noncoh code periods."""
+           n_noncoh=None, p_fa=1e-3, doppler_center_hz=0.0):
+    """Search one PRN over doppler_center_hz +- doppler_max_hz. samples: complex (n,), at
+    least n_coh * n_noncoh code periods."""
+    if not (0 < p_fa < 1):
+        raise ValueError(f"p_fa must be between 0 and 1, found {p_fa!r}")
+    if not (np.isfinite(doppler_max_hz) and 0 <= doppler_max_hz <= 1e5):
+        raise ValueError(f"doppler_max_hz must be in [0, 1e5] Hz, found {doppler_max_hz!r}")
     sig = get(signal)
     n_per = int(round(fs_hz * sig.code_period_s))
     blk = n_per * n_coh
@@ -62,7 +67,8 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
                          f"{blk} ({n_coh} code periods at {fs_hz} Hz)")
     n_noncoh = avail if n_noncoh is None else min(n_noncoh, avail)
     step = doppler_step_hz or 0.5 / (n_coh * sig.code_period_s)
-    dopplers = np.arange(-doppler_max_hz, doppler_max_hz + 0.5 * step, step)
+    dopplers = doppler_center_hz + np.arange(-doppler_max_hz, doppler_max_hz + 0.5 * step,
+                                             step)
     code = sampled_code(signal, prn, fs_hz, n_per)
     code_f = np.conj(np.fft.fft(np.tile(code, n_coh)))
     t = np.arange(blk) / fs_hz

@@ -21,7 +21,7 @@ sum of two uniforms scaled to the variance): the same for any thread count or ch
 does not depend on how a recording is cut into calls.
 Techniques from ../shared/PERFORMANCE.md: residual phasors (the signal's phase less the
 replica's, two sincos per sample, the noise not rotated: the same distribution for white
-circular noise), a polynomial sincos, and a code three periods long indexed without modulo.
+circular noise), a polynomial sincos, and a code four periods long indexed without modulo.
 """
 
 from __future__ import annotations
@@ -170,7 +170,8 @@ if HAVE_NUMBA:
     @numba.njit(**_par)
     def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
                           out):
-        """code3: the code three times over (index floor(tau) + L, no modulo). Blocks run in
+        """code3: the code four times over (index floor(tau) + L < 3 L + 2, no modulo; c0
+        folded into [0, L), and one block spans at most one period plus a chip). Blocks run in
         parallel (open-loop replica); the counter-based noise makes the result the same for
         any number of threads."""
         inv_n = 1.0 / n
@@ -289,7 +290,7 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     out = np.empty((blocks.shape[0], 3), np.complex128)
     code = np.asarray(code, np.float64)
-    _correlate_kernel(np.ascontiguousarray(np.tile(code, 3)), float(code.size), float(fs_hz),
+    _correlate_kernel(np.ascontiguousarray(np.tile(code, 4)), float(code.size), float(fs_hz),
                       int(n_per_block),
                       np.ascontiguousarray(blocks, np.float64), float(spacing_chips), sigma,
                       int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
@@ -335,7 +336,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     code = np.asarray(code, np.float64)
     out = np.empty(blocks.shape[0] * int(n_per_block), np.complex64)
-    _synth_kernel(np.ascontiguousarray(np.tile(code, 3)), float(code.size), float(fs_hz),
+    _synth_kernel(np.ascontiguousarray(np.tile(code, 4)), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
                   int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
     return out
@@ -343,11 +344,14 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
 
 def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=None):
     """E, P, L (3,) complex of one block of recorded samples against a replica (compiled;
-    the numpy twin without numba). code3: the code three times over, to reuse."""
+    the numpy twin without numba). code3: the code four times over, to reuse. The block
+    must not span more than one code period plus a chip."""
     if not HAVE_NUMBA:
         return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
     code = np.asarray(code, np.float64)
-    c3 = np.tile(code, 3) if code3 is None else code3
+    if samples.size * replica[1] / fs_hz > code.size + 1:
+        raise ValueError("correlate_samples: a block longer than one code period")
+    c3 = np.tile(code, 4) if code3 is None else code3
     out = np.empty(3, np.complex128)
     c0, rate, ph0, f = (float(v) for v in replica)
     _corr_samples_kernel(np.ascontiguousarray(samples, np.complex64), float(fs_hz), c3,

@@ -70,9 +70,15 @@ def bit_sync(prompt, period=20):
 
 
 def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
-          doppler0_hz, code0_chips, cfg: LoopConfig = LoopConfig(), bit_period=20):
-    """Close the loops for n_ms blocks from an acquisition (Doppler, code phase in chips)."""
-    T = code_period_s
+          doppler0_hz, code0_chips, cfg: LoopConfig = LoopConfig(), bit_period=20,
+          block_s=None):
+    """Close the loops for n_ms blocks from an acquisition (Doppler, code phase in chips).
+
+    block_s: the duration of one block (default one code period); a recording cut into
+    blocks of a whole number of samples has blocks slightly off the code period. Bits and
+    C/N0 assume one block per code period and GPS-like 20 ms bits without a secondary code
+    (BeiDou's NH20 is not wiped off yet)."""
+    T = code_period_s if block_s is None else block_s
     f = doppler0_hz  # carrier NCO frequency (Hz)
     phase = 0.0  # carrier phase at the block start (cycles)
     code = code0_chips  # replica code phase at the block start (chips)
@@ -110,7 +116,8 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
         cerr = (1 - cfg.spacing_chips) * (ea - la) / (ea + la) if ea + la > 0 else 0.0
         # advance to the next block: carrier-aided code NCO, plus the DLL's correction
         phase = (phase + dopp[m] * T) % 1.0
-        code = code + rate * T - code_length + w0d * T * cerr
+        code = code + rate * T + w0d * T * cerr
+        code -= code_length * math.floor(code / code_length)
     P = out["P"]
     k0 = bit_sync(P[cfg.pull_in_ms:], bit_period)
     start = cfg.pull_in_ms + k0

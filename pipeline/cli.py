@@ -235,12 +235,19 @@ def cmd_acquire(args):
         sig = signals.get(args.signal)
     except ValueError as exc:
         raise cfgmod.ConfigError(f"--signal: {exc}") from None
-    if not args.sample_rate_hz > sig.chip_rate_hz:
-        raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not above the "
-                                 f"{sig.name} chip rate {sig.chip_rate_hz:g} Hz")
+    _check_rx_args(args, sig)
+    if args.max_periods < 1:
+        raise cfgmod.ConfigError(f"--max-periods: expected 1 or more, found {args.max_periods}")
+    if not 0 < args.p_fa < 1:
+        raise cfgmod.ConfigError(f"--p-fa: expected a probability between 0 and 1, found "
+                                 f"{args.p_fa}")
     prns = None
     if args.prn:
-        prns = [int(p) for p in args.prn.split(",")]
+        try:
+            prns = [int(p) for p in args.prn.split(",")]
+        except ValueError:
+            raise cfgmod.ConfigError(f"--prn: expected PRN numbers separated by commas, found "
+                                     f"{args.prn!r}") from None
         bad = [p for p in prns if p not in sig.prns]
         if bad:
             raise cfgmod.ConfigError(f"--prn: {sig.name} has no PRN {bad[0]} (PRNs "
@@ -264,6 +271,18 @@ def cmd_acquire(args):
     return 0
 
 
+def _check_rx_args(args, sig):
+    """Sample rate above the chip rate and finite; Doppler span finite, 0 .. 100 kHz."""
+    import math
+
+    if not (math.isfinite(args.sample_rate_hz) and args.sample_rate_hz > sig.chip_rate_hz):
+        raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not a finite "
+                                 f"rate above the {sig.name} chip rate {sig.chip_rate_hz:g} Hz")
+    if not (math.isfinite(args.doppler_max_hz) and 0 <= args.doppler_max_hz <= 1e5):
+        raise cfgmod.ConfigError(f"--doppler-max-hz: expected 0 to 100000 Hz, found "
+                                 f"{args.doppler_max_hz:g}")
+
+
 def cmd_ingest(args):
     from . import ingest
 
@@ -274,9 +293,7 @@ def cmd_ingest(args):
         sig = signals.get(args.signal)
     except ValueError as exc:
         raise cfgmod.ConfigError(f"--signal: {exc}") from None
-    if not args.sample_rate_hz > sig.chip_rate_hz:
-        raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not above the "
-                                 f"{sig.name} chip rate {sig.chip_rate_hz:g} Hz")
+    _check_rx_args(args, sig)
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz)
     ingest.write(args.output, c, args.overwrite)

@@ -4,8 +4,10 @@ Per recording: acquisition of every PRN of the signal, then tracking of each one
 (``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
 replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
 of each (satellite, receiver) pair is normalised by its mean magnitude (direct amplitude
-1); C/N0 from the tracking's NWPR estimator when the recording holds 100 ms or more, else
-from the acquisition metric (metric - 1 = C/N0 T for one coherent code period).
+1); C/N0 from the tracking's NWPR estimator when it has a whole 500 ms window after pull-in
+and bit sync (about 0.7 s of recording) and the signal has no secondary code, else from the
+acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
+about 2 dB by the grid's Doppler and code-phase quantisation).
 
 Stations (TOML): ``[[receiver]]`` tables, one per recording in the order given, with ``id``
 and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``C32``) and
@@ -17,10 +19,11 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from fsrsim import codes, signals, synth, tracking
-from fsrsim.acquisition import acquire
+from fsrsim.acquisition import acquire, search
 
 from . import config as cfgmod
 from . import h5io
@@ -42,10 +45,20 @@ def read_stations(path, n_files):
         if t not in ("receiver", "transmitter"):
             raise cfgmod.ConfigError(f"{path}: unknown table [{t}] (known: receiver, "
                                      "transmitter)")
+    for t in ("receiver", "transmitter"):
+        if not isinstance(raw.get(t, []), list):
+            raise cfgmod.ConfigError(f"{path}: [[{t}]] expected an array of tables, found "
+                                     f"{cfgmod._describe(raw[t])}")
     rx = [cfgmod._table(str(path), f"receiver {i}", cfgmod.SPEC["receiver"], r)
           for i, r in enumerate(raw.get("receiver", []))]
     tx = [cfgmod._table(str(path), f"transmitter {i}", cfgmod.SPEC["transmitter"], r)
           for i, r in enumerate(raw.get("transmitter", []))]
+    for t, items in (("receiver", rx), ("transmitter", tx)):
+        ids = [it["id"] for it in items]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise cfgmod.ConfigError(f"{path}: [[{t}]] key 'id': expected unique ids, found "
+                                     f"{', '.join(dup)} more than once")
     if len(rx) != n_files:
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
@@ -63,10 +76,15 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
         if n_blocks < 1:
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
                                      f"({n_per} samples)")
-        found, _ = acquire(x[: n_per * min(n_blocks, 10)], fs_hz, signal,
-                           doppler_max_hz=doppler_max_hz, p_fa=p_fa)
+        head = x[: n_per * min(n_blocks, 10)]
+        found, _ = acquire(head, fs_hz, signal, doppler_max_hz=doppler_max_hz, p_fa=p_fa)
         chans = {}
-        for a in found:
+        for a0 in found:
+            # refine the Doppler to 50 Hz before tracking: the 500 Hz grid leaves up to
+            # 250 Hz, the edge of the 1 ms FLL's range
+            a = search(head, fs_hz, signal, a0.prn, doppler_max_hz=300.0,
+                       doppler_step_hz=50.0, doppler_center_hz=a0.doppler_hz, p_fa=p_fa)
+            a = a if a.metric >= a0.metric else a0
             code = codes.bipolar(signal, a.prn).astype(np.float64)
             code3 = np.tile(code, 3)
 
@@ -77,8 +95,11 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
             cfg = tracking.LoopConfig(pull_in_ms=min(200, n_blocks))
             c0 = -a.code_phase_samples * sig.chip_rate_hz / fs_hz
             r = tracking.track(corr, n_blocks, sig.code_period_s, sig.code_length,
-                               sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg)
-            cn0 = (float(np.mean(r.cn0_dbhz)) if r.cn0_dbhz.size else
+                               sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg,
+                               block_s=n_per / fs_hz)
+            nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
+            use_nwpr = nwpr.size and not sig.secondary_code(a0.prn)  # NH20 not wiped yet
+            cn0 = (float(np.mean(nwpr)) if use_nwpr else
                    10 * np.log10(max(a.metric - 1.0, 1e-3) / sig.code_period_s))
             chans[f"{PREFIX[signal]}{a.prn:02d}"] = (r, cn0)
         per_rx.append((chans, n_blocks))
@@ -103,8 +124,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
     tx_pos = np.array([tx_known.get(t, (np.nan,) * 3) for t in tx_id], float).reshape(-1, 3)
     return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
                 rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
-                t_s=np.arange(n_t) * sig.code_period_s, prompt=prompt, early=early, late=late,
-                valid=valid, cn0_dbhz=cn0, t_int_s=sig.code_period_s,
+                t_s=np.arange(n_t) * (n_per / fs_hz), prompt=prompt, early=early, late=late,
+                valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal,
                 source="recording:" + ",".join(Path(f).name for f in files))
 
@@ -114,7 +135,7 @@ def write(path, c, overwrite=False):
         h5io.write_header(f, "fsrsim/correlations", "ingest", c["source"])
         g = f.create_group("geometry")
         g.attrs["frame"] = "enu"
-        h5io.put(g, "tx_id", list(c["tx_id"]) or np.array([], dtype=object), "1",
+        h5io.put(g, "tx_id", np.array(list(c["tx_id"]), dtype=h5py.string_dtype()), "1",
                  "transmitter names (G: GPS, C: BeiDou, then the PRN)", ["tx"])
         h5io.put(g, "rx_id", list(c["rx_id"]), "1", "receiver names", ["rx"])
         h5io.put(g, "tx_pos_m", c["tx_pos_m"], "m",

@@ -82,6 +82,13 @@ def test_false_alarm_rate_matches_stated():
     (b"\x00" * 80, ["--signal", "gps-l5"], "unknown signal"),
     (b"\x00" * 80, ["--format", "int4"], "unknown sample format"),
     (b"\x00" * 80, [], "less than one code period"),
+    (b"\x00" * 80, ["--prn", "1,,2"], "--prn"),
+    (b"\x00" * 80, ["--max-periods", "-1"], "--max-periods"),
+    (b"\x00" * 80, ["--doppler-max-hz", "nan"], "--doppler-max-hz"),
+    (b"\x00" * 80, ["--doppler-max-hz", "-5"], "--doppler-max-hz"),
+    (b"\x00" * 80, ["--p-fa", "0"], "--p-fa"),
+    (b"\x00" * 80, ["--p-fa", "1.5"], "--p-fa"),
+    (b"\x00" * 80, ["--sample-rate-hz", "inf"], "finite rate"),
 ])
 def test_acquire_bad_input(tmp_path, capsys, content, args, words):
     f = tmp_path / "rec.dat"
@@ -143,3 +150,19 @@ def test_ingest_bad_input(tmp_path, capsys):
         rc = cli.main(base + ["--stations", str(stations)])
         assert rc == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "c.h5").exists()
+
+
+def test_ingest_of_a_recording_with_no_signal(tmp_path, capsys):
+    """Nothing acquired is a result: a valid file with no channels."""
+    rec = tmp_path / "zeros.dat"
+    rng = np.random.default_rng(0)
+    x = (rng.standard_normal((4092 * 4, 2)) * 0.5).astype(np.float32)
+    rec.write_bytes(x.tobytes())
+    st = tmp_path / "st.toml"
+    st.write_text('[[receiver]]\nid = "A"\npos_m = [0.0, 0.0, 0.0]\n')
+    out = tmp_path / "c.h5"
+    rc = cli.main(["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4.092e6",
+                   "--stations", str(st), "-o", str(out), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and s["channels"] == 0 and out.exists()
+    assert cli.main(["inspect", str(out)]) == 0

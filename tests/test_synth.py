@@ -126,3 +126,15 @@ def test_same_output_for_any_thread_count():
         numba.set_num_threads(old)
     np.testing.assert_array_equal(one, two)
     np.testing.assert_array_equal(s1, s2)
+
+
+def test_sample_correlator_near_a_code_epoch():
+    """Chip 0 within a sample of the block start, where the early tap reaches the end of the
+    compiled kernel's code buffer: kernel and twin agree (no read past the buffer)."""
+    code = codes.bipolar("gps-l1ca", 4).astype(float)
+    rng = np.random.default_rng(3)
+    x = (rng.standard_normal(N) + 1j * rng.standard_normal(N)).astype(np.complex64)
+    for c0 in (-0.01, -0.2, 1022.9, 2045.95):
+        rep = (c0, 1.023e6, 0.0, 10.0)
+        np.testing.assert_allclose(synth.correlate_samples(x, FS, code, rep),
+                                   synth.correlate_samples_numpy(x, FS, code, rep), atol=1e-6)

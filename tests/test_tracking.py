@@ -37,6 +37,7 @@ def test_closed_loop(cn0):
     n = r.prompt.size
     assert abs(r.doppler_hz[-50:].mean() - truth(n - 25)[3]) < 3.0  # Hz
     code_err = np.array([r.code_phase_chips[m] - truth(m)[0] for m in range(600, n)])
+    code_err = (code_err + L / 2) % L - L / 2  # the replica's phase is folded into a period
     assert np.sqrt(np.mean(code_err**2)) < 0.1  # chips
     assert r.bit_start_ms == off
     start = 200 + ((r.bit_start_ms - 200) % 20)
