@@ -38,13 +38,13 @@ class LoopConfig:
 
 @dataclass
 class TrackResult:
-    prompt: np.ndarray  # (n_ms,) complex
+    prompt: np.ndarray  # (n_ms,) complex, secondary code wiped off when one was given
     early: np.ndarray
     late: np.ndarray
     doppler_hz: np.ndarray  # (n_ms,) carrier frequency of the replica
     code_phase_chips: np.ndarray  # (n_ms,) replica code phase at each block start
     carrier_phase_cycles: np.ndarray
-    bit_start_ms: int  # offset of the data-bit edges (0..19)
+    bit_start_ms: int  # offset of the data-bit edges in blocks (0 .. bit period - 1)
     bits: np.ndarray  # (n_bits,) +-1 from the prompt, after bit sync
     cn0_dbhz: np.ndarray  # (n_windows,) NWPR estimates over 20 ms
 
@@ -61,6 +61,22 @@ def cn0_nwpr(prompt, T_s, M=20):
     return 10 * np.log10(ratio) if ratio > 0 else -np.inf
 
 
+def nh_sync(prompt, nh):
+    """Offset o of a secondary code (0/1 chips, one per block): the block m carries chip
+    nh[(m - o) % len(nh)]. Chosen where the wiped prompt is most constant over each
+    code-length window (the data bit is constant within one secondary-code period)."""
+    L = len(nh)
+    c = 1.0 - 2.0 * np.asarray(nh, float)
+    n = prompt.size // L * L
+    best, o_best = -1.0, 0
+    for o in range(L):
+        w = prompt[:n] * np.roll(np.tile(c, n // L), o)
+        score = np.sum(np.abs(w.reshape(-1, L).sum(axis=1)))
+        if score > best:
+            best, o_best = score, o
+    return o_best
+
+
 def bit_sync(prompt, period=20):
     """Offset of the bit edges: the phase (mod period) with the most sign changes of I."""
     s = np.sign(prompt.real)
@@ -71,7 +87,7 @@ def bit_sync(prompt, period=20):
 
 def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
           doppler0_hz, code0_chips, cfg: LoopConfig = LoopConfig(), bit_period=20,
-          block_s=None):
+          block_s=None, secondary=()):
     """Close the loops for n_ms blocks from an acquisition (Doppler, code phase in chips).
 
     block_s: the duration of one block (default one code period); a recording cut into
@@ -119,12 +135,27 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
         code = code + rate * T + w0d * T * cerr
         code -= code_length * math.floor(code / code_length)
     P = out["P"]
-    k0 = bit_sync(P[cfg.pull_in_ms:], bit_period)
-    start = cfg.pull_in_ms + k0
+    nh_offset = None
+    if len(secondary):
+        Ls = len(secondary)
+        nh_offset = nh_sync(P[cfg.pull_in_ms:], secondary)
+        m = np.arange(n_ms)
+        o = (nh_offset + cfg.pull_in_ms) % Ls  # offset relative to block 0
+        P = P * (1.0 - 2.0 * np.asarray(secondary, float))[(m - o) % Ls]
+        bit_period = Ls
+        start = cfg.pull_in_ms + ((o - cfg.pull_in_ms) % Ls)
+    else:
+        k0 = bit_sync(P[cfg.pull_in_ms:], bit_period)
+        start = cfg.pull_in_ms + k0
     nb = (n_ms - start) // bit_period
     sums = P[start:start + nb * bit_period].reshape(nb, bit_period).sum(axis=1)
     bits = np.sign(sums.real)
-    cn0 = np.array([cn0_nwpr(P[s:s + 20 * 25], T) for s in
-                    range(start, start + nb * bit_period - 20 * 25 + 1, 20 * 25)])
+    # C/N0 over windows of about 0.5 s of whole bits, once the PLL has settled (about 4 / B_L
+    # after the switch from the FLL)
+    win = 500 // bit_period * bit_period
+    settle = int(math.ceil(4.0 / cfg.pll_bw_hz / T / bit_period)) * bit_period
+    first = start + settle
+    cn0 = np.array([cn0_nwpr(P[s:s + win], T, M=bit_period) for s in
+                    range(first, start + nb * bit_period - win + 1, win)])
     return TrackResult(P, out["E"], out["L"], dopp, codes_, phases, start % bit_period,
                        bits, cn0)

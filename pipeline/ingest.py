@@ -4,8 +4,9 @@ Per recording: acquisition of every PRN of the signal, then tracking of each one
 (``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
 replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
 of each (satellite, receiver) pair is normalised by its mean magnitude (direct amplitude
-1); C/N0 from the tracking's NWPR estimator when it has a whole 500 ms window after pull-in
-and bit sync (about 0.7 s of recording) and the signal has no secondary code, else from the
+1); C/N0 from the tracking's NWPR estimator (on the prompt with BeiDou's NH20 wiped off)
+when it has a whole 500 ms window after pull-in, bit sync and PLL settling (about 1 s of
+recording), else from the
 acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
 about 2 dB by the grid's Doppler and code-phase quantisation).
 
@@ -94,12 +95,13 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
 
             cfg = tracking.LoopConfig(pull_in_ms=min(200, n_blocks))
             c0 = -a.code_phase_samples * sig.chip_rate_hz / fs_hz
+            geo = signal.startswith("bds-") and a0.prn in signals.BDS_GEO_PRNS
             r = tracking.track(corr, n_blocks, sig.code_period_s, sig.code_length,
                                sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg,
-                               block_s=n_per / fs_hz)
+                               bit_period=2 if geo else 20, block_s=n_per / fs_hz,
+                               secondary=sig.secondary_code(a0.prn))
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
-            use_nwpr = nwpr.size and not sig.secondary_code(a0.prn)  # NH20 not wiped yet
-            cn0 = (float(np.mean(nwpr)) if use_nwpr else
+            cn0 = (float(np.mean(nwpr)) if nwpr.size else
                    10 * np.log10(max(a.metric - 1.0, 1e-3) / sig.code_period_s))
             chans[f"{PREFIX[signal]}{a.prn:02d}"] = (r, cn0)
         per_rx.append((chans, n_blocks))
