@@ -167,6 +167,33 @@ if HAVE_NUMBA:
         neg_c = (q == 1.0) | (q == 2.0) | (q == -2.0)
         return (-s1 if neg_s else s1), (-c1 if neg_c else c1)
 
+    @numba.njit(cache=True, inline="always", fastmath=True)
+    def _paths(t, code3, L, c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_):
+        """Direct + scattered path at time t (phases relative to whatever p0d, p0s are)."""
+        sd, cd_ = _sincos2pi(p0d + fd * t + 0.5 * fdd * t * t)
+        ss, cs_ = _sincos2pi(p0s + fs_ * t + 0.5 * fdd * t * t)
+        chd = code3[int(c0d + rd * t + L)]
+        chs = code3[int(c0s + rs * t + L)]
+        return (bit * (chd * cd_ + chs * (ar * cs_ - ai * ss)),
+                bit * (chd * sd + chs * (ar * ss + ai * cs_)))
+
+    @numba.njit(cache=True, inline="always", fastmath=True)
+    def _noise(k, kb, s3):
+        """Counter-based complex noise of sample k of a block (kb: the block's key)."""
+        inv32 = 1.0 / 4294967296.0
+        kk = (np.uint64(4 * k) + kb) & 0xFFFFFFFF
+        u0 = _hash32(kk) * inv32
+        u1 = _hash32((kk + 1) & 0xFFFFFFFF) * inv32
+        u2 = _hash32((kk + 2) & 0xFFFFFFFF) * inv32
+        u3 = _hash32((kk + 3) & 0xFFFFFFFF) * inv32
+        return s3 * (u0 + u1 - 1.0), s3 * (u2 + u3 - 1.0)
+
+    @numba.njit(cache=True, inline="always")
+    def _block_key(seed, channel, block):
+        """The noise key of one block: a hash of (seed, channel, absolute block index)."""
+        return _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
+                       ^ np.uint64(block))
+
     @numba.njit(**_par)
     def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
                           out):
@@ -176,7 +203,6 @@ if HAVE_NUMBA:
         any number of threads."""
         inv_n = 1.0 / n
         s3 = sigma * math.sqrt(3.0)
-        inv32 = 1.0 / 4294967296.0
         dt = 1.0 / fs_hz
         for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
@@ -190,26 +216,17 @@ if HAVE_NUMBA:
             c0r -= L * math.floor(c0r / L)
             dp_d, dp_s = p0d - p0r, p0s - p0r
             df_d, df_s = fd - fr, fs_ - fr
-            base = _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
-                           ^ np.uint64(block0 + m))
-            kb = (base * np.uint64(4 * n)) & 0xFFFFFFFF
+            kb = (_block_key(seed, channel, block0 + m) * np.uint64(4 * n)) & 0xFFFFFFFF
             e_re = e_im = p_re = p_im = l_re = l_im = 0.0
             for k in range(n):
                 t = k * dt
-                sd, cd_ = _sincos2pi(dp_d + df_d * t + 0.5 * fdd * t * t)
-                ss, cs_ = _sincos2pi(dp_s + df_s * t + 0.5 * fdd * t * t)
-                chd = code3[int(c0d + rd * t + L)]
-                chs = code3[int(c0s + rs * t + L)]
-                xr = bit * (chd * cd_ + chs * (ar * cs_ - ai * ss))
-                xi = bit * (chd * sd + chs * (ar * ss + ai * cs_))
+                # residual phasors: phases relative to the replica's
+                xr, xi = _paths(t, code3, L, c0d, rd, dp_d, df_d, fdd, bit, ar, ai, c0s, rs,
+                                dp_s, df_s)
                 if sigma > 0.0:
-                    kk = (np.uint64(4 * k) + kb) & 0xFFFFFFFF
-                    u0 = _hash32(kk) * inv32
-                    u1 = _hash32((kk + 1) & 0xFFFFFFFF) * inv32
-                    u2 = _hash32((kk + 2) & 0xFFFFFFFF) * inv32
-                    u3 = _hash32((kk + 3) & 0xFFFFFFFF) * inv32
-                    xr += s3 * (u0 + u1 - 1.0)
-                    xi += s3 * (u2 + u3 - 1.0)
+                    nr, ni = _noise(k, kb, s3)
+                    xr += nr
+                    xi += ni
                 tau = c0r + rr * t + L
                 ce = code3[int(tau + spacing)]
                 cp = code3[int(tau)]
@@ -227,7 +244,6 @@ if HAVE_NUMBA:
     @numba.njit(**_par)
     def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
         s3 = sigma * math.sqrt(3.0)
-        inv32 = 1.0 / 4294967296.0
         dt = 1.0 / fs_hz
         for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
@@ -236,23 +252,15 @@ if HAVE_NUMBA:
             c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
             c0d -= L * math.floor(c0d / L)
             c0s -= L * math.floor(c0s / L)
-            base = _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
-                           ^ np.uint64(block0 + m))
-            kb = (base * np.uint64(4 * n)) & 0xFFFFFFFF
+            kb = (_block_key(seed, channel, block0 + m) * np.uint64(4 * n)) & 0xFFFFFFFF
             for k in range(n):
                 t = k * dt
-                sd, cd_ = _sincos2pi(p0d + fd * t + 0.5 * fdd * t * t)
-                ss, cs_ = _sincos2pi(p0s + fs_ * t + 0.5 * fdd * t * t)
-                chd = code3[int(c0d + rd * t + L)]
-                chs = code3[int(c0s + rs * t + L)]
-                xr = bit * (chd * cd_ + chs * (ar * cs_ - ai * ss))
-                xi = bit * (chd * sd + chs * (ar * ss + ai * cs_))
+                xr, xi = _paths(t, code3, L, c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s,
+                                fs_)
                 if sigma > 0.0:
-                    kk = (np.uint64(4 * k) + kb) & 0xFFFFFFFF
-                    xr += s3 * (_hash32(kk) * inv32 + _hash32((kk + 1) & 0xFFFFFFFF) * inv32
-                                - 1.0)
-                    xi += s3 * (_hash32((kk + 2) & 0xFFFFFFFF) * inv32
-                                + _hash32((kk + 3) & 0xFFFFFFFF) * inv32 - 1.0)
+                    nr, ni = _noise(k, kb, s3)
+                    xr += nr
+                    xi += ni
                 out[m * n + k] = complex(xr, xi)
 
     @numba.njit(**_fast)
