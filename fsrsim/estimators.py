@@ -260,7 +260,7 @@ def _gls(A, b, Sigma):
     bw = np.linalg.solve(L, b[..., None])[..., 0]
     x, cov = _lstsq(Aw, bw)
     r = bw - np.einsum("...mn,...n->...m", Aw, x)
-    return x, cov, np.einsum("...m,...m->...", r, r), Aw
+    return x, cov, np.einsum("...m,...m->...", r, r)
 
 
 def _floor_var(v):
@@ -408,13 +408,9 @@ def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par):
     # station errors: d r / d (x_t, y_t, x_r, y_r)
     d_xt, d_yt = -(Yt - yr), Xt - xr
     d_xr, d_yr = Yt - yt, -(Xt - xt)
-    for idx, sig, dxs, dys in ((k_idx, cr.rx_sigma_m, d_xr, d_yr),
-                               (n_idx, cr.tx_sigma_m, d_xt, d_yt)):
-        same = (idx[:, None] == idx[None, :]).astype(float)
-        var = sig[idx] ** 2
-        Sigma = Sigma + same * var[None, :] * (dxs[:, :, None] * dxs[:, None, :]
-                                               + dys[:, :, None] * dys[:, None, :])
-    return Sigma
+    zero = np.zeros_like(d_xr)
+    return Sigma + _station_cov_3d(cr, n_idx, k_idx, np.stack([d_xr, d_yr, zero], axis=-1),
+                                   np.stack([d_xt, d_yt, zero], axis=-1))
 
 
 def _n_par(model, dim):
@@ -450,7 +446,7 @@ def _plane_family(cr: Crossings, model: str, weighting: str):
     else:
         for _ in range(GLS_ITER):
             Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-            X, covX, chi2, _ = _gls(C, F, Sigma)
+            X, covX, _ = _gls(C, F, Sigma)
     chi2 = _chi2(F - np.einsum("bpi,bi->bp", C, X), Sigma)
     pos, vel, acc, M = _plane_to_3d(X, s, n_par)
     cov9 = M @ covX @ np.swapaxes(M, -1, -2)
@@ -788,8 +784,3 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
                      dof_ca=ca.dof, dof_cv=cv.dof, ca=ca.extra, cv=cv.extra)
     return out
 
-
-def required_crossings(method: str, model: str) -> int:
-    m = "ca" if model == "auto" else model
-    n = _n_par(m, DIM[method])
-    return (n + 1) // 2 if method == "line3d" else n

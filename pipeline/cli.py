@@ -226,16 +226,11 @@ def cmd_paper(args):
 
 
 def cmd_acquire(args):
-    from fsrsim import signals
     from fsrsim.acquisition import acquire
 
     from .recordings import read
 
-    try:
-        sig = signals.get(args.signal)
-    except ValueError as exc:
-        raise cfgmod.ConfigError(f"--signal: {exc}") from None
-    _check_rx_args(args, sig)
+    sig = _check_rx_args(args)
     if args.max_periods < 1:
         raise cfgmod.ConfigError(f"--max-periods: expected 1 or more, found {args.max_periods}")
     if not 0 < args.p_fa < 1:
@@ -271,29 +266,31 @@ def cmd_acquire(args):
     return 0
 
 
-def _check_rx_args(args, sig):
-    """Sample rate above the chip rate and finite; Doppler span finite, 0 .. 100 kHz."""
+def _check_rx_args(args):
+    """The --signal, a finite sample rate above its chip rate, a finite Doppler span of
+    0 .. 100 kHz; returns the signal."""
     import math
 
+    from fsrsim import signals
+
+    try:
+        sig = signals.get(args.signal)
+    except ValueError as exc:
+        raise cfgmod.ConfigError(f"--signal: {exc}") from None
     if not (math.isfinite(args.sample_rate_hz) and args.sample_rate_hz > sig.chip_rate_hz):
         raise cfgmod.ConfigError(f"--sample-rate-hz {args.sample_rate_hz:g} is not a finite "
                                  f"rate above the {sig.name} chip rate {sig.chip_rate_hz:g} Hz")
     if not (math.isfinite(args.doppler_max_hz) and 0 <= args.doppler_max_hz <= 1e5):
         raise cfgmod.ConfigError(f"--doppler-max-hz: expected 0 to 100000 Hz, found "
                                  f"{args.doppler_max_hz:g}")
+    return sig
 
 
 def cmd_ingest(args):
     from . import ingest
 
     _check_outputs(args, [args.output], args.files)
-    try:
-        from fsrsim import signals
-
-        sig = signals.get(args.signal)
-    except ValueError as exc:
-        raise cfgmod.ConfigError(f"--signal: {exc}") from None
-    _check_rx_args(args, sig)
+    _check_rx_args(args)
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz)
     ingest.write(args.output, c, args.overwrite)

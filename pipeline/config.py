@@ -293,6 +293,21 @@ def _table(src, name, spec, raw, allow_sub=()):
     return out
 
 
+def station_tables(src, raw, t, required):
+    """The validated [[t]] tables ('transmitter' or 'receiver') of raw, with unique ids."""
+    arr = raw.get(t, [])
+    if not isinstance(arr, list) or (required and not arr):
+        want = "at least one table" if required else "an array of tables"
+        raise ConfigError(f"{src}: [[{t}]] expected {want}, found {_describe(arr)}")
+    items = [_table(src, f"{t} {i}", SPEC[t], a) for i, a in enumerate(arr)]
+    ids = [it["id"] for it in items]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise ConfigError(f"{src}: [[{t}]] key 'id': expected unique ids, found "
+                          f"{', '.join(dup)} more than once")
+    return items
+
+
 def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
     known = set(SPEC) - {"target.part"}
     for t in raw:
@@ -304,19 +319,8 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
             raise ConfigError(f"{src}: missing table {shown}")
     sc = _table(src, "scenario", SPEC["scenario"], raw["scenario"])
     tabs = {t: _table(src, t, SPEC[t], raw.get(t, {})) for t in OPTIONAL_TABLES}
-    stations = {}
-    for t in ARRAY_TABLES:
-        arr = raw[t]
-        if not isinstance(arr, list) or not arr:
-            raise ConfigError(f"{src}: [[{t}]] expected at least one table, found "
-                              f"{_describe(arr)}")
-        items = [_table(src, f"{t} {i}", SPEC[t], a) for i, a in enumerate(arr)]
-        ids = [it["id"] for it in items]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        if dup:
-            raise ConfigError(f"{src}: [[{t}]] key 'id': expected unique ids, found "
-                              f"{', '.join(dup)} more than once")
-        stations[t] = tuple(Station(**it) for it in items)
+    stations = {t: tuple(Station(**it) for it in station_tables(src, raw, t, required=True))
+                for t in ARRAY_TABLES}
     tg = _table(src, "target", SPEC["target"], raw["target"], allow_sub=("part",))
     parts_raw = raw["target"].get("part", [])
     if not isinstance(parts_raw, list):

@@ -46,20 +46,8 @@ def read_stations(path, n_files):
         if t not in ("receiver", "transmitter"):
             raise cfgmod.ConfigError(f"{path}: unknown table [{t}] (known: receiver, "
                                      "transmitter)")
-    for t in ("receiver", "transmitter"):
-        if not isinstance(raw.get(t, []), list):
-            raise cfgmod.ConfigError(f"{path}: [[{t}]] expected an array of tables, found "
-                                     f"{cfgmod._describe(raw[t])}")
-    rx = [cfgmod._table(str(path), f"receiver {i}", cfgmod.SPEC["receiver"], r)
-          for i, r in enumerate(raw.get("receiver", []))]
-    tx = [cfgmod._table(str(path), f"transmitter {i}", cfgmod.SPEC["transmitter"], r)
-          for i, r in enumerate(raw.get("transmitter", []))]
-    for t, items in (("receiver", rx), ("transmitter", tx)):
-        ids = [it["id"] for it in items]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        if dup:
-            raise cfgmod.ConfigError(f"{path}: [[{t}]] key 'id': expected unique ids, found "
-                                     f"{', '.join(dup)} more than once")
+    rx = cfgmod.station_tables(str(path), raw, "receiver", required=False)
+    tx = cfgmod.station_tables(str(path), raw, "transmitter", required=False)
     if len(rx) != n_files:
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
