@@ -5,9 +5,13 @@ B3I at 20.46 Msps (direct + scattered path + noise at 45 dB-Hz, E/P/L against a 
 with errors), one and two threads (prange over blocks), against the per-block numpy twin, a
 straightforward whole-array numpy implementation (every sample in complex128 at once) and
 this machine's compute-bound rate for a tight complex multiply-accumulate loop, all measured
-in this run (medians of 5 rounds).
+in this run (medians of 5 rounds). Then, each in a fresh process: the peak memory (VmHWM)
+of correlating 1, 10 and 60 s of GPS L1 C/A (flat in the length: no sample is ever held),
+and the time a new process takes to import the kernels and run them once from the compile
+cache.
 """
 
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -62,6 +66,37 @@ def whole_array_numpy(code, fs, n, blocks, cn0_dbhz, seed=0):
                      for d in (0.5, 0.0, -0.5)], axis=1)
 
 
+_CHILD = r"""
+import sys, time
+t0 = time.perf_counter()
+import numpy as np
+from fsrsim import codes, synth
+code = codes.bipolar("gps-l1ca", 3).astype(float)
+secs = float(sys.argv[1])
+n_blocks = int(secs * 1000)
+chunk = 1000
+for b0 in range(0, n_blocks, chunk):  # the block parameters streamed in 1 s chunks too
+    b = synth.static_blocks(min(chunk, n_blocks - b0), 1023, 1.023e6, 4.092e6,
+                            code0_chips=3.3, doppler_hz=1000.0, scatter_amp=0.1)
+    synth.correlate(code, 4.092e6, 4092, b, cn0_dbhz=45.0, block0=b0)
+    synth.synthesize(code, 4.092e6, 4092, b[:1], cn0_dbhz=45.0)
+    if b0 == 0:
+        first = time.perf_counter() - t0
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0].split()[1]
+print(first, int(hwm) / 1024)
+"""
+
+
+def child(secs):
+    """(seconds to import and run the kernels once, peak RSS in MiB) in a new process."""
+    root = str(Path(__file__).resolve().parents[1])
+    r = subprocess.run([sys.executable, "-c", _CHILD, str(secs)], capture_output=True,
+                       text=True, check=True, cwd=root,
+                       env={"PYTHONPATH": root, "PATH": "/usr/bin:/bin"})
+    first, mib = r.stdout.split()
+    return float(first), float(mib)
+
+
 def main():
     rows = []
     x = np.random.default_rng(0).standard_normal((4, 4096))
@@ -70,7 +105,7 @@ def main():
                                    ("bds-b3i", 30, 20.46e6, 10230, 10.23e6)):
         code = codes.bipolar(signal, prn).astype(float)
         n = int(round(fs * L / fc))
-        n_blocks = 200 if signal == "gps-l1ca" else 40
+        n_blocks = 1000 if signal == "gps-l1ca" else 100
         b = synth.static_blocks(n_blocks, L, fc, fs, code0_chips=3.3, doppler_hz=1000.0,
                                 scatter_amp=0.1 + 0.05j, scatter_delay_chips=0.1,
                                 replica_code_error_chips=0.05, replica_doppler_error_hz=5.0)
@@ -92,6 +127,11 @@ def main():
               f"{npy:>7.1f} {k / npy:>7.1f} {whole:>7.1f} {k / whole:>8.1f}")
     print("twin: the per-block numpy twin (fsrsim.synth.correlate_numpy); whole: every sample "
           "of the run in complex128 arrays at once")
+    child(0.01)  # fill the compile cache
+    for secs in (1, 10, 60):
+        first, mib = child(secs)
+        print(f"new process, GPS L1 C/A {secs:>3} s correlated: peak RSS {mib:6.1f} MiB; import "
+              f"+ first call from the cache {first:.2f} s")
 
 
 if __name__ == "__main__":

@@ -21,9 +21,16 @@ for any thread count or chunking.
 ``correlate_numpy`` is the plain-numpy twin of ``correlate``; tests hold them together.
 ``block0`` is the absolute index of the first block passed, so that the noise of a block
 does not depend on how a recording is cut into calls.
-Techniques from ../shared/PERFORMANCE.md: residual phasors (the signal's phase less the
-replica's, two sincos per sample, the noise not rotated: the same distribution for white
-circular noise), a polynomial sincos, and a code four periods long indexed without modulo.
+Techniques from ../shared/PERFORMANCE.md and beyond it:
+- residual phasors (the signal's phase less the replica's; the noise not rotated: the same
+  distribution for white circular noise);
+- float32 inside sub-blocks of SUB samples, every phase re-anchored in float64 at each
+  sub-block's start: eight samples per 256-bit vector;
+- one sincos a sample: a polynomial of the half angle, squared (no quadrant logic); the
+  scattered path is the direct phasor times a rotation table built once per block;
+- the noise hash in 32-bit lanes (numba intrinsics), two hashes a sample;
+- a code table four periods long, indexed without modulo.
+The float32 work costs about 2e-7 of the unit correlation peak against the float64 twins.
 """
 
 from __future__ import annotations
@@ -33,6 +40,18 @@ import math
 import numpy as np
 
 from .kernels import HAVE_NUMBA
+
+#: samples per sub-block: the compiled kernels re-anchor every phase in float64 at each
+#: sub-block's start and work in float32 inside it. A code phase's float32 offset then
+#: spans at most SUB * chips-per-sample (256 chips at 2 samples a chip), so it is exact
+#: to 2^-24 * 256 = 1.5e-5 chip; a carrier phase to 1e-6 cycle.
+SUB = 512
+
+#: sin(pi r) = r * sum_k S_k r^(2k) and cos(pi r) = sum_k C_k r^(2k) on |r| <= 1/2,
+#: least-squares fits at 4001 Chebyshev nodes (max errors 3.4e-9 and 4.7e-8); the kernels
+#: take the double angle, so sin and cos of 2 pi r are within 5e-7 (tests/test_synth.py).
+SINCOS_SIN_COEFS = (3.14159258, -5.16770687, 2.55003118, -0.59804409, 0.07721817)
+SINCOS_COS_COEFS = (0.99999995, -4.93479283, 4.05841131, -1.33187624, 0.21968885)
 
 BLOCK_FIELDS = ("code0_d", "rate_d", "ph0_d", "f_d", "fdot_d", "bit", "amp_s_re", "amp_s_im",
                 "code0_s", "rate_s", "ph0_s", "f_s", "code0_r", "rate_r", "ph0_r", "f_r")
@@ -145,64 +164,80 @@ def correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips=0.5):
 
 if HAVE_NUMBA:
     import numba
+    from numba.core import types as _nt
+    from numba.extending import intrinsic
 
     @numba.njit(cache=True, inline="always")
     def _hash32(x):
+        """lowbias32 on a uint64 holding a 32-bit value (the per-block keys)."""
         x = (x ^ (x >> 16)) & 0xFFFFFFFF
         x = (x * 0x7FEB352D) & 0xFFFFFFFF
         x = (x ^ (x >> 15)) & 0xFFFFFFFF
         x = (x * 0x846CA68B) & 0xFFFFFFFF
         return (x ^ (x >> 16)) & 0xFFFFFFFF
 
+    # numba widens integer arithmetic to 64 bits, which halves the SIMD lanes of the
+    # per-sample hash and turns its multiplies into vpmullq; these two intrinsics keep it
+    # in 32-bit lanes (vpmulld), modulo 2^32 exactly like hash32_numpy
+    @intrinsic
+    def _mul_u32(typingctx, a, b):
+        def codegen(context, builder, signature, args):
+            return builder.mul(args[0], args[1])
+        return _nt.uint32(_nt.uint32, _nt.uint32), codegen
+
+    @intrinsic
+    def _xorshr_u32(typingctx, a, s):
+        def codegen(context, builder, signature, args):
+            return builder.xor(args[0], builder.lshr(args[0], args[1]))
+        return _nt.uint32(_nt.uint32, _nt.uint32), codegen
+
+    @numba.njit(cache=True, inline="always")
+    def _hash32_u32(x):
+        """lowbias32 in 32-bit lanes (the per-sample noise)."""
+        x = _xorshr_u32(x, np.uint32(16))
+        x = _mul_u32(x, np.uint32(0x7FEB352D))
+        x = _xorshr_u32(x, np.uint32(15))
+        x = _mul_u32(x, np.uint32(0x846CA68B))
+        return _xorshr_u32(x, np.uint32(16))
+
     # fastmath: lets LLVM reassociate the sums of the inner loops, without which nothing
     # vectorises (measured: ~25 Msps without, several times that with)
     _fast = dict(cache=True, error_model="numpy", fastmath=True)
     _par = dict(_fast, parallel=True)
+    _f32 = np.float32
+    _PS = SINCOS_SIN_COEFS
+    _PC = SINCOS_COS_COEFS
 
     @numba.njit(cache=True, inline="always", fastmath=True)
-    def _sincos2pi(x):
-        """sin and cos of 2 pi x (x in cycles): reduction to an octant, odd/even Taylor
-        polynomials to degree 11/12 (error below 1e-11), quadrant by selection."""
-        r = x - np.floor(x + 0.5)  # [-0.5, 0.5)
-        q = np.floor(4.0 * r + 0.5)  # quadrant -2..2
-        a = 2.0 * math.pi * (r - 0.25 * q)  # [-pi/4, pi/4]
-        a2 = a * a
-        sn = a * (1.0 + a2 * (-1.0 / 6 + a2 * (1.0 / 120 + a2 * (-1.0 / 5040 + a2 * (
-            1.0 / 362880 + a2 * (-1.0 / 39916800))))))
-        cs = 1.0 + a2 * (-0.5 + a2 * (1.0 / 24 + a2 * (-1.0 / 720 + a2 * (1.0 / 40320 + a2 * (
-            -1.0 / 3628800 + a2 * (1.0 / 479001600))))))
-        odd = q != 2.0 * np.floor(0.5 * q)  # rotate by q quarter turns, by selects
-        s1 = cs if odd else sn
-        c1 = sn if odd else cs
-        neg_s = (q == 2.0) | (q == -1.0) | (q == -2.0)
-        neg_c = (q == 1.0) | (q == 2.0) | (q == -2.0)
-        return (-s1 if neg_s else s1), (-c1 if neg_c else c1)
+    def _sincos2pi_f32(x):
+        """sin and cos of 2 pi x (x float32 cycles): r = x - round(x) in [-0.5, 0.5],
+        sin(pi r) and cos(pi r) by the minimax-fitted polynomials SINCOS_*_COEFS, then
+        the double angle (no quadrant selection). Error below 5e-7 (a test)."""
+        r = x - _f32(np.floor(x + _f32(0.5)))
+        u = r * r
+        s = r * (_f32(_PS[0]) + u * (_f32(_PS[1]) + u * (_f32(_PS[2]) + u * (
+            _f32(_PS[3]) + u * _f32(_PS[4])))))
+        c = _f32(_PC[0]) + u * (_f32(_PC[1]) + u * (_f32(_PC[2]) + u * (
+            _f32(_PC[3]) + u * _f32(_PC[4]))))
+        return _f32(2.0) * s * c, c * c - s * s
+
+    @numba.njit(**_fast)
+    def _sincos_array(x, s, c):
+        for k in range(x.size):
+            s[k], c[k] = _sincos2pi_f32(x[k])
 
     @numba.njit(cache=True, inline="always", fastmath=True)
-    def _paths(t, code3, L, c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_):
-        """Direct + scattered path at time t (phases relative to whatever p0d, p0s are)."""
-        sd, cd_ = _sincos2pi(p0d + fd * t + 0.5 * fdd * t * t)
-        ss, cs_ = _sincos2pi(p0s + fs_ * t + 0.5 * fdd * t * t)
-        chd = code3[int(c0d + rd * t + L)]
-        chs = code3[int(c0s + rs * t + L)]
-        return (bit * (chd * cd_ + chs * (ar * cs_ - ai * ss)),
-                bit * (chd * sd + chs * (ar * ss + ai * cs_)))
-
-    @numba.njit(cache=True, inline="always", fastmath=True)
-    def _noise(k, kb, s3):
-        """Counter-based complex noise of sample k of a block (kb: the block's key times
-        2 n): two 32-bit hashes of the counters kb + 2k, kb + 2k + 1, each split into two
-        16-bit uniforms; per component the sum of two."""
-        kk = (np.uint64(2 * k) + kb) & 0xFFFFFFFF
-        h0 = _hash32(kk)
-        h1 = _hash32((kk + 1) & 0xFFFFFFFF)
-        inv16 = 1.0 / 65536.0
-        u0 = float(h0 & 0xFFFF) * inv16
-        u1 = float(h0 >> 16) * inv16
-        u2 = float(h1 & 0xFFFF) * inv16
-        u3 = float(h1 >> 16) * inv16
-        # + 1/65536: each uniform centred in its 16-bit cell (mean exactly 1/2)
-        return s3 * (u0 + u1 - 1.0 + inv16), s3 * (u2 + u3 - 1.0 + inv16)
+    def _noise32(kk, s3):
+        """Counter-based complex noise of one sample (kk = the block's key times 2 n plus
+        2 k, mod 2^32): two 32-bit hashes of kk and kk + 1, each split into two 16-bit
+        uniforms; per component the sum of two, each uniform centred in its cell."""
+        h0 = _hash32_u32(kk)
+        h1 = _hash32_u32(np.uint32(kk + np.uint32(1)))
+        inv16 = _f32(1.0 / 65536.0)
+        m16 = np.uint32(0xFFFF)
+        sh = np.uint32(16)
+        return (s3 * (_f32(h0 & m16) * inv16 + _f32(h0 >> sh) * inv16 - _f32(1.0) + inv16),
+                s3 * (_f32(h1 & m16) * inv16 + _f32(h1 >> sh) * inv16 - _f32(1.0) + inv16))
 
     @numba.njit(cache=True, inline="always")
     def _block_key(seed, channel, block):
@@ -210,16 +245,41 @@ if HAVE_NUMBA:
         return _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
                        ^ np.uint64(block))
 
+    @numba.njit(cache=True, inline="always")
+    def _rotation(dls, rot_re, rot_im):
+        """rot[j] = exp(2 pi i dls j), j < SUB: the scattered path's phasor relative to the
+        direct one over a sub-block (their phases differ by a linear term: the Doppler
+        rate is common), in float64 then stored in float32."""
+        for j in range(rot_re.size):
+            a = dls * j
+            a = 2.0 * math.pi * (a - math.floor(a))
+            rot_re[j] = math.cos(a)
+            rot_im[j] = math.sin(a)
+
+    @numba.njit(cache=True, inline="always")
+    def _anchor(tau, off):
+        """Integer and float32 fractional part of a float64 code phase (plus ``off``)."""
+        b = math.floor(tau)
+        return np.int32(b) - np.int32(off), _f32(tau - b) + _f32(off)
+
     @numba.njit(**_par)
     def _correlate_kernel(code3, L, fs_hz, n, blocks, spacing, sigma, seed, channel, block0,
                           out):
-        """code3: the code four times over (index floor(tau) + L < 3 L + 2, no modulo; c0
-        folded into [0, L), and one block spans at most one period plus a chip). Blocks run in
-        parallel (open-loop replica); the counter-based noise makes the result the same for
-        any number of threads."""
+        """code3: the code four times over in float32 (index floor(tau) + L < 3 L + 2, no
+        modulo; c0 folded into [0, L), and one block spans at most one period plus a
+        chip). Blocks run in parallel (open-loop replica); the counter-based noise makes
+        the result the same for any number of threads.
+
+        Each block is cut into sub-blocks of SUB samples. At a sub-block's start every
+        phase is re-anchored in float64 (code phases split into an integer and a float32
+        fraction, carrier phases wrapped to one cycle); inside it everything is float32,
+        eight samples per 256-bit vector. The scattered path's phasor is the direct one
+        times a per-block rotation table and a per-sub-block anchor, which saves one
+        sincos a sample. Sums are float32 within a sub-block and float64 across."""
         inv_n = 1.0 / n
-        s3 = sigma * math.sqrt(3.0)
+        s3 = _f32(sigma * math.sqrt(3.0))
         dt = 1.0 / fs_hz
+        sp = _f32(spacing)
         for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
                 blocks[m, 4]
@@ -230,36 +290,73 @@ if HAVE_NUMBA:
             c0d -= L * math.floor(c0d / L)
             c0s -= L * math.floor(c0s / L)
             c0r -= L * math.floor(c0r / L)
-            dp_d, dp_s = p0d - p0r, p0s - p0r
-            df_d, df_s = fd - fr, fs_ - fr
-            kb = (_block_key(seed, channel, block0 + m) * np.uint64(2 * n)) & 0xFFFFFFFF
-            e_re = e_im = p_re = p_im = l_re = l_im = 0.0
-            for k in range(n):
-                t = k * dt
-                # residual phasors: phases relative to the replica's
-                xr, xi = _paths(t, code3, L, c0d, rd, dp_d, df_d, fdd, bit, ar, ai, c0s, rs,
-                                dp_s, df_s)
-                if sigma > 0.0:
-                    nr, ni = _noise(k, kb, s3)
-                    xr += nr
-                    xi += ni
-                tau = c0r + rr * t + L
-                ce = code3[int(tau + spacing)]
-                cp = code3[int(tau)]
-                cl = code3[int(tau - spacing)]
-                e_re += xr * ce
-                e_im += xi * ce
-                p_re += xr * cp
-                p_im += xi * cp
-                l_re += xr * cl
-                l_im += xi * cl
-            out[m, 0] = complex(e_re * inv_n, e_im * inv_n)
-            out[m, 1] = complex(p_re * inv_n, p_im * inv_n)
-            out[m, 2] = complex(l_re * inv_n, l_im * inv_n)
+            dp_d, df_d = p0d - p0r, fd - fr  # residual phasor: the signal's less the replica's
+            dls = (fs_ - fd) * dt
+            rot_re = np.empty(SUB, np.float32)
+            rot_im = np.empty(SUB, np.float32)
+            _rotation(dls, rot_re, rot_im)
+            kb = np.uint32((_block_key(seed, channel, block0 + m) * np.uint64(2 * n))
+                           & 0xFFFFFFFF)
+            bd = _f32(bit)
+            rdd, rss, rrr = _f32(rd * dt), _f32(rs * dt), _f32(rr * dt)
+            bq = _f32(0.5 * fdd * dt * dt)
+            E_re = E_im = P_re = P_im = L_re = L_im = 0.0
+            for j0 in range(0, n, SUB):
+                jn = min(SUB, n - j0)
+                t0 = j0 * dt
+                ph = dp_d + df_d * t0 + 0.5 * fdd * t0 * t0
+                ph32 = _f32(ph - math.floor(ph))
+                ad = _f32((df_d + fdd * t0) * dt)
+                da = (p0s - p0d) + dls * j0
+                da = 2.0 * math.pi * (da - math.floor(da))
+                ca, sa = math.cos(da), math.sin(da)
+                w0r = _f32(bit * (ar * ca - ai * sa))
+                w0i = _f32(bit * (ar * sa + ai * ca))
+                id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
+                is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
+                ir0, fr0 = _anchor(c0r + rr * t0 + L, 2.0)  # +2: E/L indices stay >= 0
+                kk0 = np.uint32(kb + np.uint32(2 * j0))
+                e_re = e_im = p_re = p_im = l_re = l_im = _f32(0.0)
+                for j in range(jn):
+                    jf = _f32(j)
+                    sd, cd_ = _sincos2pi_f32(ph32 + jf * (ad + bq * jf))
+                    chd = code3[id0 + np.int32(fd0 + rdd * jf)]
+                    chs = code3[is0 + np.int32(fs0 + rss * jf)]
+                    wr = w0r * rot_re[j] - w0i * rot_im[j]
+                    wi = w0r * rot_im[j] + w0i * rot_re[j]
+                    ur = bd * chd + chs * wr
+                    ui = chs * wi
+                    xr = ur * cd_ - ui * sd
+                    xi = ur * sd + ui * cd_
+                    if sigma > 0.0:
+                        nr, ni = _noise32(np.uint32(kk0 + np.uint32(2 * j)), s3)
+                        xr += nr
+                        xi += ni
+                    tau = fr0 + rrr * jf
+                    ce = code3[ir0 + np.int32(tau + sp)]
+                    cp = code3[ir0 + np.int32(tau)]
+                    cl = code3[ir0 + np.int32(tau - sp)]
+                    e_re += xr * ce
+                    e_im += xi * ce
+                    p_re += xr * cp
+                    p_im += xi * cp
+                    l_re += xr * cl
+                    l_im += xi * cl
+                E_re += e_re
+                E_im += e_im
+                P_re += p_re
+                P_im += p_im
+                L_re += l_re
+                L_im += l_im
+            out[m, 0] = complex(E_re * inv_n, E_im * inv_n)
+            out[m, 1] = complex(P_re * inv_n, P_im * inv_n)
+            out[m, 2] = complex(L_re * inv_n, L_im * inv_n)
 
     @numba.njit(**_par)
     def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
-        s3 = sigma * math.sqrt(3.0)
+        """The samples of _correlate_kernel's signal (absolute phases, no replica), with the
+        same sub-blocks, anchors and rotation table."""
+        s3 = _f32(sigma * math.sqrt(3.0))
         dt = 1.0 / fs_hz
         for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
@@ -268,41 +365,114 @@ if HAVE_NUMBA:
             c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
             c0d -= L * math.floor(c0d / L)
             c0s -= L * math.floor(c0s / L)
-            kb = (_block_key(seed, channel, block0 + m) * np.uint64(2 * n)) & 0xFFFFFFFF
-            for k in range(n):
-                t = k * dt
-                xr, xi = _paths(t, code3, L, c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s,
-                                fs_)
-                if sigma > 0.0:
-                    nr, ni = _noise(k, kb, s3)
-                    xr += nr
-                    xi += ni
-                out[m * n + k] = complex(xr, xi)
+            dls = (fs_ - fd) * dt
+            rot_re = np.empty(SUB, np.float32)
+            rot_im = np.empty(SUB, np.float32)
+            _rotation(dls, rot_re, rot_im)
+            kb = np.uint32((_block_key(seed, channel, block0 + m) * np.uint64(2 * n))
+                           & 0xFFFFFFFF)
+            bd = _f32(bit)
+            rdd, rss = _f32(rd * dt), _f32(rs * dt)
+            bq = _f32(0.5 * fdd * dt * dt)
+            for j0 in range(0, n, SUB):
+                jn = min(SUB, n - j0)
+                t0 = j0 * dt
+                ph = p0d + fd * t0 + 0.5 * fdd * t0 * t0
+                ph32 = _f32(ph - math.floor(ph))
+                ad = _f32((fd + fdd * t0) * dt)
+                da = (p0s - p0d) + dls * j0
+                da = 2.0 * math.pi * (da - math.floor(da))
+                ca, sa = math.cos(da), math.sin(da)
+                w0r = _f32(bit * (ar * ca - ai * sa))
+                w0i = _f32(bit * (ar * sa + ai * ca))
+                id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
+                is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
+                kk0 = np.uint32(kb + np.uint32(2 * j0))
+                base = m * n + j0
+                for j in range(jn):
+                    jf = _f32(j)
+                    sd, cd_ = _sincos2pi_f32(ph32 + jf * (ad + bq * jf))
+                    chd = code3[id0 + np.int32(fd0 + rdd * jf)]
+                    chs = code3[is0 + np.int32(fs0 + rss * jf)]
+                    wr = w0r * rot_re[j] - w0i * rot_im[j]
+                    wi = w0r * rot_im[j] + w0i * rot_re[j]
+                    ur = bd * chd + chs * wr
+                    ui = chs * wi
+                    xr = ur * cd_ - ui * sd
+                    xi = ur * sd + ui * cd_
+                    if sigma > 0.0:
+                        nr, ni = _noise32(np.uint32(kk0 + np.uint32(2 * j)), s3)
+                        xr += nr
+                        xi += ni
+                    out[base + j] = complex(xr, xi)
 
     @numba.njit(**_fast)
     def _corr_samples_kernel(x, fs_hz, code3, L, c0, rate, ph0, f, spacing, out):
+        """E, P, L of recorded samples: float64 anchors every SUB samples, float32 inside."""
         c0 -= L * math.floor(c0 / L)
         dt = 1.0 / fs_hz
-        e_re = e_im = p_re = p_im = l_re = l_im = 0.0
-        for k in range(x.size):
-            t = k * dt
-            sn, cs = _sincos2pi(ph0 + f * t)
-            xr = x[k].real * cs + x[k].imag * sn
-            xi = x[k].imag * cs - x[k].real * sn
-            tau = c0 + rate * t + L
-            ce = code3[int(tau + spacing)]
-            cp = code3[int(tau)]
-            cl = code3[int(tau - spacing)]
-            e_re += xr * ce
-            e_im += xi * ce
-            p_re += xr * cp
-            p_im += xi * cp
-            l_re += xr * cl
-            l_im += xi * cl
+        sp = _f32(spacing)
+        rrr = _f32(rate * dt)
+        E_re = E_im = P_re = P_im = L_re = L_im = 0.0
         n = x.size
-        out[0] = complex(e_re / n, e_im / n)
-        out[1] = complex(p_re / n, p_im / n)
-        out[2] = complex(l_re / n, l_im / n)
+        for j0 in range(0, n, SUB):
+            jn = min(SUB, n - j0)
+            t0 = j0 * dt
+            ph = ph0 + f * t0
+            ph32 = _f32(ph - math.floor(ph))
+            ad = _f32(f * dt)
+            ir0, fr0 = _anchor(c0 + rate * t0 + L, 2.0)
+            e_re = e_im = p_re = p_im = l_re = l_im = _f32(0.0)
+            for j in range(jn):
+                jf = _f32(j)
+                sn, cs = _sincos2pi_f32(ph32 + ad * jf)
+                v = x[j0 + j]
+                xr = v.real * cs + v.imag * sn
+                xi = v.imag * cs - v.real * sn
+                tau = fr0 + rrr * jf
+                ce = code3[ir0 + np.int32(tau + sp)]
+                cp = code3[ir0 + np.int32(tau)]
+                cl = code3[ir0 + np.int32(tau - sp)]
+                e_re += xr * ce
+                e_im += xi * ce
+                p_re += xr * cp
+                p_im += xi * cp
+                l_re += xr * cl
+                l_im += xi * cl
+            E_re += e_re
+            E_im += e_im
+            P_re += p_re
+            P_im += p_im
+            L_re += l_re
+            L_im += l_im
+        out[0] = complex(E_re / n, E_im / n)
+        out[1] = complex(P_re / n, P_im / n)
+        out[2] = complex(L_re / n, L_im / n)
+
+
+def sincos2pi_numpy(x):
+    """The twin of ``sincos2pi``: the same polynomials in numpy (float32)."""
+    x = np.asarray(x, np.float32)
+    r = x - np.floor(x + np.float32(0.5))
+    u = r * r
+    s = r * np.polyval(np.asarray(SINCOS_SIN_COEFS[::-1], np.float32), u)
+    c = np.polyval(np.asarray(SINCOS_COS_COEFS[::-1], np.float32), u)
+    return np.float32(2.0) * s * c, c * c - s * s
+
+
+def sincos2pi(x):
+    """sin(2 pi x), cos(2 pi x) in float32 by the kernels' polynomial (x in cycles)."""
+    if not HAVE_NUMBA:
+        return sincos2pi_numpy(x)
+    x = np.ascontiguousarray(x, np.float32).ravel()
+    s, c = np.empty_like(x), np.empty_like(x)
+    _sincos_array(x, s, c)
+    return s, c
+
+
+def code_table(code):
+    """The compiled kernels' code table: the bipolar code four times over, float32."""
+    return np.ascontiguousarray(np.tile(np.asarray(code, np.float32), 4))
 
 
 def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None, seed=0,
@@ -312,9 +482,11 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
         return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
                                seed, channel, block0)
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    if not 0.0 <= spacing_chips <= 1.5:
+        raise ValueError(f"correlate: spacing_chips {spacing_chips} outside [0, 1.5]")
     out = np.empty((blocks.shape[0], 3), np.complex128)
-    code = np.asarray(code, np.float64)
-    _correlate_kernel(np.ascontiguousarray(np.tile(code, 4)), float(code.size), float(fs_hz),
+    code = np.asarray(code)
+    _correlate_kernel(code_table(code), float(code.size), float(fs_hz),
                       int(n_per_block),
                       np.ascontiguousarray(blocks, np.float64), float(spacing_chips), sigma,
                       int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
@@ -358,9 +530,9 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
         return synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz, seed, channel,
                                 block0)
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
-    code = np.asarray(code, np.float64)
+    code = np.asarray(code)
     out = np.empty(blocks.shape[0] * int(n_per_block), np.complex64)
-    _synth_kernel(np.ascontiguousarray(np.tile(code, 4)), float(code.size), float(fs_hz),
+    _synth_kernel(code_table(code), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
                   int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
     return out
@@ -368,14 +540,18 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
 
 def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=None):
     """E, P, L (3,) complex of one block of recorded samples against a replica (compiled;
-    the numpy twin without numba). code3: the code four times over, to reuse. The block
+    the numpy twin without numba). code3: ``code_table(code)``, to reuse across calls. The block
     must not span more than one code period plus a chip."""
     if not HAVE_NUMBA:
         return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
-    code = np.asarray(code, np.float64)
+    code = np.asarray(code)
     if samples.size * replica[1] / fs_hz > code.size + 1:
         raise ValueError("correlate_samples: a block longer than one code period")
-    c3 = np.tile(code, 4) if code3 is None else code3
+    if not 0.0 <= spacing_chips <= 1.5:
+        raise ValueError(f"correlate_samples: spacing_chips {spacing_chips} outside [0, 1.5]")
+    c3 = code_table(code) if code3 is None else code3
+    if c3.dtype != np.float32 or c3.shape != (4 * code.size,) or not c3.flags.c_contiguous:
+        raise ValueError("correlate_samples: code3 must be synth.code_table(code)")
     out = np.empty(3, np.complex128)
     c0, rate, ph0, f = (float(v) for v in replica)
     _corr_samples_kernel(np.ascontiguousarray(samples, np.complex64), float(fs_hz), c3,

@@ -74,7 +74,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
                        doppler_step_hz=50.0, doppler_center_hz=a0.doppler_hz, p_fa=p_fa)
             a = a if a.metric >= a0.metric else a0
             code = codes.bipolar(signal, a.prn).astype(np.float64)
-            code3 = np.tile(code, 3)
+            code3 = synth.code_table(code)
 
             def corr(m, rep, x=x, code=code, code3=code3):
                 return synth.correlate_samples(x[m * n_per:(m + 1) * n_per], fs_hz, code, rep,

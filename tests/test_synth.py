@@ -20,9 +20,46 @@ def test_kernel_matches_numpy_twin(cn0):
                 bits=[1, -1, 1, 1, -1], scatter_amp=0.3 - 0.1j, scatter_delay_chips=0.15,
                 scatter_doppler_hz=7.0, replica_code_error_chips=0.1,
                 replica_doppler_error_hz=20.0)
+    b[:, 4] = 40.0  # a Doppler rate (Hz/s), which the sub-block anchors must carry
     a = synth.correlate(code, FS, N, b, cn0_dbhz=cn0, seed=9, channel=2)
     t = synth.correlate_numpy(code, FS, N, b, cn0_dbhz=cn0, seed=9, channel=2)
-    np.testing.assert_allclose(a, t, rtol=0, atol=1e-9)
+    # the kernel works in float32 within 512-sample sub-blocks (float64 twin): the sincos
+    # polynomial's 2e-7 and float32 rounding of the samples (noise sigma 20 at 40 dB-Hz)
+    # give about 2e-7 of the unit peak; 1e-6 bounds it, 5 orders under the noise (0.1)
+    np.testing.assert_allclose(a, t, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("signal, prn, fs", [("bds-b3i", 30, 20.46e6),
+                                             ("bds-b1i", 12, 4.092e6)])
+def test_kernel_matches_numpy_twin_beidou(signal, prn, fs):
+    """B3I at 2 samples a chip and B1I at 2.0 (chip rate 2.046 MHz): several sub-blocks
+    per code period, with the scattered path's own code phase and Doppler."""
+    code = codes.bipolar(signal, prn).astype(float)
+    L = code.size
+    chip = 10.23e6 if signal == "bds-b3i" else 2.046e6
+    n = int(round(fs * L / chip))
+    b = synth.static_blocks(3, L, chip, fs, code0_chips=1000.3, doppler_hz=-2222.0,
+                            bits=[1, 1, -1], scatter_amp=0.2 + 0.3j, scatter_delay_chips=0.35,
+                            scatter_doppler_hz=-41.0, replica_code_error_chips=-0.2,
+                            replica_doppler_error_hz=3.0)
+    b[:, 4] = -25.0
+    a = synth.correlate(code, fs, n, b, cn0_dbhz=45.0, seed=3, channel=1)
+    t = synth.correlate_numpy(code, fs, n, b, cn0_dbhz=45.0, seed=3, channel=1)
+    np.testing.assert_allclose(a, t, rtol=0, atol=1e-6)
+
+
+def test_sincos_polynomial():
+    """The kernels' float32 sincos of 2 pi x: within 5e-7 of numpy's (float64) over 20
+    cycles either side of zero (float32 polynomial evaluation: a few ulp), and equal to its
+    numpy twin to float32 rounding."""
+    x = np.linspace(-20, 20, 400001).astype(np.float32)
+    s, c = synth.sincos2pi(x)
+    xd = x.astype(float)
+    assert np.max(np.abs(s - np.sin(2 * np.pi * xd))) < 5e-7
+    assert np.max(np.abs(c - np.cos(2 * np.pi * xd))) < 5e-7
+    s2, c2 = synth.sincos2pi_numpy(x)
+    np.testing.assert_allclose(s, s2, rtol=0, atol=3e-7)
+    np.testing.assert_allclose(c, c2, rtol=0, atol=3e-7)
 
 
 def test_noiseless_prompt_and_sampled_triangle():
@@ -31,10 +68,11 @@ def test_noiseless_prompt_and_sampled_triangle():
     sample instants kept off the chip boundaries, where floor() breaks ties either way)."""
     c = codes.bipolar("gps-l1ca", 1).astype(float)
     out = synth.correlate(c, FS, N, _blocks(3, code0_chips=17.1, bits=[1, -1, 1]))
-    np.testing.assert_allclose(out[:, 1], [1, -1, 1], atol=1e-12)
+    # float32 sums of +-1 are exact; the sincos polynomial gives cos(0) = 1 - 1e-7
+    np.testing.assert_allclose(out[:, 1], [1, -1, 1], atol=3e-7)
     p = np.sum(c != np.roll(c, 1)) / 1023
-    np.testing.assert_allclose(out[0, 0].real, 1 - 2 * 0.5 * p, atol=1e-12)
-    np.testing.assert_allclose(out[0, 2].real, 1 - 2 * 0.5 * p, atol=1e-12)
+    np.testing.assert_allclose(out[0, 0].real, 1 - 2 * 0.5 * p, atol=3e-7)
+    np.testing.assert_allclose(out[0, 2].real, 1 - 2 * 0.5 * p, atol=3e-7)
 
 
 def test_prompt_noise_variance_is_one_over_cn0_t():
