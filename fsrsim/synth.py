@@ -245,16 +245,14 @@ if HAVE_NUMBA:
         return _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
                        ^ np.uint64(block))
 
-    @numba.njit(cache=True, inline="always")
+    @numba.njit(cache=True, inline="always", fastmath=True)
     def _rotation(dls, rot_re, rot_im):
         """rot[j] = exp(2 pi i dls j), j < SUB: the scattered path's phasor relative to the
         direct one over a sub-block (their phases differ by a linear term: the Doppler
-        rate is common), in float64 then stored in float32."""
+        rate is common); the argument reduced in float64, the sincos in float32."""
         for j in range(rot_re.size):
             a = dls * j
-            a = 2.0 * math.pi * (a - math.floor(a))
-            rot_re[j] = math.cos(a)
-            rot_im[j] = math.sin(a)
+            rot_im[j], rot_re[j] = _sincos2pi_f32(_f32(a - math.floor(a)))
 
     @numba.njit(cache=True, inline="always")
     def _anchor(tau, off):
