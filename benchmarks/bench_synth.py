@@ -44,6 +44,27 @@ def median_rate(fn, n_samples, rounds=5):
     return float(np.median(rates))
 
 
+def interleaved(fns, n_samples, rounds=7):
+    """Median Msps of each (name -> (threads, fn)), the variants timed in turn round after
+    round (PERFORMANCE.md: the machine is shared; interleaving keeps a busy spell from
+    landing on one variant); also the median of the per-round ratios to the first."""
+    for threads, fn in fns.values():
+        numba.set_num_threads(threads)
+        fn()
+    rates = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, (threads, fn) in fns.items():
+            numba.set_num_threads(threads)
+            t = time.perf_counter()
+            fn()
+            rates[k].append(n_samples / (time.perf_counter() - t) / 1e6)
+    numba.set_num_threads(1)
+    first = next(iter(fns))
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    ratio = {k: float(np.median(np.array(v) / np.array(rates[first]))) for k, v in rates.items()}
+    return med, ratio
+
+
 def whole_array_numpy(code, fs, n, blocks, cn0_dbhz, seed=0):
     """The straightforward implementation: every sample of every block in complex128
     arrays at once (direct + scattered path, numpy noise), then E/P/L by reshape-sum."""
@@ -109,24 +130,23 @@ def main():
         b = synth.static_blocks(n_blocks, L, fc, fs, code0_chips=3.3, doppler_hz=1000.0,
                                 scatter_amp=0.1 + 0.05j, scatter_delay_chips=0.1,
                                 replica_code_error_chips=0.05, replica_doppler_error_hz=5.0)
-        numba.set_num_threads(1)
-        k = median_rate(lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0), n_blocks * n)
-        numba.set_num_threads(2)
-        k2 = median_rate(lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0), n_blocks * n)
-        numba.set_num_threads(1)
+        run = lambda: synth.correlate(code, fs, n, b, cn0_dbhz=45.0)  # noqa: E731
+        med, ratio = interleaved({"1": (1, run), "2": (2, run)}, n_blocks * n)
+        k, k2, r2 = med["1"], med["2"], ratio["2"]
         npy = median_rate(lambda: synth.correlate_numpy(code, fs, n, b[:4], cn0_dbhz=45.0),
                           4 * n, rounds=3)
         whole = median_rate(lambda: whole_array_numpy(code, fs, n, b, 45.0), n_blocks * n,
                             rounds=3)
-        rows.append((signal, fs, k, k2, npy, whole))
+        rows.append((signal, fs, k, k2, r2, npy, whole))
     print(f"compute-bound complex multiply-accumulate, 1 thread: {mac:.0f} M/s")
     print(f"{'signal':<10} {'fs (Msps)':>9} {'1 thread':>9} {'2 threads':>10} {'x1':>5} "
           f"{'twin':>7} {'x twin':>7} {'whole':>7} {'x whole':>8}   (Msps)")
-    for signal, fs, k, k2, npy, whole in rows:
-        print(f"{signal:<10} {fs / 1e6:>9.3f} {k:>9.1f} {k2:>10.1f} {k2 / k:>5.2f} "
+    for signal, fs, k, k2, r2, npy, whole in rows:
+        print(f"{signal:<10} {fs / 1e6:>9.3f} {k:>9.1f} {k2:>10.1f} {r2:>5.2f} "
               f"{npy:>7.1f} {k / npy:>7.1f} {whole:>7.1f} {k / whole:>8.1f}")
-    print("twin: the per-block numpy twin (fsrsim.synth.correlate_numpy); whole: every sample "
-          "of the run in complex128 arrays at once")
+    print("x1: the median over rounds of (2 threads / 1 thread) in the same round; twin: the "
+          "per-block numpy twin (fsrsim.synth.correlate_numpy); whole: every sample of the run "
+          "in complex128 arrays at once")
     child(0.01)  # fill the compile cache
     for secs in (1, 10, 60):
         first, mib = child(secs)
