@@ -367,6 +367,8 @@ if HAVE_NUMBA:
             rot_re = np.empty(SUB, np.float32)
             rot_im = np.empty(SUB, np.float32)
             _rotation(dls, rot_re, rot_im)
+            buf_re = np.empty(SUB, np.float32)  # a sub-block's samples: stores to split
+            buf_im = np.empty(SUB, np.float32)  # float32 arrays vectorise, complex ones not
             kb = np.uint32((_block_key(seed, channel, block0 + m) * np.uint64(2 * n))
                            & 0xFFFFFFFF)
             bd = _f32(bit)
@@ -402,7 +404,10 @@ if HAVE_NUMBA:
                         nr, ni = _noise32(np.uint32(kk0 + np.uint32(2 * j)), s3)
                         xr += nr
                         xi += ni
-                    out[base + j] = complex(xr, xi)
+                    buf_re[j] = xr
+                    buf_im[j] = xi
+                for j in range(jn):
+                    out[base + j] = complex(buf_re[j], buf_im[j])
 
     @numba.njit(**_fast)
     def _corr_samples_kernel(x, fs_hz, code3, L, c0, rate, ph0, f, spacing, out):
