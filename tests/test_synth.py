@@ -105,7 +105,8 @@ def _synth_to_recording_and_acquire(tmp_path):
                 scatter_amp=0.2j, scatter_delay_chips=0.1)
     a = synth.synthesize(code, fs, n, b, cn0_dbhz=48.0, seed=4)
     t = synth.synthesize_numpy(code, fs, n, b, cn0_dbhz=48.0, seed=4)
-    np.testing.assert_allclose(a, t, rtol=0, atol=2e-6)
+    # float32 arithmetic in the kernel (noise sigma 8 a sample): a few ulp of each sample
+    np.testing.assert_allclose(a, t, rtol=1e-6, atol=1e-6)
     rec = tmp_path / "rec.dat"
     blocks = (synth.synthesize(code, fs, n, b[m:m + 1], 48.0, 4, 0, m) for m in range(8))
     # per-sample noise sigma 8 at 48 dB-Hz; sum-of-uniforms noise is bounded by 13.9: no clip
