@@ -4,6 +4,17 @@ For each Doppler bin the complex baseband block of one code period is wiped by t
 and circularly correlated with the sampled code by FFT (all code phases at once); coherent
 blocks of ``n_coh`` periods are summed in amplitude, ``n_noncoh`` of them in power.
 
+Implementation: each block is transformed once per distinct fractional part of the Doppler
+bins (relative to the FFT's bin fs / block length; one for the default half-bin grid's
+whole bins, one for its half bins), and a Doppler of a whole number of FFT bins more is the
+same spectrum rotated (exactly: the carrier wipe-off of k bins is a DFT shift), so a grid
+costs one inverse FFT per bin and block. Blocks are processed a few at a time (memory flat
+in n_noncoh). Code Doppler: over a long non-coherent integration the code phase drifts by
+fs * fd / f_carrier samples per second (B3I at 20.46 Msps: 16 samples/s per kHz, so 200 ms
+at 1 kHz smear the peak over 3 samples); each block's powers are shifted back by the drift of
+its bin's Doppler (rounded to a sample) before they are summed, so the peak stays in one
+cell (``code_doppler``, default on).
+
 Detection metric: the peak cell's power over the mean power of the whole search grid. In
 noise alone every cell's power, normalised by its mean, is Gamma(n_noncoh, 1/n_noncoh)
 distributed, and the grid holds ``n_cells`` nearly independent cells; the threshold is set so
@@ -51,9 +62,11 @@ class Acquisition:
 
 
 def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=None, n_coh=1,
-           n_noncoh=None, p_fa=1e-3, doppler_center_hz=0.0):
+           n_noncoh=None, p_fa=1e-3, doppler_center_hz=0.0, code_doppler=True, chunk=8):
     """Search one PRN over doppler_center_hz +- doppler_max_hz. samples: complex (n,), at
-    least n_coh * n_noncoh code periods."""
+    least n_coh * n_noncoh code periods. The code phase found is that of the first block
+    (the code Doppler of later blocks compensated when ``code_doppler``); ``chunk``: blocks
+    transformed at a time."""
     if not (0 < p_fa < 1):
         raise ValueError(f"p_fa must be between 0 and 1, found {p_fa!r}")
     if not (np.isfinite(doppler_max_hz) and 0 <= doppler_max_hz <= 1e5):
@@ -72,13 +85,33 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     code = sampled_code(signal, prn, fs_hz, n_per)
     code_f = np.conj(np.fft.fft(np.tile(code, n_coh)))
     t = np.arange(blk) / fs_hz
-    x = np.asarray(samples[: n_noncoh * blk], np.complex128).reshape(n_noncoh, blk)
+    # each Doppler = whole FFT bins (a rotation of the spectrum) + a fraction (a wipe-off)
+    bin_hz = fs_hz / blk
+    whole = np.floor(dopplers / bin_hz + 1e-9).astype(np.int64)
+    frac = np.round(dopplers - whole * bin_hz, 6)
+    groups = {}
+    for i, r in enumerate(frac):
+        groups.setdefault(float(r), []).append(i)
+    wipes = {r: np.exp(-2j * np.pi * r * t) for r in groups}
+    # code drift (samples) of block j at Doppler fd: fd / f_carrier * j * blk
+    drift = dopplers / sig.carrier_hz * blk if code_doppler else np.zeros(dopplers.size)
     power = np.zeros((dopplers.size, n_per))
-    for i, fd in enumerate(dopplers):
-        wiped = x * np.exp(-2j * np.pi * fd * t)[None, :]
-        corr = np.fft.ifft(np.fft.fft(wiped, axis=1) * code_f[None, :], axis=1)
-        # the n_coh periods of one coherent block fold onto one code period
-        power[i] = np.sum(np.abs(corr[:, :n_per]) ** 2, axis=0)
+    for j0 in range(0, n_noncoh, max(1, int(chunk))):
+        x = np.asarray(samples[j0 * blk: min(n_noncoh, j0 + chunk) * blk],
+                       np.complex128).reshape(-1, blk)
+        rows = np.arange(x.shape[0])
+        for r, idx in groups.items():
+            spec = np.fft.fft(x * wipes[r][None, :], axis=1)
+            for i in idx:
+                corr = np.fft.ifft(np.roll(spec, -whole[i], axis=1) * code_f[None, :], axis=1)
+                # the n_coh periods of one coherent block fold onto one code period
+                pw = np.abs(corr[:, :n_per]) ** 2
+                # block j's peak moved to k0 - shift_j: rolled back to k0 (the rows of
+                # one shift summed first)
+                shift = np.round(drift[i] * (j0 + rows)).astype(np.int64)
+                for sh in np.unique(shift):
+                    part = pw[shift == sh].sum(axis=0)
+                    power[i] += np.roll(part, sh) if sh else part
     metric_grid = power / np.mean(power)
     i, k = np.unravel_index(np.argmax(metric_grid), metric_grid.shape)
     g = threshold(p_fa, power.size, n_noncoh)

@@ -6,8 +6,19 @@ The loop calls ``correlate(m, replica)`` for block m with the replica's block pa
 (code phase at the block start in chips, chip rate, carrier phase in cycles, carrier
 frequency) and receives early, prompt and late; the synthetic closed loop feeds it from
 ``fsrsim.synth.correlate``. Standard receiver design (E. D. Kaplan, C. J. Hegarty,
-Understanding GPS/GNSS, 3rd ed., chapter 8), in three stages:
+Understanding GPS/GNSS, 3rd ed., chapter 8), in three stages, preceded by a stage 0 for
+BeiDou (records of at least ``nh_search_ms`` + ``pull_in_ms`` blocks):
 
+0. A secondary code (D1's NH20): over the first ``nh_search_ms`` blocks (200) the carrier NCO
+   is held and ``nh_search`` finds the NH phase and the residual frequency jointly from the
+   1 ms early, prompt and late (20 NH offsets x a zero-padded DFT of each 20-block window,
+   squared and averaged: noncoherent over windows, coherent within one bit); the running
+   estimate (every 20 blocks from the third) aids the code NCO and the DLL, on each window's
+   NH- and frequency-wiped early and late sums. Then the NCO jumps to the estimate, the NH
+   is wiped from every later block, stage 1 is skipped and the loops run as for GPS. Short
+   bits (D2, 2 ms, no NH): ``squared_search``, the spectrum of the squared prompts (data
+   wiped, a tone at twice the frequency, +-250 Hz), then the bit edges by power
+   (``bit_sync_power``), so that stage 2 sums whole bits.
 1. FLL pull-in (``pull_in_ms`` blocks, 200): the discriminator is the angle of the summed
    products conj(S_k-1) S_k of consecutive coherent sums of tc blocks (cross and dot summed
    before the arctangent; range +-1/(2 tc T)). tc grows as the error shrinks below each
@@ -49,8 +60,9 @@ in windows of ``cn0_window_ms`` from the start of stage 3; ``cn0_nwpr``, the
 narrowband-wideband power ratio, is kept.
 
 Measured in tests/test_tracking.py (synthetic GPS L1 C/A, started 150 Hz and 0.2 chip off,
-20 Hz/s): every bit right, final Doppler within 1 Hz, code RMS below 0.05 chip and C/N0
-within 1 dB from 30 to 50 dB-Hz for every noise seed tried; see docs/signals.md.
+20 Hz/s; BeiDou B3I and B1I MEO with NH20, started up to 250 Hz and 0.3 chip off): every
+bit right, final Doppler within 1 Hz, code RMS below 0.05 chip and C/N0 within 1 dB from 30
+to 50 dB-Hz for every noise seed tried; D2 from 35 dB-Hz; see docs/signals.md.
 """
 
 from __future__ import annotations
@@ -98,6 +110,8 @@ class LoopConfig:
     dll_narrow_bw_hz: float = 0.5  # stage 3 DLL
     lock_loss_ms: int = 200  # stage 3: unlocked this long, back to stage 2
     cn0_window_ms: int = 1000
+    nh_search_ms: int = 200  # stage 0 (secondary code): blocks of the joint NH-phase and
+    # frequency search (0: none, the NH found once phase locked on 1 ms sums)
 
 
 @dataclass
@@ -155,6 +169,41 @@ def cn0_quadrature(prompt, T_s, M=20):
     return 10 * np.log10(sig / (noise * T_s)) if sig > 0 and noise > 0 else -np.inf
 
 
+def nh_search(prompt, nh, T_s, n_fft=None):
+    """Joint secondary-code phase and frequency search on prompts that are not yet phase
+    (or frequency) locked: offset o (block m carries chip nh[(m - o) % L]) and the residual
+    frequency (Hz, signal minus replica, within +-1/(2 T_s)).
+
+    For each of the L offsets the prompt is cut into windows of L blocks starting at the
+    code's first chip (for BeiDou D1 these are also the data bits, so within a window the
+    only sign changes are the secondary code's), the code is wiped off, and each window's
+    zero-padded DFT (n_fft points, default 10 L: 5 Hz for NH20 at 1 ms) is squared and
+    averaged over the windows (noncoherent). The largest cell gives o and the frequency,
+    refined by a parabola through the log powers of its neighbours. Noise-free, a wrong
+    offset of NH20 reaches at most 0.32 of the right one's power (at +-500 Hz; 0.2 within
+    +-150 Hz), averaged over random bits. prompt: (n,), or (k, n) for k correlators (early,
+    prompt, late: their grids summed, which keeps the search robust to a code error of a
+    quarter chip and more). Returns (o, frequency_hz, peak / mean power)."""
+    L = len(nh)
+    c = 1.0 - 2.0 * np.asarray(nh, float)
+    n_fft = n_fft or 10 * L
+    x = np.atleast_2d(np.asarray(prompt, complex))
+    grid = np.zeros((L, n_fft))
+    for o in range(L):
+        n = (x.shape[1] - o) // L
+        if n < 1:
+            continue
+        w = x[:, o:o + n * L].reshape(x.shape[0], n, L) * c
+        grid[o] = np.mean(np.abs(np.fft.fft(w, n_fft, axis=2)) ** 2, axis=(0, 1))
+    o, k = np.unravel_index(np.argmax(grid), grid.shape)
+    a, b, cc = np.log(np.maximum(grid[o, [(k - 1) % n_fft, k, (k + 1) % n_fft]], 1e-300))
+    den = a - 2 * b + cc
+    delta = 0.5 * (a - cc) / den if den < 0 else 0.0
+    freq = (np.fft.fftfreq(n_fft)[k] + delta / n_fft) / T_s
+    mean = np.mean(grid)
+    return int(o), float(freq), float(grid[o, k] / mean) if mean > 0 else 0.0
+
+
 def nh_sync(prompt, nh):
     """Offset o of a secondary code (0/1 chips, one per block): the block m carries chip
     nh[(m - o) % len(nh)]. Chosen where the wiped prompt is most constant over each
@@ -166,6 +215,39 @@ def nh_sync(prompt, nh):
     for o in range(L):
         w = prompt[:n] * np.roll(np.tile(c, n // L), o)
         score = np.sum(np.abs(w.reshape(-1, L).sum(axis=1)))
+        if score > best:
+            best, o_best = score, o
+    return o_best
+
+
+def squared_search(prompt, T_s, n_fft=None):
+    """Residual frequency (Hz, within +-1/(4 T_s)) of a BPSK prompt with unknown, short
+    bits: squaring wipes the data, leaving a tone at twice the frequency, found as the peak
+    of the zero-padded spectrum (n_fft, default 10 times the length rounded up to a power of
+    two) of the squared prompts, refined by a parabola through the log powers. prompt: (n,)
+    or (k, n), the k correlators' spectra summed. At 30 dB-Hz (0 dB per 1 ms) the square's
+    SNR is -7.8 dB per block, 15 dB over 200 blocks."""
+    x = np.atleast_2d(np.asarray(prompt, complex)) ** 2
+    n_fft = n_fft or 1 << int(math.ceil(math.log2(10 * x.shape[1])))
+    spec = np.sum(np.abs(np.fft.fft(x, n_fft, axis=1)) ** 2, axis=0)
+    k = int(np.argmax(spec))
+    a, b, c = np.log(np.maximum(spec[[(k - 1) % n_fft, k, (k + 1) % n_fft]], 1e-300))
+    den = a - 2 * b + c
+    delta = 0.5 * (a - c) / den if den < 0 else 0.0
+    return float((np.fft.fftfreq(n_fft)[k] + delta / n_fft) / (2 * T_s))
+
+
+def bit_sync_power(prompt, period):
+    """Offset of the bit edges (relative to prompt[0]) without phase lock: the one
+    maximising the mean power of the bit-window sums (a window across an edge loses its
+    power half the time). Frequency errors well below 1 / (period T) only scale all."""
+    x = np.asarray(prompt, complex)
+    best, o_best = -1.0, 0
+    for o in range(period):
+        n = (x.size - o) // period
+        if n < 1:
+            continue
+        score = np.mean(np.abs(x[o:o + n * period].reshape(n, period).sum(axis=1)) ** 2)
         if score > best:
             best, o_best = score, o
     return o_best
@@ -242,13 +324,27 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
     if len(secondary):
         bit_period = len(secondary)
     nh_c = 1.0 - 2.0 * np.asarray(secondary, float) if len(secondary) else None
-    flips = nh_c is not None  # sign flips every block until the secondary code is known
+    # short bits (D2, 2 ms, no secondary code): 1 ms sums leave the lock detector below its
+    # threshold at 30 dB-Hz (E|I| / E|Q| = 1.46 at 0 dB), so stage 0 finds the frequency
+    # and the bit edges first and stage 2 sums whole bits
+    short = nh_c is None and 1 < bit_period < 4 * cfg.pll_coherent_ms
+    # stage 0 (a secondary code or short bits, and a record long enough): the joint
+    # NH/frequency search, or the squared prompt's spectrum and the bit edges by power
+    n0 = cfg.nh_search_ms // bit_period * bit_period if nh_c is not None or short else 0
+    if n0 < max(3 * bit_period, 60) or n_ms < n0 + cfg.pull_in_ms:
+        n0 = 0
+    nh_off = None  # the secondary code's offset, once known: wiped from then on
+    # sign flips every block until the secondary code is known (without stage 0)
+    flips = nh_c is not None and n0 == 0
     # stage 2 sums: not aligned with the bits, so at most a quarter of a bit
     n2 = 1 if flips or bit_period < 4 * cfg.pll_coherent_ms else max(1, cfg.pll_coherent_ms)
+    if short and n0:
+        n2 = bit_period
+    edge = None  # bit edges found by power (short bits)
     n3 = _largest_divisor(bit_period, cfg.coherent_ms)  # stage 3 sums, aligned
     code_rate_aid = chip_rate_hz / carrier_hz
     d = cfg.spacing_chips
-    q = cfg.pull_in_ms
+    q = 0 if n0 else cfg.pull_in_ms  # stage 1 (none after stage 0: its estimate is finer)
     # stage 1 steps: first block, (tc, blocks per update, fold)
     step_at = {}
     for m0, tc_, upd_ in ((0, 1, q // 4), (q // 4, cfg.fll_coherent_ms, cfg.fll_update_ms),
@@ -296,13 +392,47 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
         lp_i += k_lp * (abs(s.real) - lp_i)
         lp_q += k_lp * (abs(s.imag) - lp_q)
 
+    o_, df_code = None, 0.0  # stage 0: the running NH offset and frequency estimates
     for m in range(n_ms):
-        rate = chip_rate_hz + code_rate_aid * f
+        rate = chip_rate_hz + code_rate_aid * (f + df_code)
         e, p, l_ = correlate(m, (code, rate, phase, f))
         out["E"][m], out["P"][m], out["L"][m] = e, p, l_
         dopp[m], codes_[m], phases[m] = f, code, phase
+        if nh_off is not None:  # the known secondary code wiped off
+            s = nh_c[(m - nh_off) % bit_period]
+            e, p, l_ = s * e, s * p, s * l_
         dll_step = 0.0
-        if m < q:
+        if m < n0:
+            # stage 0: the carrier NCO held at the acquisition's Doppler (so that every
+            # window sees the same residual frequency); the NH phase and the frequency
+            # searched jointly on the prompts so far, noncoherently, every bit period from
+            # the third on. The running estimate aids the code NCO (B3I: 1 chip/s of code
+            # drift per 124 Hz of carrier error) and turns the DLL's early and late of each
+            # window into coherent sums (NH and frequency wiped: 13 dB at 30 dB-Hz, against
+            # 0 dB for the 1 ms envelopes used until then)
+            if nh_c is None:  # short bits: the squared prompts' spectrum (data wiped)
+                dll_step = cfg.dll_bw_hz * 4.0 * T * _envelope_dll(e, l_, d)
+                if (m + 1) % 20 == 0 and m + 1 >= 60:
+                    df_code = squared_search([out[k][:m + 1] for k in "EPL"], T)
+                if m == n0 - 1:
+                    w = np.exp(-2j * math.pi * df_code * T * np.arange(n0))
+                    edge = bit_sync_power(out["P"][:n0] * w, bit_period)
+                    filt.x = f = f + df_code
+                    df_code = 0.0
+            elif o_ is None:
+                dll_step = cfg.dll_bw_hz * 4.0 * T * _envelope_dll(e, l_, d)
+            elif (m + 1 - o_) % bit_period == 0:
+                w = nh_c * np.exp(-2j * math.pi * df_code * T * np.arange(bit_period))
+                dll_step = cfg.dll_bw_hz * 4.0 * bit_period * T * _envelope_dll(
+                    np.dot(out["E"][m + 1 - bit_period:m + 1], w),
+                    np.dot(out["L"][m + 1 - bit_period:m + 1], w), d)
+            if nh_c is not None and (m + 1) % bit_period == 0 and m + 1 >= 3 * bit_period:
+                o_, df_code, _ = nh_search([out[k][:m + 1] for k in "EPL"], secondary, T)
+            if m == n0 - 1 and nh_c is not None:
+                nh_off = o_
+                filt.x = f = f + df_code
+                df_code = 0.0
+        elif m < q:
             # stage 1: FLL on the products of consecutive sums of tc blocks
             if m in step_at:  # a new step: longer sums
                 tc, upd, fold = step_at[m]
@@ -344,6 +474,9 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
                 prev = None
         elif coh0 < 0:
             # stage 2: FLL-assisted PLL on sums of n2 blocks
+            if edge is not None and (m - edge) % n2 == 0:  # a bit starts: a new sum
+                sE = sP = sL = 0j
+                k2 = 0
             sE += e
             sP += p
             sL += l_
@@ -381,6 +514,8 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
                 seg = out["P"][m0:m + 1]
                 o = nh_sync(seg, secondary) if nh_c is not None else bit_sync(seg, bit_period)
                 offset = (m0 + o) % bit_period
+                if nh_c is not None:  # wiped from the next block (confirmed or corrected
+                    nh_off = offset  # on the locked segment when stage 0 found it)
                 if sync0 is None:
                     sync0 = m0
                 if n3 > 1:  # (one-block bits: no stage 3, stage 2 goes on)
@@ -390,13 +525,12 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
         elif m >= coh0:
             # stage 3: coherent sums over n3 blocks aligned with the bits, the secondary
             # code wiped off
-            s = nh_c[(m - offset) % bit_period] if nh_c is not None else 1.0
-            k = (m - coh0) % n3
+            k = (m - coh0) % n3  # (the secondary code is wiped above)
             if k == 0:
                 sE = sP = sL = 0j
-            sE += s * e
-            sP += s * p
-            sL += s * l_
+            sE += e
+            sP += p
+            sL += l_
             if k == n3 // 2 - 1:
                 sH = sP
             if k == n3 - 1:
@@ -436,7 +570,9 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
     P = out["P"]
     # bits from the first phase-locked bit-sync segment on; when the loop never
     # synchronised (short or weak), after the pull-in with a sync on the rest
-    start_min = min(q, n_ms) if sync0 is None else sync0
+    start_min = min(n0 + q, n_ms) if sync0 is None else sync0
+    if offset is None and nh_off is not None:
+        offset = nh_off
     if offset is None:
         seg = P[start_min:]
         o = nh_sync(seg, secondary) if nh_c is not None else bit_sync(seg, bit_period)

@@ -1,11 +1,13 @@
 """Acquisition on the real recordings of ../shared (skipped when absent) and on noise."""
 
+import contextlib
 import json
 
 import numpy as np
 import pytest
 
 from fsrsim.acquisition import search, threshold
+from fsrsim.kernels import HAVE_NUMBA
 from pipeline import cli
 
 from conftest import ROOT
@@ -166,3 +168,95 @@ def test_ingest_of_a_recording_with_no_signal(tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert rc == 0 and s["channels"] == 0 and out.exists()
     assert cli.main(["inspect", str(out)]) == 0
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """One block per correlate call: numba's parallel kernel on 2 threads only adds
+    synchronisation (as in tests/test_tracking.py)."""
+    if not HAVE_NUMBA:
+        yield
+        return
+    import numba
+
+    k = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(k)
+
+
+def _b3i_blocks(n_blocks, f0, fdot, c0, sign):
+    """Block parameters of synthetic B3I: Doppler f0 + fdot t, code delay c0 chips (code
+    Doppler included), the sign (bits times NH20) per block; the replica rows unused."""
+    from fsrsim.signals import get
+
+    sig, T = get("bds-b3i"), 1e-3
+    t = np.arange(n_blocks) * T
+    b = np.zeros((n_blocks, 16))
+    b[:, 0] = c0 + sig.chip_rate_hz / sig.carrier_hz * (f0 * t + 0.5 * fdot * t * t)
+    b[:, 1] = sig.chip_rate_hz * (1 + (f0 + fdot * t) / sig.carrier_hz)
+    b[:, 2] = (0.1 + f0 * t + 0.5 * fdot * t * t) % 1.0
+    b[:, 3] = f0 + fdot * t
+    b[:, 4] = fdot
+    b[:, 5] = sign
+    b[:, 8:12] = b[:, 0:4]
+    b[:, 12:16] = b[:, 0:4]
+    return b
+
+
+def test_b3i_code_doppler_compensated_in_noncoherent_sums():
+    """200 ms non-coherent at 4.8 kHz (B3I, 20.46 Msps, 40 dB-Hz): the code drifts 15
+    samples; compensated, the peak stays at the true code phase (10000.6 samples) and is
+    more than twice the uncompensated one."""
+    from fsrsim import codes, synth
+
+    fs, n = 20.46e6, 20460
+    code = codes.bipolar("bds-b3i", 30).astype(float)
+    x = synth.synthesize(code, fs, n, _b3i_blocks(200, 4800.0, 10.0, -5000.3, np.ones(200)),
+                         cn0_dbhz=40.0, seed=3)
+    kw = dict(doppler_max_hz=0.0, doppler_center_hz=4800.0, n_noncoh=200)
+    on = search(x, fs, "bds-b3i", 30, **kw)
+    off = search(x, fs, "bds-b3i", 30, code_doppler=False, **kw)
+    assert abs(on.code_phase_samples - 10000.6) <= 1
+    assert on.metric > 2 * off.metric
+
+
+def test_b3i_acquire_then_track_at_30_dbhz():
+    """Closed loop from acquisition: B3I MEO (NH20 and bits) at 30 dB-Hz. One 1 ms code
+    period is 0 dB, far below any grid threshold; 200 periods non-coherently detect it
+    (measured in docs/signals.md: 12 of 12 seeds at 200 ms, 10 of 12 at 100 ms). The
+    acquisition's Doppler and code phase start the tracker, which finds the NH20 phase and
+    recovers every bit."""
+    from fsrsim import codes, synth, tracking
+    from fsrsim.signals import NH20, get
+
+    sig, fs, n, T = get("bds-b3i"), 20.46e6, 20460, 1e-3
+    n_ms, f0, fdot, c0, off, seed, cn0 = 3000, -800.0, 10.0, -5000.3, 13, 7, 30.0
+    code = codes.bipolar("bds-b3i", 30).astype(float)
+    rng = np.random.default_rng(seed)
+    bits = np.where(rng.random(n_ms // 20 + 2) < 0.5, -1.0, 1.0)
+    m = np.arange(n_ms)
+    sign = bits[(m + 20 - off) // 20] * (1.0 - 2.0 * np.array(NH20, float))[(m - off) % 20]
+    blocks = _b3i_blocks(n_ms, f0, fdot, c0, sign)
+    x = synth.synthesize(code, fs, n, blocks[:200], cn0_dbhz=cn0, seed=seed)
+    a = search(x, fs, "bds-b3i", 30, doppler_max_hz=2000.0, n_noncoh=200)
+    assert a.detected and abs(a.doppler_hz - f0) <= 250.0, a
+    assert abs(a.code_phase_samples - 10000.6) <= 1.0, a
+
+    def corr(k, rep):  # the same signal and noise as the samples (synth's counter noise)
+        row = blocks[k:k + 1].copy()
+        row[0, 12:16] = rep
+        return synth.correlate(code, fs, n, row, cn0_dbhz=cn0, seed=seed, block0=k)[0]
+
+    c_start = -a.code_phase_samples * sig.chip_rate_hz / fs
+    with _one_thread():
+        r = tracking.track(corr, n_ms, T, sig.code_length, sig.chip_rate_hz, sig.carrier_hz,
+                           a.doppler_hz, c_start, secondary=NH20)
+    assert r.bit_start_ms == off and r.coherent_ms == 20 and np.all(r.locked[-500:])
+    tb = bits[[(k + 20 - off) // 20 for k in range(r.bits_first_ms,
+                                                    r.bits_first_ms + 20 * r.bits.size, 20)]]
+    assert r.bits.size > 100 and abs(np.mean(r.bits == tb) - 0.5) == 0.5
+    assert abs(r.doppler_hz[-50:].mean() - (f0 + fdot * (n_ms - 25) * T)) < 2.0
+    assert np.all(np.abs(r.cn0_dbhz - cn0) < 2.0), r.cn0_dbhz

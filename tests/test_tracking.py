@@ -207,3 +207,164 @@ def test_closed_loop_beidou_b3i_with_nh20():
     assert r.bits.size >= 60 and max(agree, 1 - agree) == 1.0
     assert abs(r.doppler_hz[-50:].mean() - truth(n_ms - 25)[3]) < DOPPLER_TOL_HZ
     assert r.cn0_dbhz.size >= 1 and np.all(np.abs(r.cn0_dbhz - cn0) < 1.0), r.cn0_dbhz
+
+
+# BeiDou: B3I and B1I MEO PRNs (D1: 50 bit/s with NH20 at 1 kbit/s) and a GEO PRN (D2,
+# 500 bit/s, no NH). The tracker starts from an acquisition-sized error drawn per seed:
+# Doppler within +-250 Hz (half of a 1 ms grid's 500 Hz step) and code within +-0.3 chip.
+BDS_FS = {"bds-b3i": 20.46e6, "bds-b1i": 4.092e6}  # 2 samples per chip
+BDS_LOCK_BY_MS = 1500
+
+
+def _run_bds(signal, prn, cn0, seed, n_ms=3000, f0=-800.0, fdot=10.0, c0=-5000.3, phi0=0.1,
+             off=13, fs=None, df_max=250.0):
+    """Doppler f0 + fdot t, code delay c0 chips, data bits (and, on MEO PRNs, the NH20) with
+    edges at off (mod the bit period); bits, noise and the starting errors from `seed`."""
+    from fsrsim.signals import get
+
+    sig = get(signal)
+    fs = fs or BDS_FS[signal]
+    n, L, fc, fcar = int(round(fs * T)), sig.code_length, sig.chip_rate_hz, sig.carrier_hz
+    code = codes.bipolar(signal, prn).astype(float)
+    sec = sig.secondary_code(prn)
+    bp = int(round(sig.bit_period_s(prn) / T))
+    nh = 1.0 - 2.0 * np.array(sec, float) if sec else np.ones(1)
+    rng = np.random.default_rng(seed)
+    bits = np.where(rng.random(n_ms // bp + 2) < 0.5, -1.0, 1.0)
+    df0, dc0 = rng.uniform(-df_max, df_max), rng.uniform(-0.3, 0.3)
+    off %= bp
+
+    def truth(m):
+        t = m * T
+        fd = f0 + fdot * t
+        sign = bits[(m + bp - off) // bp] * nh[(m - off) % nh.size]
+        return (c0 + fc / fcar * (f0 * t + 0.5 * fdot * t * t), fc * (1 + fd / fcar),
+                (phi0 + f0 * t + 0.5 * fdot * t * t) % 1.0, fd, sign)
+
+    def corr(m, rep):
+        cd, rd, pd, fd, b = truth(m)
+        row = np.array([[cd, rd, pd, fd, fdot, b, 0, 0, cd, rd, pd, fd, *rep]])
+        return synth.correlate(code, fs, n, row, cn0_dbhz=cn0, seed=seed, block0=m)[0]
+
+    with _one_thread():
+        r = tracking.track(corr, n_ms, T, L, fc, fcar, f0 + df0, c0 + dc0, bit_period=bp,
+                           secondary=sec)
+    m = np.arange(1000, n_ms)
+    code_err = np.array([r.code_phase_chips[k] - truth(k)[0] for k in m])
+    code_err = (code_err + L / 2) % L - L / 2
+    s = r.bits_first_ms
+    tb = bits[[(k + bp - off) // bp for k in range(s, s + bp * r.bits.size, bp)]]
+    agree = np.mean(r.bits == tb) if r.bits.size else 0.0
+    errors = int(min(np.sum(r.bits != tb), np.sum(r.bits != -tb)))  # up to the Costas sign
+    return r, dict(off=off, doppler_err=r.doppler_hz[-50:].mean() - truth(n_ms - 25)[3],
+                   code_rms=np.sqrt(np.mean(code_err**2)), bits_right=max(agree, 1 - agree),
+                   bit_errors=errors, n_bits=r.bits.size, cn0=r.cn0_dbhz, first=s,
+                   coh=r.coherent_start_ms, start=(round(df0, 1), round(dc0, 3)))
+
+
+def _check_bds(signal, prn, cn0, seed, **kw):
+    r, k = _run_bds(signal, prn, cn0, seed, **kw)
+    assert r.bit_start_ms == k["off"], k  # NH (bit) edge found
+    assert r.bits_first_ms <= BDS_LOCK_BY_MS, k
+    assert 0 <= r.coherent_start_ms <= BDS_LOCK_BY_MS + 40 and r.coherent_ms == 20, k
+    assert k["bits_right"] == 1.0, k
+    assert abs(k["doppler_err"]) < DOPPLER_TOL_HZ, k
+    assert k["code_rms"] < CODE_RMS_TOL, k
+    assert np.all(r.locked[-500:]), k
+    assert r.cn0_dbhz.size >= 1
+    assert np.all(np.abs(r.cn0_dbhz - cn0) < (1.0 if cn0 >= 40 else 2.0)), k
+    return k
+
+
+@pytest.mark.parametrize("signal, prn, cn0, seed", [
+    ("bds-b3i", 30, 30.0, 1), ("bds-b3i", 30, 50.0, 2), ("bds-b1i", 20, 30.0, 3)])
+def test_closed_loop_beidou_meo_nh_search(signal, prn, cn0, seed):
+    """MEO D1 from 30 dB-Hz: the joint NH-phase and frequency search (stage 0) finds the
+    NH20 phase from 1 ms prompts before any lock; then the loops integrate NH-wiped sums
+    like GPS and every bit, the Doppler, the code and the C/N0 agree with the truth."""
+    _check_bds(signal, prn, cn0, seed, f0=-800.0 if signal == "bds-b3i" else 2500.0,
+               fdot=10.0 if signal == "bds-b3i" else -30.0)
+
+
+def test_nh_search_finds_phase_and_frequency():
+    """On a synthetic 1 ms prompt (NH20 and bits, 30 dB-Hz, 180 Hz of residual frequency,
+    200 ms): the NH offset exactly and the frequency within 5 Hz, over 20 seeds."""
+    from fsrsim.signals import NH20
+
+    nh = 1.0 - 2.0 * np.array(NH20, float)
+    m = np.arange(200)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        off, df = int(rng.integers(20)), rng.uniform(-400, 400)
+        bits = np.where(rng.random(12) < 0.5, -1.0, 1.0)
+        sig = bits[(m + 20 - off) // 20] * nh[(m - off) % 20] * np.exp(
+            2j * np.pi * (df * m * T + rng.random()))
+        w = (rng.standard_normal(m.size) + 1j * rng.standard_normal(m.size)) / np.sqrt(2)
+        o, f, _ = tracking.nh_search(sig + w * np.sqrt(1 / (1e3 * T)), NH20, T)
+        assert o == off and abs(f - df) < 5.0, (seed, o, off, f, df)
+
+
+@pytest.mark.parametrize("cn0", [40.0, 50.0])
+def test_closed_loop_beidou_geo_d2(cn0):
+    """GEO D2 (2 ms bits, no NH), near zero Doppler, sampled at 25 Msps (an exact 2 samples
+    per chip with a static code phase leaves the DLL a dead zone): the squared prompts'
+    frequency and the bit edges by power (stage 0), then whole-bit sums: every bit right."""
+    k = _run_bds("bds-b3i", 3, cn0, 5, **D2)[1]
+    assert k["bits_right"] == 1.0 and k["n_bits"] > 1300, k
+    assert abs(k["doppler_err"]) < DOPPLER_TOL_HZ and k["code_rms"] < CODE_RMS_TOL, k
+    assert np.all(np.abs(k["cn0"] - cn0) < 1.0), k
+
+
+D2 = dict(f0=20.0, fdot=0.5, off=1, fs=25e6, df_max=200.0)  # squaring's reach: +-250 Hz
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cn0", [35.0, 40.0, 45.0, 50.0])
+def test_closed_loop_beidou_geo_d2_many_seeds(cn0):
+    """33 seeds per C/N0: the bit error count within the coherent-BPSK bound at 1 dB less
+    (Q(sqrt(2 Eb/N0)), Eb = C T_bit: tracking and estimation losses), 4 sigma above it;
+    the Doppler, code and C/N0 as for D1."""
+    from scipy.special import erfc
+
+    rows = [(seed, _run_bds("bds-b3i", 3, cn0, seed, **D2)) for seed in range(1, 34)]
+    n_bits = sum(k["n_bits"] for _, (r, k) in rows)
+    errors = sum(k["bit_errors"] for _, (r, k) in rows)
+    pb = 0.5 * erfc(np.sqrt(10 ** ((cn0 - 1.0) / 10) * 2e-3))
+    bound = n_bits * pb + 4 * np.sqrt(n_bits * pb) + 1
+    for seed, (r, k) in rows:
+        print(f"D2 {cn0:.0f} dB-Hz seed {seed:2d}: start {k['start']}, {k['bit_errors']} "
+              f"errors of {k['n_bits']}, Doppler {k['doppler_err']:+.2f} Hz, code RMS "
+              f"{k['code_rms']:.4f}, C/N0 error {np.round(k['cn0'] - cn0, 2)}, locked from "
+              f"{k['first']} ms")
+        assert r.bit_start_ms == k["off"] and np.all(r.locked[-500:]), k
+        assert abs(k["doppler_err"]) < DOPPLER_TOL_HZ and k["code_rms"] < CODE_RMS_TOL, k
+        assert np.all(np.abs(k["cn0"] - cn0) < (1.0 if cn0 >= 40 else 2.0)), k
+    ce = np.concatenate([k["cn0"] - cn0 for _, (r, k) in rows])
+    print(f"SUMMARY D2 {cn0:.0f}: {errors} bit errors of {n_bits} (bound {bound:.1f}, BPSK "
+          f"at C/N0 - 1 dB {n_bits * pb:.2f}), max |Doppler err| "
+          f"{max(abs(k['doppler_err']) for _, (r, k) in rows):.2f} Hz, max code RMS "
+          f"{max(k['code_rms'] for _, (r, k) in rows):.4f}, C/N0 err {ce.min():+.2f} .. "
+          f"{ce.max():+.2f} (mean {ce.mean():+.2f}), latest lock "
+          f"{max(k['first'] for _, (r, k) in rows)} ms")
+    assert errors <= bound
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signal, prn", [("bds-b3i", 30), ("bds-b1i", 20)])
+@pytest.mark.parametrize("cn0", [30.0, 35.0, 40.0, 45.0, 50.0])
+def test_closed_loop_beidou_meo_many_seeds(signal, prn, cn0):
+    """33 noise seeds (bits, starting errors) per C/N0 and signal; prints the table rows."""
+    kw = dict(f0=-800.0, fdot=10.0) if signal == "bds-b3i" else dict(f0=2500.0, fdot=-30.0)
+    rows = [(seed, _check_bds(signal, prn, cn0, seed, **kw)) for seed in range(1, 34)]
+    for seed, k in rows:
+        print(f"{signal} {cn0:.0f} dB-Hz seed {seed:2d}: start {k['start']}, bits "
+              f"{k['bits_right']:.3f} of {k['n_bits']}, Doppler {k['doppler_err']:+.2f} Hz, "
+              f"code RMS {k['code_rms']:.4f} chip, C/N0 error {np.round(k['cn0'] - cn0, 2)} "
+              f"dB, locked from {k['first']} ms")
+    dop = np.array([k["doppler_err"] for _, k in rows])
+    crms = np.array([k["code_rms"] for _, k in rows])
+    ce = np.concatenate([k["cn0"] - cn0 for _, k in rows])
+    print(f"SUMMARY {signal} {cn0:.0f}: runs {len(rows)}, max |Doppler err| "
+          f"{np.max(np.abs(dop)):.2f} Hz, max code RMS {crms.max():.4f}, C/N0 err "
+          f"{ce.min():+.2f} .. {ce.max():+.2f} (mean {ce.mean():+.2f}), latest lock "
+          f"{max(k['first'] for _, k in rows)} ms")
