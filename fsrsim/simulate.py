@@ -209,6 +209,75 @@ def code_period_terms(sc, sig, n, k, t_blk):
     return S, g, rng_d, rate_d, code0, tau
 
 
+def pair_blocks(sc, sig, n, k, t_blk, sign):
+    """The fused kernels' block parameters (n_b, 16) of pair (n, k) for code periods
+    centred at t_blk (n_b,), with the data-bit (and secondary-code) sign of each (n_b,):
+    the direct path's code phase, code rate, carrier phase and Doppler at the period's
+    start from the exact range; the scattered path with amplitude S at the period's
+    centre, its excess code delay and its Doppler; the replica on the direct path.
+    Also returns S (n_b,) complex."""
+    Tc = sig.code_period_s
+    S, g, rng_d, rate_d, code0, tau = code_period_terms(sc, sig, n, k, t_blk)
+    blocks = np.zeros((t_blk.size, 16))
+    rate = sig.chip_rate_hz * (1.0 - rate_d / signals.C_MPS)
+    ph0 = np.mod(-rng_d / sig.wavelength_m, 1.0)
+    fd = -rate_d / sig.wavelength_m
+    fsc = g["doppler_hz"]
+    amp = S * np.exp(-1j * np.pi * fsc * Tc)  # S at the block's centre
+    blocks[:, 0] = np.mod(code0, sig.code_length)
+    blocks[:, 1] = rate
+    blocks[:, 2] = ph0
+    blocks[:, 3] = fd
+    blocks[:, 5] = sign
+    blocks[:, 6] = amp.real
+    blocks[:, 7] = amp.imag
+    blocks[:, 8] = blocks[:, 0] - tau
+    blocks[:, 9] = rate
+    blocks[:, 10] = ph0
+    blocks[:, 11] = fd + fsc
+    blocks[:, 12] = blocks[:, 0]
+    blocks[:, 13] = rate
+    blocks[:, 14] = ph0
+    blocks[:, 15] = fd
+    return blocks, S
+
+
+def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
+    """The IF recording of receiver k, as a generator of complex64 chunks of
+    ``chunk_blocks`` code periods (never the whole recording): every satellite's direct
+    path (code, code Doppler, carrier, data bits, NH code) and scattered path, as in the
+    sample fidelity, each with amplitude sqrt((C/N0)_n / fs), plus one white noise of
+    unit variance per complex sample (N0 = 1 / fs), so each satellite has its C/N0. The
+    receiver's clock is the scenario's time: sample 0 is t = 0. The noise stream is keyed
+    by the receiver's id; the bits by the satellites' (as ``simulate``)."""
+    check_spec(dataclasses.replace(spec, fidelity="sample"))
+    sig = signals.get(spec.signal)
+    Tc = sig.code_period_s
+    fs = spec.sample_rate_hz
+    n_per = int(round(fs * Tc))
+    n_blocks = int(math.floor(spec.duration_s / Tc + 1e-9))
+    seed32 = sample_noise_seed(spec.seed)
+    sats = []
+    t_blk = (np.arange(n_blocks) + 0.5) * Tc
+    for n in range(len(tx_id)):  # the block parameters (128 B a code period) at once
+        b_blk, _ = data_bits(spec, tx_id[n], n, n_blocks)
+        sec = np.asarray(sig.secondary_code(spec.prn[n]), float)
+        nh = (1.0 - 2.0 * sec[np.arange(n_blocks) % sec.size]) if sec.size else 1.0
+        blocks, _ = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
+        sats.append((codes.bipolar(spec.signal, spec.prn[n]).astype(float), blocks,
+                     math.sqrt(10 ** (spec.cn0_dbhz[n] / 10) / fs)))
+    quiet = np.zeros((chunk_blocks, 16))
+    quiet[:, 1] = quiet[:, 9] = sig.chip_rate_hz  # bit 0: the noise alone
+    noise_db = 10 * math.log10(fs)  # the C/N0 at which unit amplitude has unit noise
+    for b0 in range(0, n_blocks, chunk_blocks):
+        b1 = min(n_blocks, b0 + chunk_blocks)
+        x = synth.synthesize(sats[0][0], fs, n_per, quiet[:b1 - b0], noise_db, seed=seed32,
+                             channel=stable_key(f"rx:{rx_id[k]}"), block0=b0)
+        for chips_pm, blocks, amp in sats:
+            x += np.complex64(amp) * synth.synthesize(chips_pm, fs, n_per, blocks[b0:b1])
+        yield x
+
+
 def pair_signal(sc, spec, n, k, t_s, rho=None, n_per=None, K=None):
     """Sm and the interval mean of S (both (n_t,) complex) of pair (n, k) for intervals
     centred at t_s (any times: the bound's model shifts them), as ``correlator_signal``."""
@@ -303,28 +372,7 @@ def simulate(sc: scenemod.Scene, spec: SimSpec, tx_id, rx_id, progress=None):
         nh = (1.0 - 2.0 * sec[np.arange(n_blocks) % sec.size]) if sec.size else np.ones(n_blocks)
         cn0 = spec.cn0_dbhz[n]
         for k in range(n_rx):
-            S, g, rng_d, rate_d, code0, tau = code_period_terms(sc, sig, n, k, t_blk)
-            blocks = np.zeros((n_blocks, 16))
-            rate = sig.chip_rate_hz * (1.0 - rate_d / signals.C_MPS)
-            ph0 = np.mod(-rng_d / sig.wavelength_m, 1.0)
-            fd = -rate_d / sig.wavelength_m
-            fsc = g["doppler_hz"]
-            amp = S * np.exp(-1j * np.pi * fsc * Tc)  # S at the block's centre
-            blocks[:, 0] = np.mod(code0, sig.code_length)
-            blocks[:, 1] = rate
-            blocks[:, 2] = ph0
-            blocks[:, 3] = fd
-            blocks[:, 5] = b_blk * nh
-            blocks[:, 6] = amp.real
-            blocks[:, 7] = amp.imag
-            blocks[:, 8] = blocks[:, 0] - tau
-            blocks[:, 9] = rate
-            blocks[:, 10] = ph0
-            blocks[:, 11] = fd + fsc
-            blocks[:, 12] = blocks[:, 0]
-            blocks[:, 13] = rate
-            blocks[:, 14] = ph0
-            blocks[:, 15] = fd
+            blocks, S = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
             epl = synth.correlate(chips_pm, fs, n_per, blocks, SPACING_CHIPS, cn0,
                                   seed=seed32, channel=channel_key(tx_id[n], rx_id[k]))
             epl *= nh[:, None]  # the receiver wipes the known secondary code

@@ -332,6 +332,17 @@ def cmd_simulate(args):
     return 0
 
 
+def cmd_record(args):
+    from . import record
+
+    sc = _seeded_scenario(args)
+    r = record.run(sc, args.out, args.format, args.overwrite, progress=not args.quiet)
+    _emit(args, r, f"{len(r['files'])} recordings of {r['samples']} {r['format']} samples at "
+          f"{r['sample_rate_hz'] / 1e6:g} Msps ({r['signal']}): written {r['output']}/ with "
+          "stations.toml and truth.json")
+    return 0
+
+
 def _pair_index(c, spec):
     """'TX,RX' (ids) -> (n, k); None -> the first crossed pair, else (0, 0)."""
     if spec is None:
@@ -686,6 +697,15 @@ def build_parser():
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     s.set_defaults(func=cmd_simulate)
+
+    rc = sub.add_parser("record", help="scenario to the raw IF recordings of its receivers "
+                        "(for fsr ingest)")
+    common(rc)
+    rc.add_argument("--out", type=Path, required=True, help="folder: RX.dat per receiver, "
+                    "stations.toml, truth.json")
+    rc.add_argument("--format", choices=("gr_complex", "int16", "int8"), default="int16")
+    rc.add_argument("--quiet", action="store_true", help="no progress bar")
+    rc.set_defaults(func=cmd_record)
 
     pl = sub.add_parser("plot", help="PNG of a correlations file: a pair's signature, or the "
                         "scene geometry")

@@ -10,6 +10,12 @@ recording), else from the
 acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
 about 2 dB by the grid's Doppler and code-phase quantisation).
 
+The file's intervals start where every channel's track has settled: 100 ms after its
+whole-bit coherent stage began, with the phase-lock detector holding (the pull-in before it
+is a transient that a detector would take for a signature); t_s stays in seconds from the
+recordings' first sample. A channel that never settles is written as not valid; in a
+record too short for any track to settle (under about 1 s) every interval is kept.
+
 Stations (TOML): ``[[receiver]]`` tables, one per recording in the order given, with ``id``
 and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``C32``) and
 ``pos_m`` for satellites whose positions are known (others are written as NaN).
@@ -27,7 +33,7 @@ from fsrsim.acquisition import acquire, search
 
 from . import config as cfgmod
 from . import h5io
-from .recordings import read
+from .recordings import open_samples
 
 PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
@@ -53,13 +59,33 @@ def read_stations(path, n_files):
     return rx, {t["id"]: t["pos_m"] for t in tx}
 
 
+SETTLE_MS = 100
+
+
+def _settled(r, n_t):
+    """The first block of a settled track: SETTLE_MS after the last stage (whole-bit
+    coherent integration) began, from which the phase-lock detector holds for 2 SETTLE_MS
+    blocks. None: never (before it, the loop's pull-in and bandwidth changes leave phase
+    excursions of 0.2 rad lasting 100 ms, which a detector takes for a signature)."""
+    lk = np.asarray(r.locked[:n_t], bool)
+    if r.coherent_start_ms < 0:
+        return None
+    w = 2 * SETTLE_MS
+    i0 = r.coherent_start_ms + SETTLE_MS
+    if lk.size < i0 + w:
+        return None
+    run = np.convolve(lk[i0:].astype(int), np.ones(w, int), "valid")
+    i = np.flatnonzero(run == w)
+    return int(i0 + i[0]) if i.size else None
+
+
 def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
     sig = signals.get(signal)
     rx, tx_known = read_stations(stations, len(files))
     n_per = int(round(fs_hz * sig.code_period_s))
     per_rx = []
     for f in files:
-        x = read(f, fmt)
+        x = open_samples(f, fmt)  # memory-mapped: blocks converted as tracked
         n_blocks = x.size // n_per
         if n_blocks < 1:
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
@@ -94,26 +120,34 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
         per_rx.append((chans, n_blocks))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
-    prompt = np.zeros((len(tx_id), len(rx), n_t), np.complex64)
+    # the intervals start where every channel that locked has settled: before it the
+    # prompt is the pull-in's transient, which a detector would take for a signature
+    settled = {(k, t): _settled(r, n_t) for k, (chans, _) in enumerate(per_rx)
+               for t, (r, _) in chans.items()}
+    firsts = [i for i in settled.values() if i is not None]
+    start = max(firsts) if firsts else 0
+    if not firsts:  # a record too short for any track to settle (under about 1 s): all of
+        settled = {key: 0 for key in settled}  # it, transient included, as tracked
+    prompt = np.zeros((len(tx_id), len(rx), n_t - start), np.complex64)
     early = np.zeros_like(prompt)
     late = np.zeros_like(prompt)
     valid = np.zeros((len(tx_id), len(rx)), bool)
     cn0 = np.full((len(tx_id), len(rx)), np.nan, np.float32)
     for k, (chans, _) in enumerate(per_rx):
         for n, tid in enumerate(tx_id):
-            if tid not in chans:
+            if tid not in chans or settled[(k, tid)] is None:
                 continue
             r, c = chans[tid]
-            scale = np.mean(np.abs(r.prompt[:n_t]))
-            prompt[n, k] = r.prompt[:n_t] / scale
-            early[n, k] = r.early[:n_t] / scale
-            late[n, k] = r.late[:n_t] / scale
+            scale = np.mean(np.abs(r.prompt[start:n_t]))
+            prompt[n, k] = r.prompt[start:n_t] / scale
+            early[n, k] = r.early[start:n_t] / scale
+            late[n, k] = r.late[start:n_t] / scale
             valid[n, k] = True
             cn0[n, k] = c
     tx_pos = np.array([tx_known.get(t, (np.nan,) * 3) for t in tx_id], float).reshape(-1, 3)
     return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
                 rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
-                t_s=(np.arange(n_t) + 0.5) * (n_per / fs_hz), prompt=prompt, early=early, late=late,
+                t_s=(np.arange(start, n_t) + 0.5) * (n_per / fs_hz), prompt=prompt, early=early, late=late,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(
                     [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (mean |prompt|)",

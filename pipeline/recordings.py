@@ -16,8 +16,30 @@ from .config import ConfigError
 FORMATS = {"gr_complex": (np.float32, 8), "int16": (np.int16, 4), "int8": (np.int8, 2)}
 
 
-def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
-    """Complex64 samples of a recording (memory-mapped, at most max_samples)."""
+class Samples:
+    """A recording, memory-mapped: ``len()`` samples, and ``x[i0:i1]`` (a slice with step 1)
+    as complex64, converted only for that range, so a long recording is never held whole."""
+
+    def __init__(self, raw, n):
+        self._raw, self._n = raw, n
+
+    def __len__(self):
+        return self._n
+
+    @property
+    def size(self):
+        return self._n
+
+    def __getitem__(self, sl):
+        if not isinstance(sl, slice) or sl.step not in (None, 1):
+            raise TypeError("Samples: only slices with step 1")
+        i0, i1, _ = sl.indices(self._n)
+        iq = np.asarray(self._raw[2 * i0:2 * max(i0, i1)], np.float32).reshape(-1, 2)
+        return (iq[:, 0] + 1j * iq[:, 1]).astype(np.complex64)
+
+
+def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
+    """The recording memory-mapped (at most max_samples), after the checks of ``read``."""
     if fmt not in FORMATS:
         raise ConfigError(f"--format: unknown sample format {fmt!r}; known: "
                           f"{', '.join(FORMATS)}")
@@ -32,9 +54,13 @@ def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
         raise ConfigError(f"{path}: {n_bytes} bytes is not a whole number of {fmt} samples "
                           f"({size} bytes each)")
     n = n_bytes // size if max_samples is None else min(n_bytes // size, max_samples)
-    raw = np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,))
-    x = np.asarray(raw, np.float32).reshape(n, 2)
-    return (x[:, 0] + 1j * x[:, 1]).astype(np.complex64)
+    return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n)
+
+
+def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
+    """Complex64 samples of a recording (at most max_samples), all in memory."""
+    x = open_samples(path, fmt, max_samples)
+    return x[:]
 
 
 def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False):

@@ -1,0 +1,114 @@
+"""`fsr record`: a scenario -> the raw IF recordings its receivers would capture.
+
+One file per receiver (``RX.dat``, a DESIGN.md section 7 sample format), with every
+satellite's direct and scattered path and the receiver's noise
+(``fsrsim.simulate.receiver_samples``), streamed 100 code periods at a time, so a minute at
+20.46 Msps never sits in memory whole. Beside them ``stations.toml`` (the receivers in the
+files' order and the satellites, under the ids ``fsr ingest`` gives them: ``G03``, ``C19``)
+and ``truth.json`` (signal, sample rate, format, full scale, the satellites' PRN and C/N0,
+and each pair's true crossing time). Then
+
+    fsr ingest DIR/R1.dat DIR/R2.dat ... --signal S --sample-rate-hz FS --format F \\
+        --stations DIR/stations.toml -o corr.h5
+
+runs the receiver (acquisition, tracking) on them, and ``fsr replay`` the rest of the chain.
+The files are written into ``DIR.partial/`` and moved into DIR when all are complete.
+
+Scale: unit noise variance per complex sample, each satellite at amplitude
+sqrt((C/N0) / fs). The integer formats map ``full_scale`` = 2.0 to their largest value:
+above the sum-of-uniforms noise's bound (1.73 per component), so nothing clips, and the
+int8 step (0.016) is 1/45 of the noise's sigma (a negligible loss).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from fsrsim import scene as scenemod, signals, simulate as simmod
+
+from . import h5io
+from .executor import progress_bar
+from .recordings import FORMATS, write
+
+FULL_SCALE = 2.0
+PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
+
+
+def _toml_vec(v):
+    return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+
+def stations_toml(sc, sig_name):
+    lines = ["# written by fsr record: receivers in the order of the recordings"]
+    for rid, p in zip(sc.rx_id, sc.rx_pos_m):
+        lines += ["", "[[receiver]]", f"id = {json.dumps(rid)}", f"pos_m = {_toml_vec(p)}"]
+    for prn, p in zip(sc.sim_spec().prn, sc.tx_pos_m):
+        lines += ["", "[[transmitter]]", f'id = "{PREFIX[sig_name]}{prn:02d}"',
+                  f"pos_m = {_toml_vec(p)}  # at t = 0"]
+    return "\n".join(lines) + "\n"
+
+
+def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
+    """Write the recordings of a validated Scenario into out_dir; returns the summary."""
+    if fmt not in FORMATS:
+        raise h5io.InputError(f"--format: unknown sample format {fmt!r}; known: "
+                              f"{', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    names = [f"{r}.dat" for r in sc.rx_id] + ["stations.toml", "truth.json"]
+    if out_dir.exists() and not out_dir.is_dir():
+        raise h5io.OutputExists(f"{out_dir}: exists and is not a folder")
+    if not overwrite:
+        for nme in names:
+            if (out_dir / nme).exists():
+                raise h5io.OutputExists(f"{out_dir / nme}: exists; refusing to overwrite it "
+                                        "without --overwrite")
+    spec = sc.sim_spec("sample")
+    simmod.check_spec(spec)
+    scene = sc.scene()
+    sig = signals.get(spec.signal)
+    stage = out_dir.with_name(out_dir.name + ".partial")
+    if stage.exists():
+        shutil.rmtree(stage)
+    try:
+        stage.mkdir(parents=True)
+    except OSError as exc:
+        raise h5io.InputError(f"{out_dir}: cannot write the recordings here ({exc})") from None
+    try:
+        n_per = int(round(spec.sample_rate_hz * sig.code_period_s))
+        n_blocks = int(np.floor(spec.duration_s / sig.code_period_s + 1e-9))
+        counts = []
+        with progress_bar(len(sc.rx_id) * n_blocks, "record", "ms", progress) as bar:
+            for k, rid in enumerate(sc.rx_id):
+                def chunks(k=k):
+                    for x in simmod.receiver_samples(scene, spec, sc.tx_id, sc.rx_id, k):
+                        bar.update(x.size // n_per)
+                        yield x
+                counts.append(write(stage / f"{rid}.dat", chunks(), fmt, FULL_SCALE))
+        (stage / "stations.toml").write_text(stations_toml(sc, spec.signal))
+        cr = scenemod.crossings(scene, 0.0, spec.duration_s)
+        truth = dict(
+            signal=spec.signal, sample_rate_hz=spec.sample_rate_hz, format=fmt,
+            full_scale=FULL_SCALE, samples=counts[0], duration_s=counts[0] / spec.sample_rate_hz,
+            files=[f"{r}.dat" for r in sc.rx_id],
+            transmitters=[dict(id=t, ingest_id=f"{PREFIX[spec.signal]}{p:02d}", prn=int(p),
+                               cn0_dbhz=float(c))
+                          for t, p, c in zip(sc.tx_id, spec.prn, spec.cn0_dbhz)],
+            crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
+                            time_s=(float(cr.crossing_time_s[n, k])
+                                    if np.isfinite(cr.crossing_time_s[n, k]) else None))
+                       for n in range(len(sc.tx_id)) for k in range(len(sc.rx_id))],
+            source=f"simulation:{sc.name}", seed=int(spec.seed))
+        (stage / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for nme in names:
+            os.replace(stage / nme, out_dir / nme)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return dict(output=str(out_dir), files=[str(out_dir / f"{r}.dat") for r in sc.rx_id],
+                samples=counts[0], format=fmt, sample_rate_hz=spec.sample_rate_hz,
+                signal=spec.signal)

@@ -1,0 +1,125 @@
+"""`fsr record`: a scenario's IF recordings, then the receiver (`fsr ingest`: acquisition
+and tracking) and the detector on them, against the scenario's truth."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline import cli, h5io
+from pipeline.recordings import read
+
+SCENARIO = """
+[scenario]
+name = "record-test"
+seed = 3
+duration_s = 6.0
+
+[signal]
+name = "gps-l1ca"
+cn0_dbhz = 45.0
+t_int_s = 1e-3
+sample_rate_hz = 4.092e6
+
+[[transmitter]]
+id = "T1"
+prn = 19
+pos_m = [100e3, 200e3, 20200e3]
+
+[[receiver]]
+id = "R1"
+pos_m = [0.0, 0.0, 0.0]
+
+[[receiver]]
+id = "R2"
+pos_m = [400.0, 400.0, 10.0]
+
+[target]
+planform = "a320"
+pos_m = [-812.9918463764329, -778.3414137605018, 7003.712705068383]
+vel_mps = [247.4858262856319, 247.48582628563184, -1.237568356127719]
+acc_mps2 = [0.0, 0.0, 0.0]
+"""
+
+
+def run(capsys, *argv):
+    rc = cli.main(list(map(str, argv)))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    sc = d / "scenario.toml"
+    sc.write_text(SCENARIO)
+    rc = cli.main(["record", str(sc), "--out", str(d / "rec"), "--format", "int8", "--json",
+                   "--quiet"])
+    assert rc == 0
+    return d
+
+
+def test_recordings_files_and_noise(recorded):
+    rec = recorded / "rec"
+    truth = json.loads((rec / "truth.json").read_text())
+    n = int(round(6.0 * 4.092e6))
+    assert truth["samples"] == n and truth["format"] == "int8"
+    for f in ("R1.dat", "R2.dat"):
+        assert (rec / f).stat().st_size == 2 * n  # interleaved int8 I/Q
+    # unit noise variance per complex sample (the satellite adds C/N0 / fs = 7.7e-3, the
+    # int8 step of 2/127 adds 2 step^2/12 = 4e-5): 2^20 samples, 4 sigma band
+    x = read(rec / "R1.dat", "int8", max_samples=1 << 20) * (2.0 / 127)
+    var = np.mean(np.abs(x) ** 2)
+    want = 1.0 + 10 ** 4.5 / 4.092e6 + 2 * (2.0 / 127) ** 2 / 12
+    assert abs(var - want) < 4 * want * np.sqrt(1.0 / (1 << 20))
+    # the truth: T1-R1 crosses 3.42 s in (the paper_run line), T1-R2 5.04 s
+    tc = {(c["tx"], c["rx"]): c["time_s"] for c in truth["crossings"]}
+    assert tc[("T1", "R1")] == pytest.approx(3.425, abs=2e-3)
+    assert tc[("T1", "R2")] == pytest.approx(5.040, abs=2e-3)
+
+
+def test_ingest_and_detect_recover_the_truth(recorded, capsys):
+    """The receiver acquires PRN 19 in both recordings, tracks it (C/N0 within 1 dB of the
+    45 dB-Hz simulated), and the detector finds both crossings within 4 of its sigmas of the
+    truth: the whole receiver chain on sample-level data, the PLL included."""
+    rec = recorded / "rec"
+    corr = recorded / "corr.h5"
+    rc, out, _ = run(capsys, "ingest", rec / "R1.dat", rec / "R2.dat", "--signal", "gps-l1ca",
+                     "--sample-rate-hz", "4.092e6", "--format", "int8", "--stations",
+                     rec / "stations.toml", "-o", corr, "--json")
+    assert rc == 0, out
+    assert json.loads(out) == dict(output=str(corr), channels=2, satellites=["G19"])
+    c = h5io.read_correlations(corr)
+    assert list(c["tx_id"]) == ["G19"] and list(c["rx_id"]) == ["R1", "R2"]
+    np.testing.assert_allclose(c["cn0_dbhz"], 45.0, atol=1.0)
+    np.testing.assert_allclose(c["tx_pos_m"][0], [100e3, 200e3, 20200e3])
+    # the intervals start after the tracks settled (about 0.6 s), in seconds from sample 0
+    assert 0.3 < c["t_s"][0] < 1.5
+    np.testing.assert_allclose(np.diff(c["t_s"]), 1e-3, rtol=1e-9)
+    rc, out, _ = run(capsys, "detect", corr, "-o", recorded / "det.h5", "--json")
+    assert rc == 0
+    truth = {c_["rx"]: c_["time_s"] for c_ in
+             json.loads((rec / "truth.json").read_text())["crossings"]}
+    found = json.loads(out)["crossings"]
+    assert len(found) == 2
+    for d in found:
+        assert d["detected"]
+        assert 0 < d["sigma_s"] < 1e-3
+        assert abs(d["time_s"] - truth[d["rx"]]) < 4 * d["sigma_s"], d
+
+
+def test_record_refuses_bad_input_and_keeps_existing_files(recorded, capsys):
+    rec = recorded / "rec"
+    before = (rec / "R1.dat").stat().st_mtime_ns
+    rc, _, err = run(capsys, "record", recorded / "scenario.toml", "--out", rec, "--quiet")
+    assert rc == 2 and "exists" in err and "--overwrite" in err
+    assert (rec / "R1.dat").stat().st_mtime_ns == before
+    with pytest.raises(SystemExit) as e:
+        cli.main(["record", str(recorded / "scenario.toml"), "--out", str(recorded / "x"),
+                  "--format", "int4"])
+    assert e.value.code == 2
+    capsys.readouterr()
+    rc, _, err = run(capsys, "record", recorded / "scenario.toml", "--out", recorded / "y",
+                     "--set", "signal.sample_rate_hz=1e6", "--quiet")
+    assert rc == 2 and "sample_rate_hz" in err and "chip rate" in err
+    assert not (recorded / "y").exists() and not (recorded / "y.partial").exists()
