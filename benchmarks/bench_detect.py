@@ -8,12 +8,18 @@ at 7 km, and noise only. Medians of 3 rounds after one warm-up (which also build
 tabulated Fresnel integral), wall clock and process CPU time, and the ratio to the 1 s
 target. BLAS is held to one thread (OPENBLAS_NUM_THREADS=1, set before numpy loads): the
 detector's products are small, and threaded BLAS only adds overhead on a shared machine.
+
+``python benchmarks/bench_detect.py --compare OLD.py``: also runs another version of
+``fsrsim/detection.py`` (e.g. ``git show HEAD:fsrsim/detection.py > /tmp/old.py``) on the
+same channels, interleaved round by round, and prints the ratios (same machine state).
 """
 
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -44,32 +50,59 @@ def channel(rng, rects, sig, d_m, cn0, target=True):
                 t0=t0)
 
 
-def run(chans):
+def run(chans, mod=D):
     out = []
     for c in chans:
-        out.append(D.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
-                            secondary=c["secondary"]))
+        out.append(mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
+                              secondary=c["secondary"]))
     return out
 
 
-def bench(name, chans, rounds=3):
-    run(chans)  # warm-up
-    wall, cpu = [], []
+def load(path):
+    """Another version of fsrsim/detection.py as the module fsrsim._detection_compare."""
+    spec = importlib.util.spec_from_file_location("fsrsim._detection_compare", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench(name, chans, mods, rounds=3):
+    """Median wall and CPU time of each module on chans, rounds interleaved."""
+    for mod in mods.values():
+        run(chans, mod)  # warm-up (tables, compiled kernels)
+    wall = {k: [] for k in mods}
+    cpu = {k: [] for k in mods}
+    dets = {}
     for _ in range(rounds):
-        w0, c0 = time.perf_counter(), time.process_time()
-        dets = run(chans)
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    w, c = float(np.median(wall)), float(np.median(cpu))
-    errs = [1e3 * (d.time_s - ch["t0"]) for d, ch in zip(dets, chans) if d.detected]
-    print(f"{name:34s} {len(chans)} channels: wall {w * 1e3:6.0f} ms, cpu {c * 1e3:6.0f} ms "
-          f"({w * 1e3 / len(chans):5.0f} ms/channel), {w / 1.0:.2f} x the 1 s target; "
-          f"detected {sum(d.detected for d in dets)}/{len(chans)}"
-          + (f", |error| <= {max(abs(e) for e in errs):.3f} ms" if errs else ""))
-    return w
+        for k, mod in mods.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            dets[k] = run(chans, mod)
+            wall[k].append(time.perf_counter() - w0)
+            cpu[k].append(time.process_time() - c0)
+    res = {}
+    for k in mods:
+        w, c = float(np.median(wall[k])), float(np.median(cpu[k]))
+        errs = [1e3 * (d.time_s - ch["t0"]) for d, ch in zip(dets[k], chans) if d.detected]
+        print(f"{k:8s} {name:34s} {len(chans)} channels: wall {w * 1e3:6.0f} ms, cpu "
+              f"{c * 1e3:6.0f} ms ({c * 1e3 / len(chans):5.0f} ms/channel cpu), "
+              f"{w / 1.0:.2f} x the 1 s target; detected "
+              f"{sum(d.detected for d in dets[k])}/{len(chans)}"
+              + (f", |error| <= {max(abs(e) for e in errs):.3f} ms" if errs else ""))
+        res[k] = (w, c)
+    if len(mods) == 2:
+        (_, (w1, c1)), (_, (w2, c2)) = res.items()
+        print(f"{'':8s} {name:34s} ratio new / compared: wall {w1 / w2:.2f}, cpu {c1 / c2:.2f}")
+    return res
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--compare", help="another fsrsim/detection.py to time on the same data")
+    args = ap.parse_args()
+    mods = {"new": D}
+    if args.compare:
+        mods["compared"] = load(args.compare)
     rng = np.random.default_rng(2022)
     a320 = [channel(rng, D.A320_RECTS, s, d, 45.0) for s, d in
             (("gps-l1ca", 2e3), ("gps-l1ca", 7e3), ("gps-l1ca", 10e3),
@@ -78,10 +111,11 @@ def main():
              ("gps-l1ca", "gps-l1ca", "gps-l1ca", "bds-b3i", "bds-b3i", "bds-b3i")]
     noise = [channel(rng, D.A320_RECTS, s, 7e3, 45.0, target=False) for s in
              ("gps-l1ca",) * 3 + ("bds-b3i",) * 3]
-    print(f"numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
-    bench("A320-like, 2/7/10 km, L1 and B3I", a320)
-    bench("40 x 5 m plate, 7 km, L1 and B3I", plate)
-    bench("noise only (no crossing)", noise)
+    print(f"numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}, "
+          f"numba kernels: {D.HAVE_NUMBA}")
+    bench("A320-like, 2/7/10 km, L1 and B3I", a320, mods)
+    bench("40 x 5 m plate, 7 km, L1 and B3I", plate, mods)
+    bench("noise only (no crossing)", noise, mods)
 
 
 if __name__ == "__main__":

@@ -58,8 +58,11 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    term, the local mean projected out, every sample t0 within the possible edge-chirp offset
    of the ridge (FFT correlation), alpha from the ridge. A faint ridge (or none) also opens
    the hypothesis of a signature whose energy is mostly in the shadow's dip (a plate narrow
-   across the track: weak chirps): alpha over the whole chirp-rate range; each hypothesis is
-   refined and the lower chi-square per degree of freedom is kept.
+   across the track: weak chirps): alpha over the whole chirp-rate range (on block means:
+   templates 10 % or more apart in alpha cannot use the fast beat of the tails); each
+   hypothesis is refined and the one whose final fit has the lower residual on a common
+   window (gains and direct path re-fitted there, `_common_window_rss`) is kept: the
+   likelihoods on the same samples.
 4. Refinement (`_refine`): scans of alpha on the whole fit window (a chirp-rate error
    de-correlates the signature's tails long before it matters near t0: the fit's basin in
    alpha is about half a cycle at the window's edge, 1 / (4 mu W^2)), then a
@@ -77,7 +80,9 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    sigma_s is the t0 element of the inverse Fisher information of the fit at its solution,
    cov = (sigma^2 / 2) [Re(J^H J)]^-1 (complex), sigma_A^2 (J^T J)^-1 (amplitude). The
    searches use a tabulated F (`_F_fast`, error < 5e-6); the final fit and its information
-   use scipy's exact Fresnel integrals.
+   use scipy's exact Fresnel integrals. The hot loops (the table look-ups, the model and its
+   Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`,
+   `_eval_kernel`; their numpy twins `_interp_numpy`, `_Fit._eval_numpy`, tested to agree).
 
 Bound (`crossing_time_crlb`, PHYSICS.md 2.2): J_ij = (2 / sigma^2) sum Re{du*/dtheta_i
 du/dtheta_j} for complex samples of u = P (1 + S); for amplitude-only samples of |u| (noise
@@ -99,7 +104,11 @@ from scipy import fft as sp_fft
 from scipy.optimize import brentq
 from scipy.special import gammaln
 
+from .kernels import HAVE_NUMBA
 from .scatter import fresnel_F as _F, rect_field
+
+if HAVE_NUMBA:
+    import numba
 
 # Planforms in the body frame: (x1, x2, y1, y2, sign) in metres, x along the velocity,
 # y across it; overlaps subtracted with sign -1 (PHYSICS.md section 8).
@@ -162,21 +171,38 @@ def _tables():
         dF = _dF(xs)
         _F_TABLE["F"] = (F[:-1], np.diff(F))
         _F_TABLE["dF"] = (dF[:-1], np.diff(dF))
+        _F_TABLE["F4"] = np.ascontiguousarray(
+            np.stack([F[:-1], np.diff(F), dF[:-1], np.diff(dF)], axis=1))
     return _F_TABLE
 
 
-def _interp(name, exact, x):
+def _interp_numpy(name, exact, x):
+    """The twin of `_interp_kernel`: linear interpolation in the table, exact outside."""
     tab, slope = _tables()[name]
     x = np.asarray(x, float)
     if x.size and (x.min() < -_F_X or x.max() >= _F_X):
         out = np.empty(x.shape, complex)
         inside = (x >= -_F_X) & (x < _F_X)
-        out[inside] = _interp(name, exact, x[inside])
+        out[inside] = _interp_numpy(name, exact, x[inside])
         out[~inside] = exact(x[~inside])
         return out
     u = (x + _F_X) * (1.0 / _F_H)
     i = u.astype(np.intp)
     return tab[i] + slope[i] * (u - i)
+
+
+def _interp(name, exact, x):
+    """Tabulated F or dF/dx at x (any shape): the compiled kernel when numba is there and x
+    is inside the table, else `_interp_numpy`."""
+    x = np.asarray(x, float)
+    if not HAVE_NUMBA or x.size < 64:
+        return _interp_numpy(name, exact, x)
+    tab, slope = _tables()[name]
+    flat = np.ascontiguousarray(x).ravel()
+    out = np.empty(flat.size, complex)
+    if not _interp_kernel(flat, tab, slope, _F_X, 1.0 / _F_H, out):
+        return _interp_numpy(name, exact, x)
+    return out.reshape(x.shape)
 
 
 def _F_fast(x):
@@ -195,6 +221,144 @@ def _dF_fast(x):
 
 def _dF(x):
     return np.exp(-0.5j * np.pi * x * x)
+
+
+# Compiled kernels (numba, module level, cached) of the searches' and fits' hot loops; their
+# plain-numpy twins are `_interp_numpy` and `_Fit._eval_numpy` (tests/test_detection.py checks
+# that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels) selects the twins.
+
+
+def _interp_kernel_py(x, tab, slope, x0, inv_h, out):
+    """out[k] = tab[i] + slope[i] (u - i), u = (x[k] + x0) inv_h, i = floor(u); False (out
+    unfinished) as soon as some x[k] is outside [-x0, x0)."""
+    for k in range(x.shape[0]):
+        xk = x[k]
+        if not (-x0 <= xk < x0):
+            return False
+        u = (xk + x0) * inv_h
+        i = int(u)
+        out[k] = tab[i] + slope[i] * (u - i)
+    return True
+
+
+def _eval_kernel_py(t, t_ref, scale, dt0, alpha, beta, slope, xi, c, dco, real, kappa,
+                    tab4, x0, inv_h, jac, m, Jr, S_out, P_out):
+    """`_Fit.eval` sample by sample: the model m, S, the direct path (P_out, complex; its
+    real part for real input) and, with jac, the Jacobian into Jr in `_Fit`'s parameter
+    order: (N, n_par) for real input, (2 N, n_par) for complex input (rows N + k the
+    imaginary parts of rows k: the real form whose Gram matrix is Re J^H J). tab4 (n, 4):
+    the F table, its slopes, the dF table, its slopes (`_tables`' "F4": one cache line per
+    look-up). The signature is S = sum_i c_i [F(x + xi_i) - F(x - xi_i)], tapered by the
+    code correlation when kappa > 0. False when some argument of F leaves the table (the
+    caller falls back to the twin)."""
+    N = t.shape[0]
+    K = xi.shape[0]
+    nS = 2 + 3 * K
+    nd = dco.shape[0] // 2 if not real else dco.shape[0]
+    row = np.zeros(nS + 1, np.complex128)
+    dco_c = np.zeros(nd, np.complex128)
+    if not real:
+        for q in range(nd):
+            dco_c[q] = dco[2 * q] + 1j * dco[2 * q + 1]
+    for k in range(N):
+        tau = t[k] - t_ref - dt0
+        if slope:
+            x = alpha * tau + beta * tau * tau
+            dxdt = alpha + 2.0 * beta * tau
+        else:
+            x = alpha * tau
+            dxdt = alpha
+        s = 0j
+        dDs = 0j
+        for i in range(K):
+            xp = x + xi[i]
+            xm = x - xi[i]
+            if not (-x0 <= xp < x0 and -x0 <= xm < x0):
+                return False
+            up = (xp + x0) * inv_h
+            ip = int(up)
+            fp = up - ip
+            um = (xm + x0) * inv_h
+            im = int(um)
+            fm = um - im
+            G = (tab4[ip, 0] + tab4[ip, 1] * fp) - (tab4[im, 0] + tab4[im, 1] * fm)
+            s += c[i] * G
+            if jac:
+                Dp = tab4[ip, 2] + tab4[ip, 3] * fp
+                Dm = tab4[im, 2] + tab4[im, 3] * fm
+                dDs += c[i] * (Dp - Dm)
+                row[2 + i] = c[i] * (Dp + Dm)
+                row[2 + K + 2 * i] = G
+                row[3 + K + 2 * i] = 1j * G
+        if jac:
+            row[0] = -dxdt * dDs
+            row[1] = tau * dDs
+            row[nS] = tau * tau * dDs
+        if kappa > 0.0:  # the code taper of the tails: S -> T(x) S
+            q2 = kappa * x * x
+            T = 1.0 - q2 if q2 < 1.0 else 0.0
+            dT = -2.0 * kappa * x if q2 < 1.0 else 0.0
+            if jac:
+                g = s * dT
+                for col in range(nS + 1):
+                    row[col] *= T
+                row[0] += g * (-dxdt)
+                row[1] += g * tau
+                row[nS] += g * tau * tau
+            s = T * s
+        u = 1.0 + s
+        v = (t[k] - t_ref) / scale
+        S_out[k] = s
+        if real:
+            p = 0.0
+            vq = 1.0
+            for q in range(nd):
+                p += dco[q] * vq
+                vq *= v
+            au = max(abs(u), 1e-12)
+            m[k] = p * au
+            P_out[k] = p
+            if jac:
+                w = p / au
+                for col in range(nS):
+                    Jr[k, col] = w * (u.real * row[col].real + u.imag * row[col].imag)
+                vq = 1.0
+                for q in range(nd):
+                    Jr[k, nS + q] = vq * au
+                    vq *= v
+                if slope:
+                    Jr[k, nS + nd] = w * (u.real * row[nS].real + u.imag * row[nS].imag)
+        else:
+            Pd = 0j
+            vq = 1.0
+            for q in range(nd):
+                Pd += dco_c[q] * vq
+                if jac:
+                    Jr[k, nS + 2 * q] = vq * u.real
+                    Jr[N + k, nS + 2 * q] = vq * u.imag
+                    Jr[k, nS + 2 * q + 1] = -vq * u.imag
+                    Jr[N + k, nS + 2 * q + 1] = vq * u.real
+                vq *= v
+            m[k] = Pd * u
+            P_out[k] = Pd
+            if jac:
+                for col in range(nS):
+                    z = Pd * row[col]
+                    Jr[k, col] = z.real
+                    Jr[N + k, col] = z.imag
+                if slope:
+                    z = Pd * row[nS]
+                    Jr[k, nS + 2 * nd] = z.real
+                    Jr[N + k, nS + 2 * nd] = z.imag
+    return True
+
+
+if HAVE_NUMBA:
+    _interp_kernel = numba.njit(cache=True, error_model="numpy")(_interp_kernel_py)
+    _eval_kernel = numba.njit(cache=True, error_model="numpy")(_eval_kernel_py)
+else:  # pragma: no cover
+    _interp_kernel = _interp_kernel_py
+    _eval_kernel = _eval_kernel_py
 
 
 def signature(t_s, t0_s, alpha_per_s, xi, c):
@@ -795,7 +959,8 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
     Re(c G) = Re c Re G - Im c Im G. The objective is the drop of the residual sum of
     squares with the gains free, b^H Q^-1 b (b the correlations of the basis with the data,
     Q its Gram matrix), each basis function less its mean over the window: the local mean
-    (the direct path) is projected out. Correlations by FFT."""
+    (the direct path) is projected out. Correlations by FFT (or, for at most 64 lags, a
+    matrix product)."""
     n = x.size
     i_c = int(round((t0_c - t[0]) / dt))
     n_s = int(round(search_s / dt))
@@ -818,7 +983,10 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
     win_sum = csum[L:L + n_pos] - csum[:n_pos]
     # circular correlation of length >= seg.size leaves the n_pos lags wanted un-wrapped
     nfft = sp_fft.next_fast_len(seg.size)
-    Xs = sp_fft.fft(seg, nfft)
+    if n_pos <= 64:
+        lagged = np.lib.stride_tricks.sliding_window_view(seg, L)[:n_pos]  # (n_pos, L)
+    else:
+        Xs = sp_fft.fft(seg, nfft)
     tau = (np.arange(L) - n_h) * dt
     best = (-np.inf, t0_c) + tuple(sets[len(sets) // 2])
     # the sets in batches of equal K: one array of templates, one FFT, batched solves
@@ -844,9 +1012,15 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
             Q = np.einsum("nrl,nsl->nrs", bm.conj(), bm)
             if real:
                 Q = Q.real
-            # correlation <basis_k, seg[j:j+L]>, j = 0..n_pos-1, less mean_k * window sum
-            Gf = sp_fft.fft(basis[:, :, ::-1].conj(), nfft, axis=2)
-            corr = sp_fft.ifft(Xs[None, None, :] * Gf, axis=2)[:, :, L - 1:L - 1 + n_pos]
+            # correlation <basis_k, seg[j:j+L]>, j = 0..n_pos-1, less mean_k * window sum:
+            # by FFT, or for a few lags as one matrix product with the lagged windows
+            if n_pos <= 64:
+                nb_, nr_ = basis.shape[0], basis.shape[1]
+                corr = (basis.conj().reshape(nb_ * nr_, L) @ lagged.T).reshape(nb_, nr_,
+                                                                               n_pos)
+            else:
+                Gf = sp_fft.fft(basis[:, :, ::-1].conj(), nfft, axis=2)
+                corr = sp_fft.ifft(Xs[None, None, :] * Gf, axis=2)[:, :, L - 1:L - 1 + n_pos]
             corr = corr - mean.conj() * win_sum[None, None, :]
             if real:
                 corr = corr.real
@@ -868,19 +1042,31 @@ def _block_mean(x, t, D):
     return x[:n * D].reshape(n, D).mean(axis=1), t[:n * D].reshape(n, D).mean(axis=1)
 
 
+def _coherent_band(alpha, rel_step):
+    """The beat frequency (Hz) up to which templates spaced by rel_step in alpha stay within
+    a quarter cycle of the signature: a relative alpha error delta is a chirp-rate error
+    2 delta mu, a phase error 2 pi delta mu tau^2, pi / 2 at tau_c = 1 / sqrt(4 mu delta),
+    where the beat is f_c = mu tau_c = sqrt(mu / (4 delta)) (mu = alpha^2 / 2)."""
+    return math.sqrt(0.5 * alpha ** 2 / (4.0 * max(rel_step, 1e-12)))
+
+
 def _alpha_scan(x, t, dt, real, t0, alpha, xi, W, rel_range, rel_step, search_s,
                 lv_factors=(1.0,), chirp_term=True):
     """Scan alpha over exp(+-rel_range) in steps of rel_step and t0 over +-search_s on the
     window t0 +- W (`_matched_filter`), the half-lengths xi (K,) moving along
     mu l/v = const: the two edge chirps of a term beat at 2 mu l / v in the signature's tails,
     which their envelope fixes, so xi = alpha l / v goes as 1 / alpha (times lv_factors).
-    The data are block-averaged by D = 0.15 / (f_max dt) samples (f_max the highest beat
-    scanned), at most 8: a block mean is the sample at the block's centre to 3 % in
-    amplitude, and the scan only has to land in the fit's basin."""
+    The data are block-averaged by D = 0.15 / (f_max dt) samples, at most 8: a block mean is
+    the sample at the block's centre to 3 % in amplitude, and the scan only has to land in
+    the fit's basin. f_max is the highest beat scanned, or twice the band over which the
+    scan's steps stay coherent (`_coherent_band`) when that is lower: a coarse step cannot
+    use the tails' fast beat (their phase error exceeds a quarter cycle), so their block
+    means lose nothing the scan could use."""
     xi = np.atleast_1d(np.asarray(xi, float))
     rels = np.exp(np.arange(-rel_range, rel_range + 1e-9, rel_step))
     a_max = alpha * rels[-1]
-    f_max = 0.5 * a_max ** 2 * (W + 1.25 * np.max(xi) / alpha)
+    f_max = min(0.5 * a_max ** 2 * (W + 1.25 * np.max(xi) / alpha),
+                2.0 * _coherent_band(a_max, rel_step))
     D = int(min(max(math.floor(0.15 / (f_max * dt)), 1), 8))
     xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
     sets = [(alpha * r, xi * q / r) for r in rels for q in lv_factors]
@@ -941,6 +1127,9 @@ class _Fit:
         self.t, self.t_ref, self.K, self.deg, self.real = t, t_ref, K, deg, real
         self.F = _F_fast if fast else _F
         self.dF = _dF_fast if fast else _dF
+        self.fast = bool(fast)
+        self.t = np.ascontiguousarray(t, dtype=float)
+        self._dummy_r = np.empty((1, 1))
         self.scale = scale
         self.slope = bool(slope)
         self.V = ((t - t_ref) / scale)[:, None] ** np.arange(deg + 1)[None, :]
@@ -959,7 +1148,61 @@ class _Fit:
 
     def eval(self, th, jac=True):
         """(m, J, S, direct): the model (N,), its Jacobian (N, n_par) real-valued columns
-        for real input, complex otherwise (None unless jac), S (N,) and the direct path."""
+        for real input, complex otherwise (None unless jac), S (N,) and the direct path.
+        Tabulated F (fast): the compiled `_eval_kernel`, else (or outside the table) the
+        twin `_eval_numpy`."""
+        if self.fast and HAVE_NUMBA:
+            out = self._eval_compiled(th, jac)
+            if out is not None:
+                return out
+        return self._eval_numpy(th, jac)
+
+    def _eval_compiled(self, th, jac, stacked=False):
+        """The compiled path; None when F's argument leaves the table. stacked: return the
+        Jacobian of complex input in its real (2 N, n_par) form (`_eval_kernel`)."""
+        dt0, alpha, xi, c, dco = self.split(th)
+        N = self.t.size
+        m = np.empty(N, complex)
+        S = np.empty(N, complex)
+        Pd = np.empty(N, complex)
+        Jr = (np.empty((N if self.real else 2 * N, self.n_par)) if jac else self._dummy_r)
+        ok = _eval_kernel(self.t, float(self.t_ref), float(self.scale), float(dt0),
+                          float(alpha), self.beta(th), self.slope,
+                          np.ascontiguousarray(xi, dtype=float),
+                          np.ascontiguousarray(c, dtype=complex),
+                          np.ascontiguousarray(dco, dtype=float), self.real, self.kappa,
+                          _tables()["F4"], _F_X, 1.0 / _F_H, bool(jac), m, Jr, S, Pd)
+        if not ok:
+            return None
+        if self.real:
+            return m.real, (Jr if jac else None), S, Pd.real
+        if jac and not stacked:
+            Jr = Jr[:N] + 1j * Jr[N:]
+        return m, (Jr if jac else None), S, Pd
+
+    def linearise(self, th, y):
+        """(r, cost, A, g) at th: the residual y - m, its sum of squares and the real normal
+        equations A = Re J^H J, g = Re J^H r (the compiled path writes the Jacobian in its
+        real stacked form and skips the complex one)."""
+        out = self._eval_compiled(th, True, stacked=True) if self.fast and HAVE_NUMBA \
+            else None
+        if out is None:
+            m, J, _, _ = self._eval_numpy(th, True)
+            r = y - m
+            A, g = _normal(J, r, self.real)
+        else:
+            m, Jr = out[0], out[1]
+            r = y - m
+            A, g = _gram(Jr, r if self.real else np.concatenate([r.real, r.imag]))
+        return r, float(np.vdot(r, r).real), A, g
+
+    def residual(self, th, y):
+        """(r, cost) at th, without the Jacobian."""
+        r = y - self.eval(th, jac=False)[0]
+        return r, float(np.vdot(r, r).real)
+
+    def _eval_numpy(self, th, jac=True):
+        """The twin of `_eval_kernel` (and the exact-F path)."""
         K = self.K
         dt0, alpha, xi, c, dco = self.split(th)
         beta = self.beta(th)
@@ -1038,21 +1281,20 @@ def _normal(J, r, real):
     return _gram(Jr, rr)
 
 
-def _lm(fit, y, th, max_iter=40, t0_tol=1e-2):
+def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the real parameter vector.
 
     Stops when a step moves t0 by less than t0_tol of its current 1-sigma (from the normal
-    matrix and the residual) and lowers the cost by less than 1e-6 of it, or when no step
-    lowers the cost (a minimum to working precision)."""
-    m, J, _, _ = fit.eval(th)
-    r = y - m
-    cost = float(np.vdot(r, r).real)
+    matrix and the residual) and lowers the cost by less than 1e-6 of it (or, with dec_tol,
+    by less than dec_tol noise variances, cost / N: for the intermediate fits, whose
+    solution only starts the next stage), or when no step lowers the cost (a minimum to
+    working precision)."""
+    r, cost, A, g = fit.linearise(th, y)
     yy = float(np.vdot(y, y).real)
     lam = 1e-4
     converged = False
     n = y.size
     for _ in range(max_iter):
-        A, g = _normal(J, r, fit.real)
         dg = np.diag(A).copy()
         dg[dg <= 0] = 1.0
         accepted = False
@@ -1066,9 +1308,7 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2):
             if th_n[1] <= 0:  # alpha must stay positive
                 lam *= 10
                 continue
-            m_n, J_n, _, _ = fit.eval(th_n)
-            r_n = y - m_n
-            cost_n = float(np.vdot(r_n, r_n).real)
+            r_n, cost_n = fit.residual(th_n, y)  # the Jacobian only once accepted
             if np.isfinite(cost_n) and cost_n <= cost:
                 accepted = True
                 break
@@ -1077,16 +1317,18 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2):
             converged = True  # no descent direction left: at a minimum to working precision
             break
         dec = cost - cost_n
-        th, r, cost, J = th_n, r_n, cost_n, J_n
+        th, cost = th_n, cost_n
         lam = max(lam / 10, 1e-12)
         try:
             var0 = np.linalg.inv(A + 1e-12 * np.diag(dg))[0, 0] * cost / max(n, 1)
         except np.linalg.LinAlgError:
             var0 = np.inf
-        if (abs(step[0]) <= t0_tol * math.sqrt(max(var0, 0.0)) and dec <= 1e-6 * cost) \
+        dec_ok = 1e-6 * cost if dec_tol is None else max(1e-6 * cost, dec_tol * cost / n)
+        if (abs(step[0]) <= t0_tol * math.sqrt(max(var0, 0.0)) and dec <= dec_ok) \
                 or cost <= 1e-24 * yy or dec <= 1e-12 * cost:  # (or a noiseless fit)
             converged = True
             break
+        r, cost, A, g = fit.linearise(th, y)
     return th, cost, converged
 
 
@@ -1195,10 +1437,11 @@ def _window(t, t_c, W):
 
 
 def _fit_at(t, x, real, t0, alpha, xis, W, deg, fast=True, max_iter=25, t0_tol=0.1,
-            beta=None, window=None):
+            beta=None, window=None, dec_tol=None):
     """Levenberg-Marquardt fit of the K = len(xis) model on t0 +- W (or on the samples in
     window = (t1, t2)) from (t0, alpha, xis), the gains and the direct path started by
-    linear least squares (fast: tabulated F; t0_tol: `_lm`'s stop, in sigmas of t0);
+    linear least squares (fast: tabulated F; t0_tol, dec_tol: `_lm`'s stop, in sigmas of
+    t0 and in noise variances; dec_tol None for a final fit);
     beta: None (x = alpha tau) or the start of the chirp-rate slope (x = alpha tau +
     beta tau^2, beta fitted)."""
     if window is None:
@@ -1211,7 +1454,7 @@ def _fit_at(t, x, real, t0, alpha, xis, W, deg, fast=True, max_iter=25, t0_tol=0
                              0.0 if beta is None else beta)
     fit = _Fit(tw, t0, scale, len(xis), deg, real, fast, slope=beta is not None)
     th, cost, conv = _lm(fit, yw, _theta(alpha, xis, c, dco, beta), max_iter=max_iter,
-                         t0_tol=t0_tol)
+                         t0_tol=t0_tol, dec_tol=dec_tol)
     return cost, fit, th, conv, tw, yw
 
 
@@ -1292,6 +1535,14 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     xb, tb = _block_mean(x, t, Db) if Db > 1 else (x, t)
     Wb = max(Wb, 32 * Db * dt)
 
+    blocks = {Db: (tb, xb)}
+
+    def _block_mean_cached(D):
+        if D not in blocks:
+            xD, tD = _block_mean(x, t, D)
+            blocks[D] = (tD, xD)
+        return blocks[D]
+
     def state(r):  # (cost, t0, alpha, xis) of a _fit_at result
         K = r[1].K
         return r[0], r[1].t_ref + r[2][0], r[2][1], np.abs(r[2][2:2 + K])
@@ -1343,17 +1594,18 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         xis = xis[:1]  # two terms merged into one: K = 1
     # (4) the final fit on the samples
     W = win(a_1)
-    cost, fit, th, conv, tw, yw = _fit_at(t, x, real, t_1, a_1, xis, W, deg, t0_tol=0.01)
-    if slope:
+    if not slope:
+        cost, fit, th, conv, tw, yw = _fit_at(t, x, real, t_1, a_1, xis, W, deg, t0_tol=0.01,
+                                              dec_tol=None)
+    else:
         # the chirp-rate slope beta (an along-track acceleration: x = a s(t), s = v tau +
         # acc tau^2 / 2, beta = alpha acc / (2 v)): (a) from the constant-speed solution,
         # (b) a continuation in the window from the model's fit on t0 +- W_b (before the
         # full-window alpha scans, which a large beta misleads): windows growing by 1.5
         # from 0.3 s, each fit started from the last (the phase error of a beta error
         # grows as tau^3, so each step lands in the next one's basin)
-        K = len(xis)
-        ra = _fit_at(t, x, real, fit.t_ref + th[0], th[1], np.abs(th[2:2 + K]), W, deg,
-                     beta=0.0, t0_tol=0.01)
+        ra = _fit_at(t, x, real, t_1, a_1, xis, W, deg, beta=0.0, t0_tol=0.01,
+                     dec_tol=None)
         # (the model's K as chosen above; its half-lengths l / v carried to st2's alpha)
         c_t, c_a, c_b = st2[1], st2[2], 0.0
         c_x = np.asarray(xis, float) * (st2[2] / a_1)
@@ -1361,16 +1613,43 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         while Ws[-1] / 1.5 > 0.3:
             Ws.append(Ws[-1] / 1.5)
         for Wk in Ws[::-1]:
-            rk = _fit_at(t, x, real, c_t, c_a, c_x, Wk, deg, beta=c_b, max_iter=15)
+            # block means where the window's band allows (`_decimation`)
+            Dk = _decimation(c_a, Wk, float(np.max(c_x)) / c_a, dt)
+            tk, xk = (t, x) if Dk == 1 else _block_mean_cached(Dk)
+            rk = _fit_at(tk, xk, real, c_t, c_a, c_x, Wk, deg, beta=c_b, max_iter=15,
+                         dec_tol=0.1)
             Kk = rk[1].K
             c_t, c_a = rk[1].t_ref + rk[2][0], rk[2][1]
             c_x, c_b = np.abs(rk[2][2:2 + Kk]), rk[1].beta(rk[2])
-        rb = _fit_at(t, x, real, c_t, c_a, c_x, W, deg, beta=c_b, t0_tol=0.01)
+        rb = _fit_at(t, x, real, c_t, c_a, c_x, W, deg, beta=c_b, t0_tol=0.01,
+                     dec_tol=None)
         r_s = ra if ra[0] <= rb[0] else rb
         cost, fit, th, conv, tw, yw = r_s
     exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
     th, cost, conv2 = _lm(exact, yw, th, max_iter=20)  # polish with the exact F
     return (cost, exact, th, conv2), tw, yw
+
+
+def _common_window_rss(t, x, real, cands, half_w, deg):
+    """Residual sum of squares of each hypothesis's final fit on one common window (the
+    candidates' mean t0 +- (half_w + half their spread), clipped to the record), the gains
+    and the direct path re-fitted by linear least squares at the fit's nonlinear parameters
+    (t0, alpha, beta, half-lengths): the likelihoods of the hypotheses on the same samples.
+    (Each fit's own window is shortened for a fast chirp, so its chi-square per degree of
+    freedom is not comparable across hypotheses.)"""
+    pars = []
+    for ((_, fit, th, _), _, _), _, _ in cands:
+        dt0, alpha, xi, _, _ = fit.split(th)
+        pars.append((fit.t_ref + dt0, alpha, fit.beta(th), np.abs(xi)))
+    t0s = np.array([p[0] for p in pars])
+    sel = np.abs(t - t0s.mean()) <= half_w + 0.5 * np.ptp(t0s)
+    tw, yw = t[sel], x[sel]
+    scale = max(0.5 * (tw[-1] - tw[0]), 1e-9)
+    out = []
+    for t0, alpha, beta, xi in pars:
+        lin = _Linear(tw, yw, t0, scale, alpha, xi, deg, real, beta)
+        out.append(lin.solve(range(xi.size))[1])
+    return np.array(out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1506,24 +1785,36 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         hyps.append((alphas, XI_GRID[::2], 2.0 * n_w * dt, t_centre,
                      ((0.45, 0.03, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
 
-    # stage 4: refinement of each hypothesis; the lowest chi-square per degree of freedom
-    best = None
+    # stage 4: refinement of each hypothesis; the highest likelihood on a common window
+    cands = []
     t0_m, alpha_m = t_centre, math.sqrt(2.0 * mu_r)
     for alphas, xis_mf, search, centre, coarse_scan in hyps:
         half_mf = min(fit_half_window_s, 1.0, 0.9 * 0.5 / dt / (0.5 * alphas[-1] ** 2))
         sets = [(a, xi) for a in alphas for xi in xis_mf if xi / a <= search + half_mf]
-        t0_m, alpha_m, xi_m, _ = _matched_filter(x, t, dt, real, centre, sets, search,
-                                                 half_mf)
+        # a wide bank (alpha steps of 10 % or more) on block means (`_alpha_scan`'s rule)
+        rel = math.log(alphas[1] / alphas[0]) if alphas.size > 1 else 0.0
+        Dm = 1
+        if rel >= 0.09:
+            f_mf = min(0.5 * alphas[-1] ** 2 * (half_mf + 1.25 * XI_GRID[-1] / alphas[-1]),
+                       2.0 * _coherent_band(alphas[-1], rel))
+            Dm = int(min(max(math.floor(0.15 / (f_mf * dt)), 1), 8))
+        xm_, tm_ = _block_mean(x, t, Dm) if Dm > 1 else (x, t)
+        t0_m, alpha_m, xi_m, _ = _matched_filter(xm_, tm_, Dm * dt, real, centre, sets,
+                                                 search, half_mf)
         try:
             res = _refine(t, x, dt, real, t0_m, alpha_m, xi_m, fit_half_window_s,
                           int(direct_degree), max_terms, model_select_chi2, coarse_scan,
                           0.03, slope=bool(chirp_slope))
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             continue
-        (cost_h, fit_h, _, _), tw_h, _ = res
-        score = cost_h / max(tw_h.size - fit_h.n_par / (1 if real else 2), 1.0)
-        if best is None or score < best[0]:
-            best = (score, res, t0_m, alpha_m)
+        cands.append((res, t0_m, alpha_m))
+    best = None
+    if len(cands) == 1:
+        best = (0.0,) + cands[0]
+    elif cands:
+        scores = _common_window_rss(t, x, real, cands, fit_half_window_s, int(direct_degree))
+        k = int(np.argmin(scores))
+        best = (scores[k],) + cands[k]
     try:
         if best is None:
             raise ValueError("no hypothesis could be fitted")

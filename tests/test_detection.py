@@ -372,9 +372,9 @@ SLOW_CASES = [("gps-l1ca", "A320", 2e3), ("gps-l1ca", "A320", 7e3), ("gps-l1ca",
 # where the detector is claimed efficient (C/N0 from, dB-Hz; None: nowhere up to 50 dB-Hz),
 # from the measured table in docs/detection.md (below: the search's and the ambiguity's
 # threshold, explained there)
-CLAIMED_FROM = {("gps-l1ca", "A320", 2e3): 45.0, ("gps-l1ca", "A320", 7e3): 40.0,
+CLAIMED_FROM = {("gps-l1ca", "A320", 2e3): 40.0, ("gps-l1ca", "A320", 7e3): 40.0,
                 ("gps-l1ca", "A320", 10e3): 40.0, ("gps-l1ca", "plate", 7e3): 50.0,
-                ("bds-b3i", "A320", 2e3): 45.0, ("bds-b3i", "A320", 7e3): 40.0,
+                ("bds-b3i", "A320", 2e3): 40.0, ("bds-b3i", "A320", 7e3): 40.0,
                 ("bds-b3i", "A320", 10e3): 40.0, ("bds-b3i", "plate", 7e3): None}
 
 
@@ -477,3 +477,62 @@ def test_code_taper_of_the_tails():
     with pytest.raises(ValueError, match="code_chip_ratio"):
         D.detect(np.arange(100) * 1e-3, np.ones(100, complex), lam, 1e-3,
                          code_chip_ratio=2.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# compiled kernels against their numpy twins
+
+
+@pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("real", [False, True])
+@pytest.mark.parametrize("K, slope, kappa", [(1, False, 0.0), (2, True, 0.0), (2, True, 2e-3)])
+def test_compiled_fit_model_matches_its_numpy_twin(real, K, slope, kappa):
+    # `_eval_kernel` (model, S, direct path, Jacobian, normal equations) against the
+    # vectorised `_Fit._eval_numpy` on the same tabulated F: equal to rounding (1e-12)
+    rng = np.random.default_rng(40 + K + 2 * real)
+    t = np.arange(0.0, 4.0, T_INT)
+    tok = D._TAPER_KAPPA.set(kappa)
+    try:
+        fit = D._Fit(t, 2.0, 2.0, K, 2, real, fast=True, slope=slope)
+    finally:
+        D._TAPER_KAPPA.reset(tok)
+    th = np.concatenate([[0.01, 14.0], rng.uniform(0.2, 1.5, K), 0.1 * rng.normal(size=2 * K),
+                         rng.normal(size=3 if real else 6), [0.3] if slope else []])
+    got, want = fit._eval_compiled(th, True), fit._eval_numpy(th, True)
+    for g, w in zip(got, want):
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-12 * np.max(np.abs(w)))
+    y = want[0] + 0.01
+    r1, c1, A1, g1 = fit.linearise(th, y)
+    fit.fast = False  # the twin path (same tabulated F: `fit.F` is fixed at construction)
+    r2, c2, A2, g2 = fit.linearise(th, y)
+    assert c1 == pytest.approx(c2, rel=1e-12)
+    np.testing.assert_allclose(A1, A2, rtol=0, atol=1e-12 * np.max(np.abs(A2)))
+    np.testing.assert_allclose(g1, g2, rtol=0, atol=1e-12 * np.max(np.abs(g2)))
+
+
+@pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
+def test_compiled_fresnel_table_matches_its_numpy_twin_and_the_exact_F():
+    # inside the table the kernel, beyond it (|x| >= 64) the twin with the exact F
+    for x in (np.linspace(-50.0, 50.0, 20001), np.linspace(-70.0, 70.0, 20001)):
+        np.testing.assert_allclose(D._F_fast(x), D._interp_numpy("F", D._F, x), rtol=0,
+                                   atol=1e-14)
+    # and the table's own error, h^2 pi |x| / 8 (h = 1/2048): below 5e-6 for |x| <= 50
+    x = np.linspace(-50.0, 50.0, 20001)
+    np.testing.assert_allclose(D._F_fast(x), D._F(x), rtol=0, atol=5e-6)
+
+
+def test_matched_filter_direct_lags_equal_the_fft_correlation():
+    # at most 64 lags the correlation is a matrix product, above it an FFT: same objective
+    rng = np.random.default_rng(8)
+    t = np.arange(10000) * T_INT
+    for real in (False, True):
+        y = 1 + D.planform_field(t, 5.01, D.A320_RECTS, L1, 7e3, V) + 0.1 * (
+            rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+        y = np.abs(y) if real else y
+        a = np.sqrt(2 / (L1 * 7e3)) * V
+        sets = [(a * r, np.array([a * 0.094 * r])) for r in np.linspace(0.98, 1.02, 7)]
+        direct = D._matched_filter(y, t, T_INT, real, 5.0, sets, 0.030, 1.5)  # 61 lags
+        fft = D._matched_filter(y, t, T_INT, real, 5.0, sets, 0.0325, 1.5)  # 66 lags
+        assert direct[:2] == fft[:2]
+        assert direct[3] == pytest.approx(fft[3], rel=1e-9)
