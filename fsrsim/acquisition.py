@@ -119,9 +119,37 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g)
 
 
-def acquire(samples, fs_hz, signal, prns=None, **kw):
-    """Search every PRN; returns the detected ones sorted by metric (and all results)."""
+def cross_correlation(signal, fs_hz, a, b):
+    """|rho|^2 of two acquisitions' replicas over one code period: the power that satellite
+    a, at unit amplitude with its code phase and Doppler, puts into b's replica at b's cell,
+    relative to a's own peak (Gold codes: at most (65/1023)^2 for C/A at equal Doppler)."""
+    sig = get(signal)
+    n = int(round(fs_hz * sig.code_period_s))
+    t = np.arange(n) / fs_hz
+
+    def replica(r):
+        c = np.roll(sampled_code(signal, r.prn, fs_hz, n).astype(float), r.code_phase_samples)
+        return c * np.exp(2j * np.pi * r.doppler_hz * t)
+
+    return float(np.abs(np.vdot(replica(b), replica(a)) / n) ** 2)
+
+
+def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
+    """Search every PRN; returns the detected ones sorted by metric (and all results).
+
+    A strong satellite's code leaks into the other PRNs' grids at the level of the codes'
+    cross-correlation (C/A: -24 dB at equal Doppler, more at other Dopplers), which crosses
+    the noise threshold from about 55 dB-Hz. So, strongest first, a detection is kept only
+    if it would still cross the threshold with ``xcorr_margin`` (3 dB) times the power that
+    the satellites already kept put into its cell taken away: metric - margin sum_a |rho_a|^2
+    (metric_a - 1) > threshold (``cross_correlation``). A real satellite is dropped only if
+    it is within about 3 dB of the cross-correlation level of a stronger one (C/A: 20 dB or
+    more below it). ``xcorr_margin`` = 0 keeps every detection."""
     sig = get(signal)
     res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
-    found = sorted((r for r in res if r.detected), key=lambda r: -r.metric)
+    found = []
+    for r in sorted((r for r in res if r.detected), key=lambda r: -r.metric):
+        leak = sum(cross_correlation(signal, fs_hz, a, r) * (a.metric - 1) for a in found)
+        if r.metric - xcorr_margin * leak > r.threshold:
+            found.append(r)
     return found, res

@@ -599,3 +599,34 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
     return TrackResult(P, out["E"], out["L"], dopp, codes_, phases, int(offset), bits, cn0,
                        bits_first_ms=int(start), pli=pli, locked=locked,
                        coherent_start_ms=int(coh0), coherent_ms=n3 if coh0 >= 0 else n2)
+
+
+def smoothed_carrier(doppler_hz, T_s, start, window_s=2.0, order=3):
+    """The rotation (n_ms,) complex that turns a track's prompts into those of an open-loop
+    replica whose carrier phase is the PLL's, smoothed.
+
+    The replica's carrier phase at block m's middle is the NCO's integral of
+    ``doppler_hz`` (the tracker integrates frequency only: no phase jumps). From block
+    ``start`` on it is smoothed by a Savitzky-Golay filter (``window_s``, polynomial
+    ``order``; a low-pass near (order + 1) / (3 window_s) Hz, 0.7 Hz by default) and the
+    rotation is exp(-2 pi i (smoothed - tracked)); before ``start`` it is 1. A prompt times
+    the rotation is the correlation against the smoothed replica, to within the phase
+    difference's change inside one block. Why: near a crossing the forward-scatter
+    signature's Fresnel chirp passes through 0 Hz, inside a PLL's bandwidth, and the PLL
+    follows part of its phase; the smoothed replica follows the direct path only (for a
+    clock whose phase wanders faster than the window, shorten it)."""
+    from scipy.signal import savgol_filter
+
+    f = np.asarray(doppler_hz, float)
+    phi = np.concatenate([[0.0], np.cumsum(f[:-1] * T_s)]) + 0.5 * f * T_s
+    rot = np.ones(f.size, complex)
+    seg = phi[start:]
+    w = int(round(window_s / T_s)) | 1  # odd
+    if seg.size <= order + 1 or window_s <= 0:
+        return rot
+    w = min(w, seg.size - (1 - seg.size % 2))  # odd and within the segment
+    if w <= order:
+        return rot
+    smooth = savgol_filter(seg, w, order, mode="interp")
+    rot[start:] = np.exp(-2j * np.pi * (smooth - seg))
+    return rot

@@ -303,8 +303,11 @@ def cmd_ingest(args):
 
     _check_outputs(args, [args.output], args.files)
     _check_rx_args(args)
+    if not args.carrier_smoothing_s >= 0:
+        raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a value >= 0, found "
+                                 f"{args.carrier_smoothing_s}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
-                      args.doppler_max_hz)
+                      args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s)
     ingest.write(args.output, c, args.overwrite)
     n = int(np.sum(c["valid"]))
     _emit(args, dict(output=str(args.output), channels=n, satellites=list(c["tx_id"])),
@@ -682,6 +685,9 @@ def build_parser():
     n.add_argument("--format", default="gr_complex")
     n.add_argument("--stations", type=Path, required=True, help="stations TOML")
     n.add_argument("--doppler-max-hz", type=float, default=10e3)
+    n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
+                   "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
+                   "following of the signature's phase is undone; 0: the PLL's own prompts")
     n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     n.add_argument("--json", action="store_true")
     n.add_argument("--overwrite", action="store_true")

@@ -13,8 +13,9 @@ about 2 dB by the grid's Doppler and code-phase quantisation).
 The file's intervals start where every channel's track has settled: 100 ms after its
 whole-bit coherent stage began, with the phase-lock detector holding (the pull-in before it
 is a transient that a detector would take for a signature); t_s stays in seconds from the
-recordings' first sample. A channel that never settles is written as not valid; in a
-record too short for any track to settle (under about 1 s) every interval is kept.
+recordings' first sample. Only the channels that settled within 1 s of the first one set
+the start; a channel that settles later, or never, is written as not valid (a record too
+short for any track to settle, under about 1 s, keeps every interval of every channel).
 
 Stations (TOML): ``[[receiver]]`` tables, one per recording in the order given, with ``id``
 and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``C32``) and
@@ -60,6 +61,7 @@ def read_stations(path, n_files):
 
 
 SETTLE_MS = 100
+LATE_S = 1.0
 
 
 def _settled(r, n_t):
@@ -79,7 +81,8 @@ def _settled(r, n_t):
     return int(i0 + i[0]) if i.size else None
 
 
-def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
+def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
+           carrier_smoothing_s=2.0):
     sig = signals.get(signal)
     rx, tx_known = read_stations(stations, len(files))
     n_per = int(round(fs_hz * sig.code_period_s))
@@ -125,7 +128,12 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
     settled = {(k, t): _settled(r, n_t) for k, (chans, _) in enumerate(per_rx)
                for t, (r, _) in chans.items()}
     firsts = [i for i in settled.values() if i is not None]
-    start = max(firsts) if firsts else 0
+    # the channels that settled within LATE_S of the first one set the start; a later one
+    # (a weak or spurious channel) would cut the record for all, so it is marked not valid
+    late = int(round(LATE_S * fs_hz / n_per))
+    start = max(i for i in firsts if i <= min(firsts) + late) if firsts else 0
+    settled = {key: (i if i is not None and i <= start else None)
+               for key, i in settled.items()}
     if not firsts:  # a record too short for any track to settle (under about 1 s): all of
         settled = {key: 0 for key in settled}  # it, transient included, as tracked
     prompt = np.zeros((len(tx_id), len(rx), n_t - start), np.complex64)
@@ -138,10 +146,13 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3):
             if tid not in chans or settled[(k, tid)] is None:
                 continue
             r, c = chans[tid]
+            rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], n_per / fs_hz, start,
+                                             carrier_smoothing_s)[start:]
+                   if carrier_smoothing_s > 0 else 1.0)
             scale = np.mean(np.abs(r.prompt[start:n_t]))
-            prompt[n, k] = r.prompt[start:n_t] / scale
-            early[n, k] = r.early[start:n_t] / scale
-            late[n, k] = r.late[start:n_t] / scale
+            prompt[n, k] = r.prompt[start:n_t] * rot / scale
+            early[n, k] = r.early[start:n_t] * rot / scale
+            late[n, k] = r.late[start:n_t] * rot / scale
             valid[n, k] = True
             cn0[n, k] = c
     tx_pos = np.array([tx_known.get(t, (np.nan,) * 3) for t in tx_id], float).reshape(-1, 3)

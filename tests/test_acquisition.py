@@ -260,3 +260,36 @@ def test_b3i_acquire_then_track_at_30_dbhz():
     assert r.bits.size > 100 and abs(np.mean(r.bits == tb) - 0.5) == 0.5
     assert abs(r.doppler_hz[-50:].mean() - (f0 + fdot * (n_ms - 25) * T)) < 2.0
     assert np.all(np.abs(r.cn0_dbhz - cn0) < 2.0), r.cn0_dbhz
+
+
+def test_cross_correlation_images_of_a_strong_satellite_are_dropped():
+    """PRN 19 at 60 dB-Hz leaks into the other C/A grids at the codes' cross-correlation
+    level (-24 dB at equal Doppler, up to about -18 dB at others), above the noise threshold:
+    without the guard several PRNs are 'detected'; with it only the strong one and a real
+    satellite 18 dB weaker (PRN 7 at 42 dB-Hz, another Doppler and code phase) remain."""
+    from fsrsim import codes, synth
+    from fsrsim.acquisition import acquire, cross_correlation
+
+    fs, n = 4.092e6, 4092
+    x = synth.synthesize(codes.bipolar("gps-l1ca", 1), fs, n,
+                         synth.static_blocks(10, 1023, 1.023e6, fs, bits=np.zeros(10)),
+                         cn0_dbhz=10 * np.log10(fs), seed=2)  # unit noise variance
+    for prn, cn0, f, c0 in ((19, 60.0, 0.0, 393.0), (7, 42.0, 2000.0, 100.25)):
+        b = synth.static_blocks(10, 1023, 1.023e6, fs, code0_chips=c0, doppler_hz=f)
+        x += np.complex64(np.sqrt(10 ** (cn0 / 10) / fs)) * synth.synthesize(
+            codes.bipolar("gps-l1ca", prn), fs, n, b)
+    found, res = acquire(x, fs, "gps-l1ca", doppler_max_hz=5e3)
+    assert [r.prn for r in found] == [19, 7]
+    assert found[1].doppler_hz == 2000.0
+    raw = [r.prn for r in res if r.detected]
+    assert len(raw) > 2  # the images the guard removed
+    # the dropped ones are explained by PRN 19 (and 7): twice the power they put into the
+    # cell taken away, the metric falls below the threshold; PRN 7's does not
+    s = found[:2]
+    for r in res:
+        if r.detected:
+            leak = sum(cross_correlation("gps-l1ca", fs, a, r) * (a.metric - 1) for a in s
+                       if a.prn != r.prn)
+            assert (r.metric - 2 * leak > r.threshold) == (r.prn in (19, 7)), r
+    # the same Gold code aligned with itself: rho^2 = 1
+    assert cross_correlation("gps-l1ca", fs, s[0], s[0]) == pytest.approx(1.0, abs=1e-12)

@@ -123,3 +123,49 @@ def test_record_refuses_bad_input_and_keeps_existing_files(recorded, capsys):
                      "--set", "signal.sample_rate_hz=1e6", "--quiet")
     assert rc == 2 and "sample_rate_hz" in err and "chip rate" in err
     assert not (recorded / "y").exists() and not (recorded / "y.partial").exists()
+
+
+def _residual_ratio(c, field, t_s_field, t0, half_s=0.1):
+    """Power of (prompt - (1 + S)) within half_s of the crossing, bits and the carrier's
+    constant phase removed, over the prompt's noise power 1.5 s before it."""
+    ti = c["t_s"]
+    i0, i1 = np.searchsorted(ti, t0 - half_s), np.searchsorted(ti, t0 + half_s)
+    j0 = np.searchsorted(t_s_field, ti[i0] - 1e-6)
+    model = 1 + field[j0:j0 + (i1 - i0)]
+    p = c["prompt"][0, 0, i0:i1]
+    z = p * np.sign(np.real(p * np.conj(model)))
+    z = z * np.exp(-1j * np.angle(np.sum(z * np.conj(model))))
+    a0 = np.searchsorted(ti, t0 - 1.6)
+    q = c["prompt"][0, 0, a0:a0 + (i1 - i0)]
+    zq = q * np.sign(np.real(q))
+    return np.mean(np.abs(z - model) ** 2) / np.mean(np.abs(zq - np.mean(zq)) ** 2)
+
+
+def test_smoothed_carrier_undoes_the_pll_following_the_signature(tmp_path, capsys):
+    """At 55 dB-Hz the PLL (5 Hz) follows part of the signature's phase near the crossing,
+    where its chirp passes through 0 Hz: the PLL's own prompts differ from 1 + S (the
+    truth's field) by more than their noise there (measured 2-6x), while the prompts
+    against the smoothed carrier (the default, 2 s) match 1 + S to the noise: the ratio's
+    sampling sigma is 0.1 (200 prompts), so 1.3 is 3 sigma."""
+    sc = tmp_path / "sc.toml"
+    text = SCENARIO.replace("cn0_dbhz = 45.0", "cn0_dbhz = 55.0").replace(
+        "duration_s = 6.0", "duration_s = 5.0")
+    sc.write_text(text[:text.index('[[receiver]]\nid = "R2"')] + text[text.index("[target]"):])
+    assert cli.main(["record", str(sc), "--out", str(tmp_path / "rec"), "--quiet"]) == 0
+    assert cli.main(["simulate", str(sc), "-o", str(tmp_path / "sim.h5"), "--truth-field",
+                     "--quiet"]) == 0
+    sim = h5io.read_correlations(tmp_path / "sim.h5")
+    t0 = json.loads((tmp_path / "rec" / "truth.json").read_text())["crossings"][0]["time_s"]
+    ratio = {}
+    for sm in ("0", "2"):
+        out = tmp_path / f"corr_{sm}.h5"
+        assert cli.main(["ingest", str(tmp_path / "rec" / "R1.dat"), "--signal", "gps-l1ca",
+                         "--sample-rate-hz", "4.092e6", "--format", "int16", "--stations",
+                         str(tmp_path / "rec" / "stations.toml"), "-o", str(out),
+                         "--carrier-smoothing-s", sm]) == 0
+        c = h5io.read_correlations(out)
+        assert list(c["tx_id"]) == ["G19"]
+        ratio[sm] = _residual_ratio(c, sim["truth"]["field"][0, 0], sim["t_s"], t0)
+    capsys.readouterr()
+    assert ratio["0"] > 1.5, ratio
+    assert ratio["2"] < 1.3, ratio
