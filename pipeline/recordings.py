@@ -83,11 +83,13 @@ def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False):
     try:
         with open(tmp, "wb") as fh:
             for x in blocks_iter:
-                iq = np.empty((x.size, 2), np.float32)
-                iq[:, 0], iq[:, 1] = x.real, x.imag
+                iq = np.ascontiguousarray(x, np.complex64).view(np.float32)  # I, Q, I, ...
                 if fmt != "gr_complex":
-                    iq = np.clip(np.rint(iq * (top / full_scale)), -top, top)
-                fh.write(iq.astype(dtype).tobytes())
+                    iq = iq * np.float32(top / full_scale)  # a copy: the caller's x intact
+                    np.rint(iq, out=iq)
+                    np.clip(iq, -top, top, out=iq)
+                    iq = iq.astype(dtype)
+                fh.write(memoryview(iq).cast("B"))
                 n += x.size
         os.replace(tmp, path)
     finally:
