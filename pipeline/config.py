@@ -73,8 +73,9 @@ SPEC = {
         Key("t_int_s", "float", 1e-3, "s", "coherent integration of the correlator", "positive"),
         Key("fidelity", "str", "correlator", doc="simulation fidelity", check="choice",
             choices=FIDELITIES),
-        Key("sample_rate_hz", "float", 4.092e6, "Hz", "sample rate (sample fidelity only)",
-            "positive"),
+        Key("sample_rate_hz", "float", None, "Hz", "sample rate (sample fidelity, fsr "
+            "record; default: 4.092e6, or twice the chip rate when that is higher, 20.46e6 "
+            "for bds-b3i)", "positive"),
     ],
     "transmitter": [
         Key("id", "str", REQUIRED, doc="name of the transmitter (satellite)"),
@@ -252,7 +253,7 @@ class Scenario:
 
     def sim_spec(self, fidelity=None, truth_field=False):
         """What ``fsrsim.simulate.simulate`` needs, validated (ConfigError otherwise)."""
-        from fsrsim import simulate
+        from fsrsim import signals, simulate
 
         sg = self.signal
         spec = simulate.SimSpec(
@@ -261,7 +262,9 @@ class Scenario:
                            for s in self.transmitters),
             prn=default_prns(sg["name"], [s.prn for s in self.transmitters]),
             t_int_s=sg["t_int_s"], duration_s=self.duration_s, seed=self.seed,
-            fidelity=fidelity or sg["fidelity"], sample_rate_hz=sg["sample_rate_hz"],
+            fidelity=fidelity or sg["fidelity"], sample_rate_hz=(
+                sg["sample_rate_hz"] if sg["sample_rate_hz"] is not None else
+                max(4.092e6, 2 * signals.get(sg["name"]).chip_rate_hz)),
             truth_field=truth_field)
         try:
             simulate.check_spec(spec)
