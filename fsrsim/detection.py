@@ -1488,6 +1488,99 @@ def _xi_scan(t, x, real, t0, alpha, xis, W, deg, rel_range=0.45, rel_step=0.06):
     return xis
 
 
+# `_pair_scan` before the model's fits for a faint ridge or none: (range R of log alpha,
+# steps a side, grid of half-lengths: 1 all of XI_PAIRS, 2 every other one)
+PAIR_SCAN_FAINT = (0.1, 10, 1)
+
+
+def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1):
+    """The joint scan of alpha and the half-lengths at t0: alpha over exp(+-R) in n_side
+    steps a side, on the window t0 +- W_j where a step is half a cycle at the edge
+    (W_j = sqrt(n_side / (2 alpha^2 R)), within [0.4 s, W_max]); at each alpha the best
+    single half-length and the best pair of XI_PAIRS by linear least squares, the gains and
+    the direct path free (`_pair_rss`, on block means where the band allows). Returns
+    (alpha of the best pair, the best single half-length there (1,), the best pair (2,))."""
+    mu = 0.5 * alpha ** 2
+    W = min(max(math.sqrt(n_side / (4.0 * mu * R)), 0.4), W_max)
+    D = _decimation(alpha * math.exp(R), W, XI_GRID[-1] / alpha, dt)
+    xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
+    sel = _window(tb, t0, W)
+    alphas = alpha * np.exp(np.linspace(-R, R, 2 * n_side + 1))
+    xg, pidx = _XI_SCAN[xs]
+    tw, yw = tb[sel], xb[sel]
+    step = max(int(2.0e5 // (xg.size * tw.size)), 1)  # chunks that stay in cache
+    parts = [_pair_rss(tw, yw, t0, W, alphas[i:i + step], xg, pidx, deg, real)
+             for i in range(0, alphas.size, step)]
+    rss1 = np.concatenate([p[0] for p in parts])
+    rss2 = np.concatenate([p[1] for p in parts])
+    a, k = np.unravel_index(int(np.argmin(rss2)), rss2.shape)
+    k1 = int(np.argmin(rss1[a]))
+    return float(alphas[a]), xg[k1:k1 + 1], xg[list(pidx[k])]
+
+
+# the half-length grids of `_pair_scan`: XI_PAIRS, or every other one; pairs at least a
+# factor 2 apart (`_refine`'s pairs: 3 steps of XI_PAIRS, a factor 2.1)
+_XI_SCAN = {xs: (XI_PAIRS[::xs], [(j, i) for i in range(XI_PAIRS[::xs].size)
+                                  for j in range(i + -(-3 // xs), XI_PAIRS[::xs].size)])
+            for xs in (1, 2)}
+
+
+def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real):
+    """Residual sums of squares of the additive model (`_Linear`) at t0 for every alpha of
+    alphas (nA,): (rss of each single half-length of xis (nA, n_xi), rss of each pair of
+    `_XI_PAIR_IDX` (nA, n_pairs)), the gains and the direct polynomial by least squares,
+    all alphas in one batch (a tiny ridge, 1e-10 of the diagonal, as `_Linear.rss_many`)."""
+    tau = tw - t0
+    nd = deg + 1
+    V = (tau / scale)[:, None] ** np.arange(nd)[None, :]  # (N, nd)
+    xa = alphas[:, None, None] * tau[None, None, :]  # (nA, 1, N)
+    G = _F_fast(xa + xis[None, :, None]) - _F_fast(xa - xis[None, :, None])  # (nA, nx, N)
+    nA, nx = G.shape[0], G.shape[1]
+    if real:
+        # (nA, 2 nx, N): Re G_i, -Im G_i interleaved (Re(c G) = Re c Re G - Im c Im G)
+        B = np.stack([G.real, -G.imag], axis=2).reshape(nA, 2 * nx, -1)
+        BB = B @ B.transpose(0, 2, 1)
+        BV = B @ V
+        VV = V.T @ V
+        gB, gV = B @ yw, V.T @ yw
+        w = 2
+    else:
+        B = G.conj()
+        BB = B @ G.transpose(0, 2, 1)
+        BV = B @ V.astype(complex)
+        VV = (V.T @ V).astype(complex)
+        gB, gV = B @ yw, V.T @ yw
+        w = 1
+    n = nd + w * nx
+    Gm = np.empty((nA, n, n), BB.dtype)
+    Gm[:, :nd, :nd] = VV
+    Gm[:, nd:, :nd] = BV
+    Gm[:, :nd, nd:] = BV.conj().transpose(0, 2, 1)
+    Gm[:, nd:, nd:] = BB
+    g = np.empty((nA, n), BB.dtype)
+    g[:, :nd] = gV
+    g[:, nd:] = gB
+    yy = float(np.vdot(yw, yw).real)
+
+    def cols(idx):
+        c = list(range(nd))
+        for i in idx:
+            c.extend(range(nd + w * i, nd + w * (i + 1)))
+        return c
+
+    out = []
+    for subsets in ([[i] for i in range(nx)], pair_idx):
+        C = np.array([cols(s) for s in subsets])  # (nS, m)
+        Gs = Gm[:, C[:, :, None], C[:, None, :]]  # (nA, nS, m, m)
+        gs = g[:, C]  # (nA, nS, m)
+        d = np.sqrt(np.abs(np.einsum("akii->aki", Gs)))
+        d = np.where(d > 0, d, 1.0)
+        Gs = Gs / (d[..., :, None] * d[..., None, :]) + 1e-10 * np.eye(C.shape[1])
+        sol = np.linalg.solve(Gs, (gs / d)[..., None])[..., 0] / d
+        out.append(np.maximum(yy - np.einsum("aki,aki->ak", gs.conj(), sol).real, 0.0))
+    return out[0], out[1]
+
+
 def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_sel,
             coarse_scan, search_s, slope=True):
     """The fit: K = 1 (and K = 2) signatures over t0 +- W; returns the chosen fit.
@@ -1527,6 +1620,15 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         t0_c, alpha_c, xi_c, _ = _alpha_scan(x, t, dt, real, t0_c, alpha_c, xi_c, W, R,
                                              step, search_s if k == 0 else min(search_s, 0.01),
                                              lvf)
+    # (1b) the joint scan of alpha and the half-lengths (`_pair_scan`): single-term
+    # templates fit a two-term signature best at a wrong alpha, and the fits below are local
+    # (for a faint ridge or none, after the coarse scans: alpha to some 10 %; a clear
+    # ridge's alpha is within a few per cent, and there the scan at constant speed misleads
+    # the fits of an accelerating target, so it is not run)
+    if coarse_scan:
+        R_ps, n_ps, xs_ps = PAIR_SCAN_FAINT
+        alpha_c, xi_c, _ = _pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
+                                      max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps)
     # the intermediate fits on t0 +- W_b, W_b <= W with the beat at its edge at most
     # 100 Hz (fast chirps: block means, and a wider basin), at least 0.5 s
     W = win(alpha_c)
@@ -1660,7 +1762,7 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
            bit_period=None, secondary=None, window_s=0.256, dc_degree=2,
            chirp_rate_range_hzps=None, speed_range_mps=(30.0, 350.0),
            distance_range_m=(1e3, 3e4), fit_half_window_s=2.0, direct_degree=2,
-           max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=4.0,
+           max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=2.5,
            estimate=True, return_map=False, chirp_slope=True,
            code_chip_ratio=None) -> Detection:
     """Detect a baseline crossing in one channel's prompt and estimate its time.

@@ -536,3 +536,28 @@ def test_matched_filter_direct_lags_equal_the_fft_correlation():
         fft = D._matched_filter(y, t, T_INT, real, 5.0, sets, 0.0325, 1.5)  # 66 lags
         assert direct[:2] == fft[:2]
         assert direct[3] == pytest.approx(fft[3], rel=1e-9)
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_batched_pair_scan_equals_the_linear_fits(real):
+    # `_pair_rss` (all alphas and half-length subsets in one batch) against `_Linear`'s
+    # per-alpha least squares on the same samples: the same residual sums of squares
+    rng = np.random.default_rng(9)
+    t = np.arange(4000) * T_INT
+    y = 1 + D.planform_field(t, 2.0, D.A320_RECTS, L1, 2e3, V) + 0.1 * (
+        rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+    y = np.abs(y) if real else y
+    a = np.sqrt(2 / (L1 * 2e3)) * V
+    alphas = a * np.array([0.97, 1.0, 1.02])
+    xg, pidx = D._XI_SCAN[1]
+    sel = np.abs(t - 2.0) <= 0.6
+    rss1, rss2 = D._pair_rss(t[sel], y[sel], 2.0, 0.6, alphas, xg, pidx, 2, real)
+    for k, al in enumerate(alphas):
+        lin = D._Linear(t[sel], y[sel], 2.0, 0.6, al, xg, 2, real)
+        np.testing.assert_allclose(rss2[k], lin.rss_many([list(p) for p in pidx]), rtol=1e-7)
+        np.testing.assert_allclose(rss1[k], lin.rss_many([[i] for i in range(xg.size)]),
+                                   rtol=1e-7)
+    # and the scan lands on the true chirp rate (to its step) and the wing's half-length
+    al, xi1, pair = D._pair_scan(y, t, T_INT, real, 2.0, 1.05 * a, 2, 0.1, 10, 2.0)
+    assert abs(np.log(al / a)) <= 0.01
+    assert np.min(np.abs(np.log(pair / al / np.array([[0.094], [0.0125]])))) < 0.15
