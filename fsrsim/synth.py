@@ -14,10 +14,11 @@ and the outputs E, P, L = (1/N) sum_n s[n] c(tau_r(t) + {+d, 0, -d}) e^{-j theta
 Block parameters are float64 arrays over blocks (the trajectory reduced to one row per
 code period); phases are re-anchored at each block start in float64.
 
-Noise is counter-based: a block key (lowbias32 hashes of seed, channel, absolute block
-index) and the sample index make two 32-bit counters per sample, hashed (lowbias32) into
-four 16-bit uniforms; each component is the sum of two, scaled to the variance. The same
-for any thread count or chunking.
+Noise is counter-based: a 64-bit block key (SplitMix64 of seed, channel, absolute block
+index) starts a Weyl sequence of counters, key + (k + 1) gamma for sample k, and each
+counter's SplitMix64 hash gives four 16-bit uniforms; each component is the sum of two,
+scaled to the variance. No two blocks' counters meet (a test checks a minute of two
+channels exactly), and the noise is the same for any thread count or chunking.
 ``correlate_numpy`` is the plain-numpy twin of ``correlate``; tests hold them together.
 ``block0`` is the absolute index of the first block passed, so that the noise of a block
 does not depend on how a recording is cut into calls.
@@ -28,9 +29,11 @@ Techniques from ../shared/PERFORMANCE.md and beyond it:
   sub-block's start: eight samples per 256-bit vector;
 - one sincos a sample: a polynomial of the half angle, squared (no quadrant logic); the
   scattered path is the direct phasor times a rotation table built once per block;
-- the noise hash in 32-bit lanes (numba intrinsics), two hashes a sample;
+- one 64-bit hash a sample for the noise (four 16-bit uniforms);
 - a code table four periods long, indexed without modulo.
-The float32 work costs about 2e-7 of the unit correlation peak against the float64 twins.
+The float32 work costs about 2e-7 of the unit correlation peak against the float64 twins,
+except where a sample falls within 1.5e-5 chip of a chip edge and the two floor() to
+neighbouring chips (a 1e-4 difference for that block at 20.46 Msps).
 """
 
 from __future__ import annotations
@@ -57,40 +60,42 @@ BLOCK_FIELDS = ("code0_d", "rate_d", "ph0_d", "f_d", "fdot_d", "bit", "amp_s_re"
                 "code0_s", "rate_s", "ph0_s", "f_s", "code0_r", "rate_r", "ph0_r", "f_r")
 
 
-def _u32(x):
-    return np.uint32(x & 0xFFFFFFFF)
+GAMMA64 = 0x9E3779B97F4A7C15  # the golden-ratio Weyl increment of SplitMix64
 
 
-def hash32_numpy(x):
-    """lowbias32 (Chris Wellons), uint32 -> uint32, vectorised."""
-    x = np.asarray(x, np.uint32).copy()
-    x ^= x >> np.uint32(16)
-    x *= np.uint32(0x7FEB352D)
-    x ^= x >> np.uint32(15)
-    x *= np.uint32(0x846CA68B)
-    x ^= x >> np.uint32(16)
-    return x
+def mix64_numpy(z):
+    """SplitMix64's finaliser (Steele, Lea & Flood 2014), uint64 -> uint64, vectorised."""
+    z = np.asarray(z, np.uint64).copy()
+    with np.errstate(over="ignore"):
+        z ^= z >> np.uint64(30)
+        z *= np.uint64(0xBF58476D1CE4E5B9)
+        z ^= z >> np.uint64(27)
+        z *= np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
+    return z
 
 
 def _block_key_numpy(seed, channel, block):
+    """The 64-bit noise key of one block: SplitMix64 of (seed, channel, absolute block)."""
+    g = np.uint64(GAMMA64)
     with np.errstate(over="ignore"):
-        return int(hash32_numpy(hash32_numpy(np.uint32(seed & 0xFFFFFFFF)
-                                             ^ hash32_numpy(np.uint32(channel & 0xFFFFFFFF)))
-                                ^ np.uint32(block & 0xFFFFFFFF)))
+        k = mix64_numpy(np.uint64(seed & 0xFFFFFFFF) + g)
+        k = mix64_numpy(k ^ (np.uint64(channel & 0xFFFFFFFF) + g + g))
+        return mix64_numpy(k ^ (np.asarray(block, np.uint64) * g))
 
 
 def _noise_numpy(seed, channel, block, n, sigma):
-    """Complex noise of one block: two 32-bit hashes per sample (counters key * 2n + 2k and
-    + 1), each split into two 16-bit uniforms; per component the sum of two (variance
-    sigma^2 / 2)."""
-    base = (_block_key_numpy(seed, channel, block) * 2 * n) & 0xFFFFFFFF
+    """Complex noise of one block: sample k is SplitMix64 of the 64-bit counter key + (k + 1)
+    gamma (a Weyl sequence from the block's key: no two blocks' counters meet, unlike
+    32-bit counters, which a minute of 20.46 Msps would fill), its 64 bits split into four
+    16-bit uniforms; per component the sum of two (variance sigma^2 / 2)."""
+    key = _block_key_numpy(seed, channel, block)
     with np.errstate(over="ignore"):
-        k = (np.arange(2 * n, dtype=np.uint64) + np.uint64(base)) & np.uint64(0xFFFFFFFF)
-        h = hash32_numpy(k.astype(np.uint32)).reshape(n, 2).astype(np.uint64)
-    lo = (h & np.uint64(0xFFFF)).astype(np.float64) / 65536.0 + 0.5 / 65536.0
-    hi = (h >> np.uint64(16)).astype(np.float64) / 65536.0 + 0.5 / 65536.0
+        z = mix64_numpy(key + (np.arange(1, n + 1, dtype=np.uint64) * np.uint64(GAMMA64)))
+    u = [((z >> np.uint64(16 * i)) & np.uint64(0xFFFF)).astype(np.float64) / 65536.0
+         + 0.5 / 65536.0 for i in range(4)]
     s = sigma * math.sqrt(3.0)  # Var(u1 + u2 - 1) = 1/6; times 6 * sigma^2 / 2 -> sigma^2/2
-    return s * (lo[:, 0] + hi[:, 0] - 1.0) + 1j * s * (lo[:, 1] + hi[:, 1] - 1.0)
+    return s * (u[0] + u[1] - 1.0) + 1j * s * (u[2] + u[3] - 1.0)
 
 
 def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None,
@@ -164,41 +169,15 @@ def correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips=0.5):
 
 if HAVE_NUMBA:
     import numba
-    from numba.core import types as _nt
-    from numba.extending import intrinsic
 
     @numba.njit(cache=True, inline="always")
-    def _hash32(x):
-        """lowbias32 on a uint64 holding a 32-bit value (the per-block keys)."""
-        x = (x ^ (x >> 16)) & 0xFFFFFFFF
-        x = (x * 0x7FEB352D) & 0xFFFFFFFF
-        x = (x ^ (x >> 15)) & 0xFFFFFFFF
-        x = (x * 0x846CA68B) & 0xFFFFFFFF
-        return (x ^ (x >> 16)) & 0xFFFFFFFF
-
-    # numba widens integer arithmetic to 64 bits, which halves the SIMD lanes of the
-    # per-sample hash and turns its multiplies into vpmullq; these two intrinsics keep it
-    # in 32-bit lanes (vpmulld), modulo 2^32 exactly like hash32_numpy
-    @intrinsic
-    def _mul_u32(typingctx, a, b):
-        def codegen(context, builder, signature, args):
-            return builder.mul(args[0], args[1])
-        return _nt.uint32(_nt.uint32, _nt.uint32), codegen
-
-    @intrinsic
-    def _xorshr_u32(typingctx, a, s):
-        def codegen(context, builder, signature, args):
-            return builder.xor(args[0], builder.lshr(args[0], args[1]))
-        return _nt.uint32(_nt.uint32, _nt.uint32), codegen
-
-    @numba.njit(cache=True, inline="always")
-    def _hash32_u32(x):
-        """lowbias32 in 32-bit lanes (the per-sample noise)."""
-        x = _xorshr_u32(x, np.uint32(16))
-        x = _mul_u32(x, np.uint32(0x7FEB352D))
-        x = _xorshr_u32(x, np.uint32(15))
-        x = _mul_u32(x, np.uint32(0x846CA68B))
-        return _xorshr_u32(x, np.uint32(16))
+    def _mix64(z):
+        """SplitMix64's finaliser on uint64 (wrapping multiplies), as mix64_numpy."""
+        z = z ^ (z >> np.uint64(30))
+        z = z * np.uint64(0xBF58476D1CE4E5B9)
+        z = z ^ (z >> np.uint64(27))
+        z = z * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
 
     # fastmath: lets LLVM reassociate the sums of the inner loops, without which nothing
     # vectorises (measured: ~25 Msps without, several times that with)
@@ -227,23 +206,27 @@ if HAVE_NUMBA:
             s[k], c[k] = _sincos2pi_f32(x[k])
 
     @numba.njit(cache=True, inline="always", fastmath=True)
-    def _noise32(kk, s3):
-        """Counter-based complex noise of one sample (kk = the block's key times 2 n plus
-        2 k, mod 2^32): two 32-bit hashes of kk and kk + 1, each split into two 16-bit
-        uniforms; per component the sum of two, each uniform centred in its cell."""
-        h0 = _hash32_u32(kk)
-        h1 = _hash32_u32(np.uint32(kk + np.uint32(1)))
+    def _noise64(x, s3):
+        """Counter-based complex noise of one sample: SplitMix64 of its 64-bit counter x (the
+        block's key plus (k + 1) gamma), the four 16-bit quarters as uniforms; per
+        component the sum of two, each uniform centred in its cell."""
+        z = _mix64(x)
         inv16 = _f32(1.0 / 65536.0)
-        m16 = np.uint32(0xFFFF)
-        sh = np.uint32(16)
-        return (s3 * (_f32(h0 & m16) * inv16 + _f32(h0 >> sh) * inv16 - _f32(1.0) + inv16),
-                s3 * (_f32(h1 & m16) * inv16 + _f32(h1 >> sh) * inv16 - _f32(1.0) + inv16))
+        m16 = np.uint64(0xFFFF)
+        u0 = _f32(np.uint32(z & m16))
+        u1 = _f32(np.uint32((z >> np.uint64(16)) & m16))
+        u2 = _f32(np.uint32((z >> np.uint64(32)) & m16))
+        u3 = _f32(np.uint32(z >> np.uint64(48)))
+        return (s3 * ((u0 + u1) * inv16 - _f32(1.0) + inv16),
+                s3 * ((u2 + u3) * inv16 - _f32(1.0) + inv16))
 
     @numba.njit(cache=True, inline="always")
     def _block_key(seed, channel, block):
-        """The noise key of one block: a hash of (seed, channel, absolute block index)."""
-        return _hash32(_hash32(np.uint64(seed) ^ _hash32(np.uint64(channel)))
-                       ^ np.uint64(block))
+        """The 64-bit noise key of one block, as _block_key_numpy."""
+        g = np.uint64(GAMMA64)
+        k = _mix64(np.uint64(seed) + g)
+        k = _mix64(k ^ (np.uint64(channel) + g + g))
+        return _mix64(k ^ (np.uint64(block) * g))
 
     @numba.njit(cache=True, inline="always", fastmath=True)
     def _rotation(dls, rot_re, rot_im):
@@ -293,8 +276,8 @@ if HAVE_NUMBA:
             rot_re = np.empty(SUB, np.float32)
             rot_im = np.empty(SUB, np.float32)
             _rotation(dls, rot_re, rot_im)
-            kb = np.uint32((_block_key(seed, channel, block0 + m) * np.uint64(2 * n))
-                           & 0xFFFFFFFF)
+            kb = _block_key(seed, channel, block0 + m)
+            gam = np.uint64(GAMMA64)
             bd = _f32(bit)
             rdd, rss, rrr = _f32(rd * dt), _f32(rs * dt), _f32(rr * dt)
             bq = _f32(0.5 * fdd * dt * dt)
@@ -313,7 +296,7 @@ if HAVE_NUMBA:
                 id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
                 is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
                 ir0, fr0 = _anchor(c0r + rr * t0 + L, 2.0)  # +2: E/L indices stay >= 0
-                kk0 = np.uint32(kb + np.uint32(2 * j0))
+                x0 = kb + np.uint64(j0 + 1) * gam  # sample j0's counter
                 e_re = e_im = p_re = p_im = l_re = l_im = _f32(0.0)
                 for j in range(jn):
                     jf = _f32(j)
@@ -327,7 +310,7 @@ if HAVE_NUMBA:
                     xr = ur * cd_ - ui * sd
                     xi = ur * sd + ui * cd_
                     if sigma > 0.0:
-                        nr, ni = _noise32(np.uint32(kk0 + np.uint32(2 * j)), s3)
+                        nr, ni = _noise64(x0 + np.uint64(j) * gam, s3)
                         xr += nr
                         xi += ni
                     tau = fr0 + rrr * jf
@@ -369,8 +352,8 @@ if HAVE_NUMBA:
             _rotation(dls, rot_re, rot_im)
             buf_re = np.empty(SUB, np.float32)  # a sub-block's samples: stores to split
             buf_im = np.empty(SUB, np.float32)  # float32 arrays vectorise, complex ones not
-            kb = np.uint32((_block_key(seed, channel, block0 + m) * np.uint64(2 * n))
-                           & 0xFFFFFFFF)
+            kb = _block_key(seed, channel, block0 + m)
+            gam = np.uint64(GAMMA64)
             bd = _f32(bit)
             rdd, rss = _f32(rd * dt), _f32(rs * dt)
             bq = _f32(0.5 * fdd * dt * dt)
@@ -387,7 +370,7 @@ if HAVE_NUMBA:
                 w0i = _f32(bit * (ar * sa + ai * ca))
                 id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
                 is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
-                kk0 = np.uint32(kb + np.uint32(2 * j0))
+                x0 = kb + np.uint64(j0 + 1) * gam  # sample j0's counter
                 base = m * n + j0
                 for j in range(jn):
                     jf = _f32(j)
@@ -401,7 +384,7 @@ if HAVE_NUMBA:
                     xr = ur * cd_ - ui * sd
                     xi = ur * sd + ui * cd_
                     if sigma > 0.0:
-                        nr, ni = _noise32(np.uint32(kk0 + np.uint32(2 * j)), s3)
+                        nr, ni = _noise64(x0 + np.uint64(j) * gam, s3)
                         xr += nr
                         xi += ni
                     buf_re[j] = xr

@@ -177,3 +177,25 @@ def test_sample_correlator_near_a_code_epoch():
         rep = (c0, 1.023e6, 0.0, 10.0)
         np.testing.assert_allclose(synth.correlate_samples(x, FS, code, rep),
                                    synth.correlate_samples_numpy(x, FS, code, rep), atol=1e-6)
+
+
+def test_noise_counters_of_a_minute_of_two_receivers_never_meet():
+    """Sample k of a block draws from the counter key + (k + 1) gamma (a Weyl sequence from
+    the block's 64-bit key). Two blocks' counters meet only if their keys differ by a
+    multiple of gamma smaller than the block: so the keys times gamma^-1 (mod 2^64), sorted,
+    must be more than one block (20460 samples, B3I) apart. Checked exactly for a minute of
+    blocks of two channels (the 32-bit counters before it had 47 % of a minute of B3I
+    samples on counters another block also used, and two receivers sharing shifted noise)."""
+    g = synth.GAMMA64
+    ginv = pow(g, -1, 1 << 64)
+    keys = [synth._block_key_numpy(7, ch, np.arange(60000)) for ch in (11, 12)]
+    pos = sorted((int(k) * ginv) % (1 << 64) for kk in keys for k in kk)
+    gaps = np.diff(np.array(pos, dtype=object))
+    assert min(gaps) > 20460
+    # the kernel draws exactly these: its noise equals the twin's (signal off)
+    blocks = synth.static_blocks(3, 1023, 1.023e6, FS, bits=np.zeros(3))
+    a = synth.synthesize(codes.bipolar("gps-l1ca", 1), FS, N, blocks, 40.0, seed=7,
+                         channel=11, block0=59997)
+    t = synth.synthesize_numpy(codes.bipolar("gps-l1ca", 1), FS, N, blocks, 40.0, seed=7,
+                               channel=11, block0=59997)
+    np.testing.assert_allclose(a, t, rtol=1e-6, atol=1e-6)
