@@ -456,6 +456,24 @@ def sincos2pi(x):
     return s, c
 
 
+def _check_blocks(name, code, fs_hz, n_per_block, blocks, rate_cols):
+    """The kernels index their code table without bounds checks: refuse what would leave
+    it (non-finite parameters, a code rate <= 0, a block longer than a period plus a chip)."""
+    b = np.asarray(blocks, np.float64)
+    if b.ndim != 2 or b.shape[1] != 16:
+        raise ValueError(f"{name}: blocks must be (n_blocks, 16), found {b.shape}")
+    if not np.all(np.isfinite(b)):
+        raise ValueError(f"{name}: non-finite block parameters (rows "
+                         f"{np.flatnonzero(~np.isfinite(b).all(axis=1))[:5].tolist()})")
+    rates = b[:, rate_cols]
+    if b.shape[0] and (rates.min() <= 0 or
+                       n_per_block * rates.max() / fs_hz > np.asarray(code).size + 1):
+        raise ValueError(f"{name}: code rates must be > 0 and a block of {n_per_block} "
+                         f"samples at most one code period plus a chip; found rates "
+                         f"{rates.min():g}..{rates.max():g} chips/s at {fs_hz:g} Hz")
+    return b
+
+
 def code_table(code):
     """The compiled kernels' code table: the bipolar code four times over, float32."""
     return np.ascontiguousarray(np.tile(np.asarray(code, np.float32), 4))
@@ -470,6 +488,7 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     if not 0.0 <= spacing_chips <= 1.5:
         raise ValueError(f"correlate: spacing_chips {spacing_chips} outside [0, 1.5]")
+    blocks = _check_blocks("correlate", code, fs_hz, n_per_block, blocks, [1, 9, 13])
     out = np.empty((blocks.shape[0], 3), np.complex128)
     code = np.asarray(code)
     _correlate_kernel(code_table(code), float(code.size), float(fs_hz),
@@ -517,6 +536,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
                                 block0)
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     code = np.asarray(code)
+    blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
     out = np.empty(blocks.shape[0] * int(n_per_block), np.complex64)
     _synth_kernel(code_table(code), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
@@ -531,6 +551,9 @@ def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=No
     if not HAVE_NUMBA:
         return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
     code = np.asarray(code)
+    if not (np.all(np.isfinite(replica)) and replica[1] > 0):
+        raise ValueError(f"correlate_samples: replica {tuple(replica)}: expected finite "
+                         "values and a code rate > 0")
     if samples.size * replica[1] / fs_hz > code.size + 1:
         raise ValueError("correlate_samples: a block longer than one code period")
     if not 0.0 <= spacing_chips <= 1.5:

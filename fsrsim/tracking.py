@@ -117,7 +117,7 @@ class LoopConfig:
 @dataclass
 class TrackResult:
     prompt: np.ndarray  # (n_ms,) complex, secondary code wiped off when one was given
-    early: np.ndarray
+    early: np.ndarray  # (n_ms,) the same, early and late
     late: np.ndarray
     doppler_hz: np.ndarray  # (n_ms,) carrier frequency of the replica
     code_phase_chips: np.ndarray  # (n_ms,) replica code phase at each block start
@@ -577,8 +577,10 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
         seg = P[start_min:]
         o = nh_sync(seg, secondary) if nh_c is not None else bit_sync(seg, bit_period)
         offset = (start_min + o) % bit_period
-    if nh_c is not None:
-        P = P * nh_c[(np.arange(n_ms) - offset) % bit_period]
+    E, L_ = out["E"], out["L"]
+    if nh_c is not None:  # the secondary code wiped off the three correlators alike
+        nh_w = nh_c[(np.arange(n_ms) - offset) % bit_period]
+        P, E, L_ = P * nh_w, E * nh_w, L_ * nh_w
     start = start_min + ((offset - start_min) % bit_period)
     nb = max(0, (n_ms - start) // bit_period)
     sums = P[start:start + nb * bit_period].reshape(nb, bit_period).sum(axis=1)
@@ -596,7 +598,7 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
     end = start + nb * bit_period
     cn0 = np.array([cn0_quadrature(P[s:s + win], T, M=bit_period)
                     for s in range(first, end - win + 1, win)])
-    return TrackResult(P, out["E"], out["L"], dopp, codes_, phases, int(offset), bits, cn0,
+    return TrackResult(P, E, L_, dopp, codes_, phases, int(offset), bits, cn0,
                        bits_first_ms=int(start), pli=pli, locked=locked,
                        coherent_start_ms=int(coh0), coherent_ms=n3 if coh0 >= 0 else n2)
 

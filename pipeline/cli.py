@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import tomllib
 from pathlib import Path
@@ -303,8 +304,8 @@ def cmd_ingest(args):
 
     _check_outputs(args, [args.output], args.files)
     _check_rx_args(args)
-    if not args.carrier_smoothing_s >= 0:
-        raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a value >= 0, found "
+    if not (math.isfinite(args.carrier_smoothing_s) and args.carrier_smoothing_s >= 0):
+        raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a finite value >= 0, found "
                                  f"{args.carrier_smoothing_s}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s)

@@ -14,8 +14,9 @@ The file's intervals start where every channel's track has settled: 100 ms after
 whole-bit coherent stage began, with the phase-lock detector holding (the pull-in before it
 is a transient that a detector would take for a signature); t_s stays in seconds from the
 recordings' first sample. Only the channels that settled within 1 s of the first one set
-the start; a channel that settles later, or never, is written as not valid (a record too
-short for any track to settle, under about 1 s, keeps every interval of every channel).
+the start; a channel that settles later, or never, is written as not valid. When no
+channel settles at all (a record under about 1 s, or no track reaching whole bits), every
+interval of every tracked channel is kept, the pull-in's transient included.
 
 Stations (TOML): ``[[receiver]]`` tables, one per recording in the order given, with ``id``
 and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``C32``) and

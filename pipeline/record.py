@@ -15,16 +15,22 @@ runs the receiver (acquisition, tracking) on them, and ``fsr replay`` the rest o
 The files are written into ``DIR.partial/`` and moved into DIR when all are complete.
 
 Scale: unit noise variance per complex sample, each satellite at amplitude
-sqrt((C/N0) / fs). The integer formats map ``full_scale`` = 2.0 to their largest value:
-above the sum-of-uniforms noise's bound (1.73 per component), so nothing clips, and the
-int8 step (0.016) is 1/45 of the noise's sigma (a negligible loss).
+sqrt((C/N0) / fs). The integer formats map the full scale 1.74 + 2.5 sum(amplitudes) to
+their largest value: the sum-of-uniforms noise is bounded at 1.73 per component and a
+satellite's direct plus scattered path at |1 + S| <= 2.5 times its amplitude, so nothing
+clips (the count of clipped components is reported); the int8 step is then 1/45 of the
+noise's sigma for a few satellites at 45 dB-Hz (a negligible loss), coarser with many
+strong ones.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +41,7 @@ from . import h5io
 from .executor import progress_bar
 from .recordings import FORMATS, write
 
-FULL_SCALE = 2.0
+NOISE_BOUND = 1.74  # the sum-of-uniforms noise's bound per component: sqrt(3)
 PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
 
@@ -53,15 +59,29 @@ def stations_toml(sc, sig_name):
     return "\n".join(lines) + "\n"
 
 
+def _check(sc, spec):
+    for rid in sc.rx_id:
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", rid):
+            raise h5io.InputError(f"receiver id {rid!r}: fsr record names its file after it; "
+                                  "use letters, digits, '_', '-' and '.' (not first)")
+    seen = {}
+    for tid, prn in zip(sc.tx_id, spec.prn):
+        if prn in seen:
+            raise h5io.InputError(f"transmitters {seen[prn]!r} and {tid!r}: the same PRN {prn} "
+                                  "in one recording (give each its own [[transmitter]] prn)")
+        seen[prn] = tid
+
+
 def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
     """Write the recordings of a validated Scenario into out_dir; returns the summary."""
     if fmt not in FORMATS:
         raise h5io.InputError(f"--format: unknown sample format {fmt!r}; known: "
                               f"{', '.join(FORMATS)}")
-    out_dir = Path(out_dir)
+    shown = str(out_dir)
+    out_dir = Path(out_dir).resolve()
     names = [f"{r}.dat" for r in sc.rx_id] + ["stations.toml", "truth.json"]
     if out_dir.exists() and not out_dir.is_dir():
-        raise h5io.OutputExists(f"{out_dir}: exists and is not a folder")
+        raise h5io.OutputExists(f"{shown}: exists and is not a folder")
     if not overwrite:
         for nme in names:
             if (out_dir / nme).exists():
@@ -69,35 +89,38 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
                                         "without --overwrite")
     spec = sc.sim_spec("sample")
     simmod.check_spec(spec)
+    _check(sc, spec)
     scene = sc.scene()
     sig = signals.get(spec.signal)
-    stage = out_dir.with_name(out_dir.name + ".partial")
-    if stage.exists():
-        shutil.rmtree(stage)
-    try:
-        stage.mkdir(parents=True)
+    amps = [math.sqrt(10 ** (c / 10) / spec.sample_rate_hz) for c in spec.cn0_dbhz]
+    full_scale = NOISE_BOUND + 2.5 * sum(amps)
+    try:  # a staging folder of this run's own beside DIR (never someone else's)
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
     except OSError as exc:
-        raise h5io.InputError(f"{out_dir}: cannot write the recordings here ({exc})") from None
+        raise h5io.InputError(f"{shown}: cannot write the recordings here ({exc})") from None
     try:
         n_per = int(round(spec.sample_rate_hz * sig.code_period_s))
         n_blocks = int(np.floor(spec.duration_s / sig.code_period_s + 1e-9))
-        counts = []
+        counts, stats = [], {"clipped": 0}
         with progress_bar(len(sc.rx_id) * n_blocks, "record", "ms", progress) as bar:
             for k, rid in enumerate(sc.rx_id):
                 def chunks(k=k):
                     for x in simmod.receiver_samples(scene, spec, sc.tx_id, sc.rx_id, k):
                         bar.update(x.size // n_per)
                         yield x
-                counts.append(write(stage / f"{rid}.dat", chunks(), fmt, FULL_SCALE))
+                counts.append(write(stage / f"{rid}.dat", chunks(), fmt, full_scale,
+                                    stats=stats))
         (stage / "stations.toml").write_text(stations_toml(sc, spec.signal))
         cr = scenemod.crossings(scene, 0.0, spec.duration_s)
         truth = dict(
             signal=spec.signal, sample_rate_hz=spec.sample_rate_hz, format=fmt,
-            full_scale=FULL_SCALE, samples=counts[0], duration_s=counts[0] / spec.sample_rate_hz,
+            full_scale=full_scale, clipped=stats["clipped"], samples=counts[0],
+            duration_s=counts[0] / spec.sample_rate_hz,
             files=[f"{r}.dat" for r in sc.rx_id],
             transmitters=[dict(id=t, ingest_id=f"{PREFIX[spec.signal]}{p:02d}", prn=int(p),
-                               cn0_dbhz=float(c))
-                          for t, p, c in zip(sc.tx_id, spec.prn, spec.cn0_dbhz)],
+                               cn0_dbhz=float(c), amplitude=a)
+                          for t, p, c, a in zip(sc.tx_id, spec.prn, spec.cn0_dbhz, amps)],
             crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
                             time_s=(float(cr.crossing_time_s[n, k])
                                     if np.isfinite(cr.crossing_time_s[n, k]) else None))
@@ -105,10 +128,23 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
             source=f"simulation:{sc.name}", seed=int(spec.seed))
         (stage / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
         out_dir.mkdir(parents=True, exist_ok=True)
+        old = _previous_files(out_dir) if overwrite else []
         for nme in names:
             os.replace(stage / nme, out_dir / nme)
+        for f in old:  # a previous recording's files this one does not replace
+            if f not in names:
+                (out_dir / f).unlink(missing_ok=True)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
-    return dict(output=str(out_dir), files=[str(out_dir / f"{r}.dat") for r in sc.rx_id],
+    return dict(output=shown, files=[str(Path(shown) / f"{r}.dat") for r in sc.rx_id],
                 samples=counts[0], format=fmt, sample_rate_hz=spec.sample_rate_hz,
-                signal=spec.signal)
+                signal=spec.signal, clipped=stats["clipped"])
+
+
+def _previous_files(out_dir):
+    """The recordings a previous fsr record listed in DIR/truth.json (plain names only)."""
+    try:
+        old = json.loads((out_dir / "truth.json").read_text()).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [f for f in old if isinstance(f, str) and "/" not in f and f.endswith(".dat")]

@@ -20,8 +20,8 @@ class Samples:
     """A recording, memory-mapped: ``len()`` samples, and ``x[i0:i1]`` (a slice with step 1)
     as complex64, converted only for that range, so a long recording is never held whole."""
 
-    def __init__(self, raw, n):
-        self._raw, self._n = raw, n
+    def __init__(self, raw, n, path=None):
+        self._raw, self._n, self._path = raw, n, path
 
     def __len__(self):
         return self._n
@@ -35,6 +35,9 @@ class Samples:
             raise TypeError("Samples: only slices with step 1")
         i0, i1, _ = sl.indices(self._n)
         iq = np.asarray(self._raw[2 * i0:2 * max(i0, i1)], np.float32).reshape(-1, 2)
+        if self._raw.dtype.kind == "f" and not np.all(np.isfinite(iq)):
+            bad = i0 + int(np.flatnonzero(~np.isfinite(iq).all(axis=1))[0])
+            raise ConfigError(f"{self._path}: sample {bad} is not finite (NaN or inf)")
         return (iq[:, 0] + 1j * iq[:, 1]).astype(np.complex64)
 
 
@@ -54,7 +57,7 @@ def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
         raise ConfigError(f"{path}: {n_bytes} bytes is not a whole number of {fmt} samples "
                           f"({size} bytes each)")
     n = n_bytes // size if max_samples is None else min(n_bytes // size, max_samples)
-    return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n)
+    return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n, path)
 
 
 def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
@@ -63,11 +66,12 @@ def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
     return x[:]
 
 
-def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False):
+def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False, stats=None):
     """Stream sample blocks (an iterable of complex arrays) to a recording of format fmt.
 
     int16 / int8 quantise with ``full_scale`` mapped to the format's largest value (values
-    beyond it clip). Written to NAME.partial, renamed when complete; returns the count."""
+    beyond it clip; ``stats["clipped"]`` counts the clipped components when a dict is
+    given). Written to NAME.partial, renamed when complete; returns the count."""
     import os
 
     if fmt not in FORMATS:
@@ -86,6 +90,9 @@ def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False):
                 iq = np.ascontiguousarray(x, np.complex64).view(np.float32)  # I, Q, I, ...
                 if fmt != "gr_complex":
                     iq = iq * np.float32(top / full_scale)  # a copy: the caller's x intact
+                    if stats is not None:
+                        stats["clipped"] = stats.get("clipped", 0) + int(
+                            np.count_nonzero(np.abs(iq) > top + 0.5))
                     np.rint(iq, out=iq)
                     np.clip(iq, -top, top, out=iq)
                     iq = iq.astype(dtype)

@@ -152,6 +152,18 @@ def test_ingest_bad_input(tmp_path, capsys):
         rc = cli.main(base + ["--stations", str(stations)])
         assert rc == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "c.h5").exists()
+    # a gr_complex recording with a NaN sample (at 1.5 ms, inside the acquisition's head)
+    # -> exit 2 naming the sample, no output (before, it could crash the process: a NaN
+    # replica indexed the code table)
+    x = np.random.default_rng(1).standard_normal(2 * 4000 * 400).astype(np.float32)
+    x[2 * 6000] = np.nan
+    nan_rec = tmp_path / "nan.dat"
+    x.tofile(nan_rec)
+    rc = cli.main(["ingest", str(nan_rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4e6",
+                   "--format", "gr_complex", "--stations", str(st), "-o",
+                   str(tmp_path / "c.h5")])
+    assert rc == 2 and "sample 6000 is not finite" in capsys.readouterr().err
+    assert not (tmp_path / "c.h5").exists()
 
 
 def test_ingest_of_a_recording_with_no_signal(tmp_path, capsys):

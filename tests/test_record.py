@@ -66,11 +66,16 @@ def test_recordings_files_and_noise(recorded):
     assert truth["samples"] == n and truth["format"] == "int8"
     for f in ("R1.dat", "R2.dat"):
         assert (rec / f).stat().st_size == 2 * n  # interleaved int8 I/Q
+    # the full scale: the noise's bound 1.74 plus 2.5 times the satellite's amplitude
+    amp = np.sqrt(10 ** 4.5 / 4.092e6)
+    assert truth["full_scale"] == pytest.approx(1.74 + 2.5 * amp, rel=1e-12)
+    assert truth["clipped"] == 0
     # unit noise variance per complex sample (the satellite adds C/N0 / fs = 7.7e-3, the
-    # int8 step of 2/127 adds 2 step^2/12 = 4e-5): 2^20 samples, 4 sigma band
-    x = read(rec / "R1.dat", "int8", max_samples=1 << 20) * (2.0 / 127)
+    # int8 step adds 2 step^2/12 = 5e-5): 2^20 samples, 4 sigma band
+    step = truth["full_scale"] / 127
+    x = read(rec / "R1.dat", "int8", max_samples=1 << 20) * step
     var = np.mean(np.abs(x) ** 2)
-    want = 1.0 + 10 ** 4.5 / 4.092e6 + 2 * (2.0 / 127) ** 2 / 12
+    want = 1.0 + amp ** 2 + 2 * step ** 2 / 12
     assert abs(var - want) < 4 * want * np.sqrt(1.0 / (1 << 20))
     # the truth: T1-R1 crosses 3.42 s in (the paper_run line), T1-R2 5.04 s
     tc = {(c["tx"], c["rx"]): c["time_s"] for c in truth["crossings"]}
@@ -123,6 +128,31 @@ def test_record_refuses_bad_input_and_keeps_existing_files(recorded, capsys):
                      "--set", "signal.sample_rate_hz=1e6", "--quiet")
     assert rc == 2 and "sample_rate_hz" in err and "chip rate" in err
     assert not (recorded / "y").exists() and not (recorded / "y.partial").exists()
+    # a receiver id that is not a file name, and two transmitters on one PRN: exit 2
+    text = (recorded / "scenario.toml").read_text()
+    for bad, words in ((text.replace('id = "R2"', 'id = "a/b"'), "receiver id 'a/b'"),
+                       (text.replace("[target]", '[[transmitter]]\nid = "T2"\nprn = 19\n'
+                                     'pos_m = [200e3, 300e3, 20200e3]\n\n[target]'),
+                        "the same PRN 19")):
+        sc = recorded / "bad.toml"
+        sc.write_text(bad)
+        rc, _, err = run(capsys, "record", sc, "--out", recorded / "z", "--quiet")
+        assert rc == 2 and words in err, err
+        assert not (recorded / "z").exists()
+    # someone's DIR.partial is not touched; --overwrite with fewer receivers removes the
+    # previous run's extra recording (stations.toml lists only the new ones)
+    keep = recorded / "rec.partial"
+    keep.mkdir()
+    (keep / "precious.txt").write_text("mine")
+    one = recorded / "one.toml"
+    one.write_text(text[:text.index('[[receiver]]\nid = "R2"')] + text[text.index("[target]"):])
+    rc, _, _ = run(capsys, "record", one, "--out", rec, "--overwrite", "--quiet",
+                   "--set", "scenario.duration_s=0.05")
+    assert rc == 0
+    assert (keep / "precious.txt").read_text() == "mine"
+    assert (rec / "R1.dat").exists() and not (rec / "R2.dat").exists()
+    assert "R2" not in (rec / "stations.toml").read_text()
+    assert [p.name for p in recorded.iterdir() if p.name.startswith(".rec.partial")] == []
 
 
 def _residual_ratio(c, field, t_s_field, t0, half_s=0.1):
