@@ -59,6 +59,10 @@ class Acquisition:
     metric: float
     threshold: float
     detected: bool
+    # the grid's next local peaks above the threshold, ((doppler_hz, code_phase_samples,
+    # metric), ...), at least a Doppler bin or 2 samples from each other: where the
+    # cross-correlation guard looks when the best one is a stronger satellite's image
+    alternatives: tuple = ()
 
 
 def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=None, n_coh=1,
@@ -116,7 +120,26 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     i, k = np.unravel_index(np.argmax(metric_grid), metric_grid.shape)
     g = threshold(p_fa, power.size, n_noncoh)
     m = float(metric_grid[i, k])
-    return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g)
+    alt = _local_peaks(metric_grid, g, i, k, dopplers) if m > g else ()
+    return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g, alt)
+
+
+def _local_peaks(grid, g, i0, k0, dopplers, n_max=8):
+    """Up to n_max further cells above g, in decreasing metric, each at least a Doppler bin
+    or 2 code samples (circular) from the best one and from each other."""
+    n_per = grid.shape[1]
+    over = np.flatnonzero(grid.ravel() > g)
+    order = over[np.argsort(-grid.ravel()[over])]
+    picked, out = [(i0, k0)], []
+    for c in order:
+        i, k = divmod(int(c), n_per)
+        if all(abs(i - a) > 1 or min((k - b) % n_per, (b - k) % n_per) > 2
+               for a, b in picked):
+            picked.append((i, k))
+            out.append((float(dopplers[i]), k, float(grid[i, k])))
+            if len(out) == n_max:
+                break
+    return tuple(out)
 
 
 def cross_correlation(signal, fs_hz, a, b):
@@ -138,18 +161,26 @@ def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
     """Search every PRN; returns the detected ones sorted by metric (and all results).
 
     A strong satellite's code leaks into the other PRNs' grids at the level of the codes'
-    cross-correlation (C/A: -24 dB at equal Doppler, more at other Dopplers), which crosses
-    the noise threshold from about 55 dB-Hz. So, strongest first, a detection is kept only
-    if it would still cross the threshold with ``xcorr_margin`` (3 dB) times the power that
-    the satellites already kept put into its cell taken away: metric - margin sum_a |rho_a|^2
-    (metric_a - 1) > threshold (``cross_correlation``). A real satellite is dropped only if
-    it is within about 3 dB of the cross-correlation level of a stronger one (C/A: 20 dB or
-    more below it). ``xcorr_margin`` = 0 keeps every detection."""
+    cross-correlation (C/A: -24 dB at equal Doppler, up to about -18 dB at others), which
+    crosses the noise threshold from about 55 dB-Hz. So, strongest first, a detection is
+    kept only if one of its grid's peaks (the best, then the next local ones) still crosses
+    the threshold with ``xcorr_margin`` (3 dB) times the power that the satellites already
+    kept put into that cell taken away: metric - margin sum_a |rho_a|^2 (metric_a - 1) >
+    threshold (``cross_correlation``); the detection is then that peak. A real satellite
+    can still be lost when it is within a few dB of the images of stronger ones in every
+    cell (e.g. 16-18 dB below six satellites at 58 dB-Hz). ``xcorr_margin`` = 0 keeps
+    every detection as searched."""
+    import dataclasses
+
     sig = get(signal)
     res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
     found = []
     for r in sorted((r for r in res if r.detected), key=lambda r: -r.metric):
-        leak = sum(cross_correlation(signal, fs_hz, a, r) * (a.metric - 1) for a in found)
-        if r.metric - xcorr_margin * leak > r.threshold:
-            found.append(r)
+        for f, k, m in ((r.doppler_hz, r.code_phase_samples, r.metric),) + r.alternatives:
+            c = dataclasses.replace(r, doppler_hz=f, code_phase_samples=k, metric=m)
+            leak = sum(cross_correlation(signal, fs_hz, a, c) * (a.metric - 1) for a in found)
+            if m - xcorr_margin * leak > r.threshold:
+                found.append(c)
+                break
+    found.sort(key=lambda r: -r.metric)
     return found, res
