@@ -75,6 +75,9 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
         raise ValueError(f"p_fa must be between 0 and 1, found {p_fa!r}")
     if not (np.isfinite(doppler_max_hz) and 0 <= doppler_max_hz <= 1e5):
         raise ValueError(f"doppler_max_hz must be in [0, 1e5] Hz, found {doppler_max_hz!r}")
+    if int(chunk) != chunk or chunk < 1:
+        raise ValueError(f"chunk must be a whole number >= 1, found {chunk!r}")
+    chunk = int(chunk)
     sig = get(signal)
     n_per = int(round(fs_hz * sig.code_period_s))
     blk = n_per * n_coh
@@ -100,7 +103,7 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     # code drift (samples) of block j at Doppler fd: fd / f_carrier * j * blk
     drift = dopplers / sig.carrier_hz * blk if code_doppler else np.zeros(dopplers.size)
     power = np.zeros((dopplers.size, n_per))
-    for j0 in range(0, n_noncoh, max(1, int(chunk))):
+    for j0 in range(0, n_noncoh, chunk):
         x = np.asarray(samples[j0 * blk: min(n_noncoh, j0 + chunk) * blk],
                        np.complex128).reshape(-1, blk)
         rows = np.arange(x.shape[0])
