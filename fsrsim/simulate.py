@@ -278,9 +278,14 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
         yield x
 
 
-def pair_signal(sc, spec, n, k, t_s, rho=None, n_per=None, K=None):
+def pair_signal(sc, spec, n, k, t_s, rho=None, n_per=None, K=None, code_t_s=None):
     """Sm and the interval mean of S (both (n_t,) complex) of pair (n, k) for intervals
-    centred at t_s (any times: the bound's model shifts them), as ``correlator_signal``."""
+    centred at t_s (any times: the bound's model shifts them), as ``correlator_signal``.
+
+    code_t_s (n_t,): the times at which the direct path's code phase is taken for the
+    sampled code's correlation R (default t_s). A model shifted in time for the crossing
+    time's bound keeps them fixed: R is a staircase in the code phase, and shifting it too
+    would add the staircase's steps to the signature's derivative."""
     sig = signals.get(spec.signal)
     Tc = sig.code_period_s
     K = int(round(spec.t_int_s / Tc)) if K is None else K
@@ -288,8 +293,13 @@ def pair_signal(sc, spec, n, k, t_s, rho=None, n_per=None, K=None):
     if rho is None:
         rho = code_autocorrelation(codes.bipolar(spec.signal, spec.prn[n]).astype(float))
     t_c = np.asarray(t_s, float)
-    t_blk = (t_c[:, None] + (np.arange(K) + 0.5 - 0.5 * K)[None, :] * Tc).ravel()
+    offs = (np.arange(K) + 0.5 - 0.5 * K)[None, :] * Tc
+    t_blk = (t_c[:, None] + offs).ravel()
     S, g, _, rate_d, code0, tau = code_period_terms(sc, sig, n, k, t_blk)
+    if code_t_s is not None:
+        t0 = (np.asarray(code_t_s, float)[:, None] + offs).ravel() - 0.5 * Tc
+        rng_d, rate_d = _direct_terms(sc, n, k, t0)
+        code0 = sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
     drift = -sig.chip_rate_hz * rate_d / signals.C_MPS * Tc
     R = sampled_code_correlation(rho, n_per, code0, tau, drift)
     per = S * np.sinc(g["doppler_hz"] * Tc) * R

@@ -73,9 +73,10 @@ SPEC = {
         Key("t_int_s", "float", 1e-3, "s", "coherent integration of the correlator", "positive"),
         Key("fidelity", "str", "correlator", doc="simulation fidelity", check="choice",
             choices=FIDELITIES),
-        Key("sample_rate_hz", "float", None, "Hz", "sample rate (sample fidelity, fsr "
-            "record; default: 4.092e6, or twice the chip rate when that is higher, 20.46e6 "
-            "for bds-b3i)", "positive"),
+        Key("sample_rate_hz", "float", None, "Hz", "sample rate (the sampled code's "
+            "correlation at both fidelities; default: 4.092e6, at sample fidelity and in fsr "
+            "record twice the chip rate when that is higher, 20.46e6 for bds-b3i)",
+            "positive"),
     ],
     "transmitter": [
         Key("id", "str", REQUIRED, doc="name of the transmitter (satellite)"),
@@ -253,7 +254,7 @@ class Scenario:
 
     def sim_spec(self, fidelity=None, truth_field=False):
         """What ``fsrsim.simulate.simulate`` needs, validated (ConfigError otherwise)."""
-        from fsrsim import signals, simulate
+        from fsrsim import simulate
 
         sg = self.signal
         spec = simulate.SimSpec(
@@ -262,9 +263,8 @@ class Scenario:
                            for s in self.transmitters),
             prn=default_prns(sg["name"], [s.prn for s in self.transmitters]),
             t_int_s=sg["t_int_s"], duration_s=self.duration_s, seed=self.seed,
-            fidelity=fidelity or sg["fidelity"], sample_rate_hz=(
-                sg["sample_rate_hz"] if sg["sample_rate_hz"] is not None else
-                max(4.092e6, 2 * signals.get(sg["name"]).chip_rate_hz)),
+            fidelity=fidelity or sg["fidelity"], sample_rate_hz=_sample_rate(
+                sg, fidelity or sg["fidelity"]),
             truth_field=truth_field)
         try:
             simulate.check_spec(spec)
@@ -575,6 +575,19 @@ def _set_raw(raw: dict, key: str, value):
     if not isinstance(node, dict):
         raise ConfigError(f"override '{key}': '{'.'.join(parts[:-1])}' is a value, not a table")
     node[parts[-1]] = value
+
+
+def _sample_rate(sg, fidelity):
+    """[signal] sample_rate_hz, or its default: 4.092e6; at sample fidelity (and for fsr
+    record) at least twice the chip rate (B3I: 20.46e6), which synthesis needs. The
+    correlator fidelity keeps 4.092e6, the rate its documented results were computed at."""
+    if sg["sample_rate_hz"] is not None:
+        return sg["sample_rate_hz"]
+    from fsrsim import signals
+
+    if fidelity == "sample":
+        return max(4.092e6, 2 * signals.get(sg["name"]).chip_rate_hz)
+    return 4.092e6
 
 
 def load(path, overrides=()) -> Scenario:

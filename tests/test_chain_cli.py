@@ -250,3 +250,23 @@ def test_replay_with_unknown_satellite_positions(tmp_path, capsys, a320_t3):
     assert rc == 2 and "unknown" in s["estimate_refused"] and "T1" in s["estimate_refused"]
     for name in ("detections.h5", "summary.json", "report.png"):
         assert (tmp_path / "r" / name).exists()
+
+
+def test_crlb_is_not_made_of_the_code_phase_staircase(tmp_path, capsys):
+    """The bound's model shifts the signature in time but keeps the direct path's code
+    phases: the sampled code's correlation R is a staircase in the code phase, and shifting
+    it too added its steps to the derivative (GPS on the paper's line, where the code phase
+    drifts: 0.033 ms instead of 0.27). The bound must then hardly depend on the sample rate
+    (R changes by under 1 % of S here) and lie near the constant-speed-fit scale of the
+    detector's own sigma (0.28 ms on this pair)."""
+    paper = SCENARIOS / "paper_run.toml"
+    b = []
+    for fs in ("4.092e6", "8.184e6"):
+        rc, out, err = run(capsys, "crlb", paper, "--set", 'signal.name="gps-l1ca"', "--set",
+                           f"signal.sample_rate_hz={fs}", "--cn0", "45", "--trials", "1",
+                           "--pair", "T1,R1", "-o", tmp_path / f"c{fs}.h5", "--json",
+                           "--quiet")
+        assert rc == 0, err
+        b.append(json.loads(out)["points"][0]["crlb_s"])
+    assert b[1] == pytest.approx(b[0], rel=0.1)
+    assert 0.2e-3 < b[0] < 0.4e-3

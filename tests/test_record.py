@@ -199,3 +199,54 @@ def test_smoothed_carrier_undoes_the_pll_following_the_signature(tmp_path, capsy
     capsys.readouterr()
     assert ratio["0"] > 1.5, ratio
     assert ratio["2"] < 1.3, ratio
+
+
+@pytest.mark.slow
+def test_detector_through_the_receiver_reaches_the_bound(tmp_path, capsys):
+    """30 recordings (noise and bits seeds 1-30) of the A320 crossing one GPS baseline at
+    7 km, 45 dB-Hz, each through `fsr record`, `fsr ingest` (acquisition, FLL/PLL/DLL
+    tracking, the smoothed carrier) and `fsr detect`: RMSE within 1.5 times the crossing-
+    time CRLB and bias within a third of it (plus 3 standard errors), as the detector
+    on the correlator fidelity. The PLL's own prompts (no smoothing) are measured too."""
+    from pipeline import config as cfgmod
+    from pipeline import crlb as crlbstage
+
+    sc_path = tmp_path / "sc.toml"
+    text = SCENARIO.replace("duration_s = 6.0", "duration_s = 5.0")
+    sc_path.write_text(text[:text.index('[[receiver]]\nid = "R2"')] + text[text.index("[target]"):])
+    sc = cfgmod.load(sc_path)
+    ref = crlbstage.run(sc, [45.0], 30, 1, pair="T1,R1", progress=False)["points"][0]
+    bound = ref["crlb_s"]  # and the detector on 30 correlator-fidelity realisations
+    t0 = None
+    errs = {"2": [], "0": []}
+    for seed in range(1, 31):
+        rec = tmp_path / f"rec{seed}"
+        assert cli.main(["record", str(sc_path), "--out", str(rec), "--seed", str(seed),
+                         "--quiet"]) == 0
+        t0 = json.loads((rec / "truth.json").read_text())["crossings"][0]["time_s"]
+        for sm in errs:
+            corr = tmp_path / f"c{seed}_{sm}.h5"
+            assert cli.main(["ingest", str(rec / "R1.dat"), "--signal", "gps-l1ca",
+                             "--sample-rate-hz", "4.092e6", "--format", "int16", "--stations",
+                             str(rec / "stations.toml"), "-o", str(corr),
+                             "--carrier-smoothing-s", sm]) == 0
+            capsys.readouterr()
+            assert cli.main(["detect", str(corr), "-o", str(tmp_path / "d.h5"), "--json",
+                             "--overwrite"]) == 0
+            d = json.loads(capsys.readouterr().out)["crossings"][0]
+            errs[sm].append(d["time_s"] - t0 if d["detected"] else np.nan)
+        (rec / "R1.dat").unlink()
+    out = {}
+    for sm, e in errs.items():
+        e = np.array(e)
+        ok = e[np.isfinite(e)]
+        out[sm] = (ok.size / e.size, np.sqrt(np.mean(ok**2)) / bound, np.mean(ok) / bound)
+    with capsys.disabled():
+        print(f"\nthrough the receiver, GPS A320 7 km 45 dB-Hz, 30 recordings, CRLB "
+              f"{bound * 1e3:.3f} ms; correlator fidelity: RMSE/CRLB "
+              f"{ref['rmse_s'] / bound:.2f} bias/CRLB {ref['bias_s'] / bound:+.2f}")
+        for sm, (pd, r, b) in out.items():
+            print(f"  carrier smoothing {sm} s: pd {pd:.2f} RMSE/CRLB {r:.2f} bias/CRLB {b:+.2f}")
+    pd, r, b = out["2"]
+    assert pd >= 0.9 and r <= 1.5
+    assert abs(b) <= 1 / 3 + 3 * r / np.sqrt(30)
