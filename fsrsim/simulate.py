@@ -266,15 +266,15 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
         blocks, _ = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
         sats.append((codes.bipolar(spec.signal, spec.prn[n]).astype(float), blocks,
                      math.sqrt(10 ** (spec.cn0_dbhz[n] / 10) / fs)))
-    quiet = np.zeros((chunk_blocks, 16))
-    quiet[:, 1] = quiet[:, 9] = sig.chip_rate_hz  # bit 0: the noise alone
     noise_db = 10 * math.log10(fs)  # the C/N0 at which unit amplitude has unit noise
     for b0 in range(0, n_blocks, chunk_blocks):
         b1 = min(n_blocks, b0 + chunk_blocks)
-        x = synth.synthesize(sats[0][0], fs, n_per, quiet[:b1 - b0], noise_db, seed=seed32,
-                             channel=stable_key(f"rx:{rx_id[k]}"), block0=b0)
-        for chips_pm, blocks, amp in sats:
-            x += np.complex64(amp) * synth.synthesize(chips_pm, fs, n_per, blocks[b0:b1])
+        x = None
+        for i, (chips_pm, blocks, amp) in enumerate(sats):  # the noise with the first
+            x = synth.synthesize(chips_pm, fs, n_per, blocks[b0:b1],
+                                 noise_db if i == 0 else None, seed=seed32,
+                                 channel=stable_key(f"rx:{rx_id[k]}"), block0=b0,
+                                 amplitude=amp, out=x)
         yield x
 
 

@@ -334,9 +334,11 @@ if HAVE_NUMBA:
             out[m, 2] = complex(L_re * inv_n, L_im * inv_n)
 
     @numba.njit(**_par)
-    def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, out):
+    def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, amp,
+                      accumulate, out):
         """The samples of _correlate_kernel's signal (absolute phases, no replica), with the
-        same sub-blocks, anchors and rotation table."""
+        same sub-blocks, anchors and rotation table; the signal times amp (the noise not),
+        added to out when accumulate, else written."""
         s3 = _f32(sigma * math.sqrt(3.0))
         dt = 1.0 / fs_hz
         for m in numba.prange(blocks.shape[0]):
@@ -354,7 +356,7 @@ if HAVE_NUMBA:
             buf_im = np.empty(SUB, np.float32)  # float32 arrays vectorise, complex ones not
             kb = _block_key(seed, channel, block0 + m)
             gam = np.uint64(GAMMA64)
-            bd = _f32(bit)
+            bd = _f32(bit * amp)
             rdd, rss = _f32(rd * dt), _f32(rs * dt)
             bq = _f32(0.5 * fdd * dt * dt)
             for j0 in range(0, n, SUB):
@@ -366,8 +368,8 @@ if HAVE_NUMBA:
                 da = (p0s - p0d) + dls * j0
                 da = 2.0 * math.pi * (da - math.floor(da))
                 ca, sa = math.cos(da), math.sin(da)
-                w0r = _f32(bit * (ar * ca - ai * sa))
-                w0i = _f32(bit * (ar * sa + ai * ca))
+                w0r = _f32(bit * amp * (ar * ca - ai * sa))
+                w0i = _f32(bit * amp * (ar * sa + ai * ca))
                 id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
                 is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
                 x0 = kb + np.uint64(j0 + 1) * gam  # sample j0's counter
@@ -389,8 +391,12 @@ if HAVE_NUMBA:
                         xi += ni
                     buf_re[j] = xr
                     buf_im[j] = xi
-                for j in range(jn):
-                    out[base + j] = complex(buf_re[j], buf_im[j])
+                if accumulate:
+                    for j in range(jn):
+                        out[base + j] += complex(buf_re[j], buf_im[j])
+                else:
+                    for j in range(jn):
+                        out[base + j] = complex(buf_re[j], buf_im[j])
 
     @numba.njit(**_fast)
     def _corr_samples_kernel(x, fs_hz, code3, L, c0, rate, ph0, f, spacing, out):
@@ -527,21 +533,46 @@ def static_blocks(n_blocks, code_length, chip_rate_hz, fs_hz, code0_chips=0.0, d
     return blocks
 
 
-def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0, block0=0):
+def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0, block0=0,
+               amplitude=1.0, out=None):
     """Complex baseband samples (n_blocks * n_per_block,) complex64 of the direct and the
     scattered path plus noise (compiled; the numpy twin without numba). Call it block range
-    by block range (``block0`` the first block's absolute index) to stream a long file."""
+    by block range (``block0`` the first block's absolute index) to stream a long file.
+
+    amplitude scales the signal (not the noise, whose variance fs / 10^(cn0/10) is that of a
+    unit direct amplitude); out (complex64, contiguous, the right size): the samples are
+    added to it and it is returned (several satellites into one receiver's samples)."""
+    n_out = blocks.shape[0] * int(n_per_block)
+    if out is not None and (out.dtype != np.complex64 or out.shape != (n_out,)
+                            or not out.flags.c_contiguous):
+        raise ValueError(f"synthesize: out must be a contiguous complex64 ({n_out},) array")
     if not HAVE_NUMBA:
-        return synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz, seed, channel,
-                                block0)
+        x = synthesize_numpy(code, fs_hz, n_per_block, blocks, None, seed, channel, block0)
+        x *= np.complex64(amplitude)
+        if cn0_dbhz is not None:
+            x += synthesize_numpy(code, fs_hz, n_per_block, _silent(blocks), cn0_dbhz, seed,
+                                  channel, block0)
+        if out is None:
+            return x
+        out += x
+        return out
     sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
     code = np.asarray(code)
     blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
-    out = np.empty(blocks.shape[0] * int(n_per_block), np.complex64)
+    acc = out is not None
+    if out is None:
+        out = np.empty(n_out, np.complex64)
     _synth_kernel(code_table(code), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
-                  int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
+                  int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0),
+                  float(amplitude), acc, out)
     return out
+
+
+def _silent(blocks):
+    b = np.array(blocks, np.float64)
+    b[:, 5] = 0.0
+    return b
 
 
 def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=None):

@@ -199,3 +199,24 @@ def test_noise_counters_of_a_minute_of_two_receivers_never_meet():
     t = synth.synthesize_numpy(codes.bipolar("gps-l1ca", 1), FS, N, blocks, 40.0, seed=7,
                                channel=11, block0=59997)
     np.testing.assert_allclose(a, t, rtol=1e-6, atol=1e-6)
+
+
+def test_synthesize_amplitude_and_accumulation():
+    """amplitude scales the signal and not the noise; out= adds into a receiver's samples
+    (what fsr record does for several satellites): both against the unscaled calls and the
+    twin's noise."""
+    code = codes.bipolar("gps-l1ca", 4).astype(float)
+    b = _blocks(3, code0_chips=50.3, doppler_hz=-900.0, scatter_amp=0.1j,
+                scatter_delay_chips=0.2)
+    sig = synth.synthesize(code, FS, N, b)
+    silent = b.copy()
+    silent[:, 5] = 0.0
+    noise = synth.synthesize_numpy(code, FS, N, silent, 40.0, seed=3, channel=5, block0=10)
+    x = synth.synthesize(code, FS, N, b, 40.0, seed=3, channel=5, block0=10, amplitude=0.3)
+    np.testing.assert_allclose(x, 0.3 * sig + noise, rtol=1e-6, atol=1e-6)
+    other = synth.synthesize(codes.bipolar("gps-l1ca", 9).astype(float), FS, N, b)
+    y = synth.synthesize(codes.bipolar("gps-l1ca", 9).astype(float), FS, N, b,
+                         amplitude=0.5, out=x.copy())
+    np.testing.assert_allclose(y, x + 0.5 * other, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="out must be"):
+        synth.synthesize(code, FS, N, b, out=np.zeros(3, np.complex64))
