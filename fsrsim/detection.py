@@ -98,6 +98,7 @@ from __future__ import annotations
 import contextvars
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy import fft as sp_fft
@@ -1491,31 +1492,72 @@ def _xi_scan(t, x, real, t0, alpha, xis, W, deg, rel_range=0.45, rel_step=0.06):
 # `_pair_scan` before the model's fits for a faint ridge or none: (range R of log alpha,
 # steps a side, grid of half-lengths: 1 all of XI_PAIRS, 2 every other one)
 PAIR_SCAN_FAINT = (0.1, 10, 1)
+# ... and for a clear ridge with the slope fitted, the scan with the acceleration as a third
+# axis: (R, alpha steps a side at most, grid, |acc / v| range (1/s), acc steps a side at most)
+PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
+PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
+EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
+SCAN_GROW = 1.5  # the window's growth from one continuation fit to the next after a scan
 
 
-def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1):
+class _PairScan(NamedTuple):
+    alpha: float  # of the best pair
+    xi1: np.ndarray  # the best single half-length at alpha (1,)
+    pair: np.ndarray  # the best pair (2,)
+    beta: float = 0.0  # of the best pair
+    alpha1: float = 0.0  # of the best single half-length over the whole grid
+    beta1: float = 0.0
+    single: np.ndarray = None  # that half-length (1,)
+    drop: float = 0.0  # chi-square drop of the best pair against the best single term
+    W: float = 0.0  # the scan's half-window (s)
+
+
+def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0,
+               n_g=0, q=1.0):
     """The joint scan of alpha and the half-lengths at t0: alpha over exp(+-R) in n_side
     steps a side, on the window t0 +- W_j where a step is half a cycle at the edge
     (W_j = sqrt(n_side / (2 alpha^2 R)), within [0.4 s, W_max]); at each alpha the best
     single half-length and the best pair of XI_PAIRS by linear least squares, the gains and
-    the direct path free (`_pair_rss`, on block means where the band allows). Returns
-    (alpha of the best pair, the best single half-length there (1,), the best pair (2,))."""
+    the direct path free (`_pair_rss`, on block means where the band allows).
+    g_max > 0: the acceleration as a third axis, x = alpha tau + beta tau^2, beta =
+    alpha g / 2 with g = acc / v over +-g_max in steps of q / (alpha^2 W^3) (q = 1: the
+    tau^3 phase pi alpha^2 g tau^3 / 2 a quarter cycle at the edge, q = 2 half a cycle), at
+    most n_g a side: the window is then shortened to W = (n_g / (g_max alpha^2))^(1/3) (at
+    least 0.4 s) where it would need more, and the alpha steps follow the window (q times
+    the quarter-cycle step, n_side a side at most). `_PairScan.drop`: the chi-square drop
+    (in variances of one real residual component) of the best pair over the best single
+    term, both at their own grid points.
+    Returns a `_PairScan`."""
     mu = 0.5 * alpha ** 2
     W = min(max(math.sqrt(n_side / (4.0 * mu * R)), 0.4), W_max)
-    D = _decimation(alpha * math.exp(R), W, XI_GRID[-1] / alpha, dt)
+    n_a, n_b = n_side, 0
+    if g_max > 0.0:
+        W = min(W, max((n_g / (g_max * alpha ** 2)) ** (1.0 / 3.0), 0.4))
+        n_a = int(min(max(math.ceil(4.0 * mu * R * W ** 2 / q), 1), n_side))
+        n_b = int(min(max(math.ceil(g_max * alpha ** 2 * W ** 3 / q), 1), n_g))
+    D = _decimation(alpha * math.exp(R) * (1.0 + g_max * W), W, XI_GRID[-1] / alpha, dt)
     xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
     sel = _window(tb, t0, W)
-    alphas = alpha * np.exp(np.linspace(-R, R, 2 * n_side + 1))
+    ra = alpha * np.exp(np.linspace(-R, R, 2 * n_a + 1))
+    gs = np.linspace(-g_max, g_max, 2 * n_b + 1) if n_b else np.zeros(1)
+    alphas = np.repeat(ra, gs.size)
+    betas = 0.5 * alphas * np.tile(gs, ra.size)
     xg, pidx = _XI_SCAN[xs]
     tw, yw = tb[sel], xb[sel]
     step = max(int(2.0e5 // (xg.size * tw.size)), 1)  # chunks that stay in cache
-    parts = [_pair_rss(tw, yw, t0, W, alphas[i:i + step], xg, pidx, deg, real)
+    parts = [_pair_rss(tw, yw, t0, W, alphas[i:i + step], xg, pidx, deg, real,
+                       betas[i:i + step])
              for i in range(0, alphas.size, step)]
     rss1 = np.concatenate([p[0] for p in parts])
     rss2 = np.concatenate([p[1] for p in parts])
     a, k = np.unravel_index(int(np.argmin(rss2)), rss2.shape)
     k1 = int(np.argmin(rss1[a]))
-    return float(alphas[a]), xg[k1:k1 + 1], xg[list(pidx[k])]
+    a1, j1 = np.unravel_index(int(np.argmin(rss1)), rss1.shape)
+    n_par = (deg + 1) * (1 if real else 2) + 8  # direct path, two gains, alpha, xi, beta
+    unit = rss2[a, k] / max(tw.size * (1 if real else 2) - n_par, 1)  # one real component
+    drop = float((rss1[a1, j1] - rss2[a, k]) / unit) if unit > 0 else math.inf
+    return _PairScan(float(alphas[a]), xg[k1:k1 + 1], xg[list(pidx[k])], float(betas[a]),
+                     float(alphas[a1]), float(betas[a1]), xg[j1:j1 + 1], drop, float(W))
 
 
 # the half-length grids of `_pair_scan`: XI_PAIRS, or every other one; pairs at least a
@@ -1525,15 +1567,18 @@ _XI_SCAN = {xs: (XI_PAIRS[::xs], [(j, i) for i in range(XI_PAIRS[::xs].size)
             for xs in (1, 2)}
 
 
-def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real):
+def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real, betas=None):
     """Residual sums of squares of the additive model (`_Linear`) at t0 for every alpha of
-    alphas (nA,): (rss of each single half-length of xis (nA, n_xi), rss of each pair of
-    `_XI_PAIR_IDX` (nA, n_pairs)), the gains and the direct polynomial by least squares,
-    all alphas in one batch (a tiny ridge, 1e-10 of the diagonal, as `_Linear.rss_many`)."""
+    alphas (nA,) (and chirp-rate slope of betas (nA,), x = alpha tau + beta tau^2): (rss of
+    each single half-length of xis (nA, n_xi), rss of each pair of pair_idx (nA, n_pairs)),
+    the gains and the direct polynomial by least squares, all alphas in one batch (a tiny
+    ridge, 1e-10 of the diagonal, as `_Linear.rss_many`)."""
     tau = tw - t0
     nd = deg + 1
     V = (tau / scale)[:, None] ** np.arange(nd)[None, :]  # (N, nd)
     xa = alphas[:, None, None] * tau[None, None, :]  # (nA, 1, N)
+    if betas is not None:
+        xa = xa + betas[:, None, None] * (tau ** 2)[None, None, :]
     G = _F_fast(xa + xis[None, :, None]) - _F_fast(xa - xis[None, :, None])  # (nA, nx, N)
     nA, nx = G.shape[0], G.shape[1]
     if real:
@@ -1600,7 +1645,10 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     (3) `_xi_scan`, then `_alpha_scan` with the chosen model over +-3 % on 0.4 W and over +-2
     of those steps on W (half-cycle steps), and Levenberg-Marquardt from the best point;
     (4) the final Levenberg-Marquardt fit on the samples themselves, polished with the
-    exact F.
+    exact F; with the slope (an along-track acceleration), the best of the fit from (3)'s
+    constant-speed solution and of continuations in the window (windows growing by 1.5, the
+    slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window clipped
+    by the record) and, for a clear ridge, from the joint scans of (1c).
     """
     fs = 1.0 / dt
 
@@ -1622,13 +1670,24 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
                                              lvf)
     # (1b) the joint scan of alpha and the half-lengths (`_pair_scan`): single-term
     # templates fit a two-term signature best at a wrong alpha, and the fits below are local
-    # (for a faint ridge or none, after the coarse scans: alpha to some 10 %; a clear
-    # ridge's alpha is within a few per cent, and there the scan at constant speed misleads
-    # the fits of an accelerating target, so it is not run)
+    # (for a faint ridge or none, after the coarse scans: alpha to some 10 %; it starts the
+    # model's fits)
     if coarse_scan:
         R_ps, n_ps, xs_ps = PAIR_SCAN_FAINT
-        alpha_c, xi_c, _ = _pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
-                                      max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps)
+        ps = _pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
+                        max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps)
+        alpha_c, xi_c = ps.alpha, ps.xi1
+    # (1c) a clear ridge with the slope fitted: the scan with the acceleration a third axis
+    # (`PAIR_SCAN_CLEAR`) and the same at constant speed on a longer window
+    # (`PAIR_SCAN_CLEAR_CS`; on the short window alpha and acc trade off); they start the
+    # slope's continuations (below). (A constant-speed scan alone misleads the fits of an
+    # accelerating target: its model is wrong where the tau^3 phase is radians.)
+    scans = []
+    if slope and not coarse_scan and PAIR_SCAN_CLEAR is not None:
+        for R_ps, n_ps, xs_ps, g_ps, ng_ps, q_ps in (PAIR_SCAN_CLEAR_CS, PAIR_SCAN_CLEAR):
+            scans.append(_pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
+                                    max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps, g_ps,
+                                    ng_ps, q_ps))
     # the intermediate fits on t0 +- W_b, W_b <= W with the beat at its edge at most
     # 100 Hz (fast chirps: block means, and a wider basin), at least 0.5 s
     W = win(alpha_c)
@@ -1708,23 +1767,92 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         # grows as tau^3, so each step lands in the next one's basin)
         ra = _fit_at(t, x, real, t_1, a_1, xis, W, deg, beta=0.0, t0_tol=0.01,
                      dec_tol=None)
-        # (the model's K as chosen above; its half-lengths l / v carried to st2's alpha)
-        c_t, c_a, c_b = st2[1], st2[2], 0.0
-        c_x = np.asarray(xis, float) * (st2[2] / a_1)
-        Ws = [W]
-        while Ws[-1] / 1.5 > 0.3:
-            Ws.append(Ws[-1] / 1.5)
-        for Wk in Ws[::-1]:
-            # block means where the window's band allows (`_decimation`)
-            Dk = _decimation(c_a, Wk, float(np.max(c_x)) / c_a, dt)
-            tk, xk = (t, x) if Dk == 1 else _block_mean_cached(Dk)
-            rk = _fit_at(tk, xk, real, c_t, c_a, c_x, Wk, deg, beta=c_b, max_iter=15,
-                         dec_tol=0.1)
-            Kk = rk[1].K
-            c_t, c_a = rk[1].t_ref + rk[2][0], rk[2][1]
-            c_x, c_b = np.abs(rk[2][2:2 + Kk]), rk[1].beta(rk[2])
-        rb = _fit_at(t, x, real, c_t, c_a, c_x, W, deg, beta=c_b, t0_tol=0.01,
-                     dec_tol=None)
+        # (b) (a faint ridge or none) from the model's fit on t0 +- W_b, the model's K as
+        # chosen above, its half-lengths l / v carried to st2's alpha;
+        # (c) (a clear ridge) from each scan (`_pair_scan`: at constant speed and with the
+        # acceleration), from its window on, K = 2 from its best pair and K = 1 from its
+        # best single term (not when the pair is already significant on the scan's window:
+        # the chi-square drop only grows with the window)
+        families = []
+        for ps in scans:  # each scan's starts, a family
+            fam = []
+            if max_terms >= 2:
+                fam.append((t0_c, ps.alpha, ps.beta, np.sort(ps.pair)[::-1].copy(),
+                            ps.W / SCAN_GROW, SCAN_GROW))
+            if max_terms < 2 or ps.drop <= chi2_sel:
+                fam.append((t0_c, ps.alpha1, ps.beta1, ps.single.copy(), ps.W / SCAN_GROW,
+                            SCAN_GROW))
+            families.append(fam)
+        if not families or t0_c - W < t[0] or t0_c + W > t[-1]:
+            # (and for a clear ridge where the record's edge clips the window: the scans'
+            # short windows then hold one side of the signature)
+            families.insert(0, [(st2[1], st2[2], 0.0,
+                                 np.asarray(xis, float) * (st2[2] / a_1), 0.3, 1.5)])
+        finals = []
+        for fam in families:
+            ends = []
+            for c_t, c_a, c_b, c_x, W_0, grow in fam:
+                Ws = [W]
+                while Ws[-1] / grow > W_0:
+                    Ws.append(Ws[-1] / grow)
+                for Wk in Ws[::-1]:
+                    # block means where the window's band allows (`_decimation`)
+                    Dk = _decimation(c_a, Wk, float(np.max(c_x)) / c_a, dt)
+                    if Dk == 1 and Wk == W and len(Ws) > 1:
+                        break  # on the samples themselves: the final fit's work
+                    tk, xk = (t, x) if Dk == 1 else _block_mean_cached(Dk)
+                    rk = _fit_at(tk, xk, real, c_t, c_a, c_x, Wk, deg, beta=c_b,
+                                 max_iter=15, dec_tol=0.1)
+                    Kk = rk[1].K
+                    c_t, c_a = rk[1].t_ref + rk[2][0], rk[2][1]
+                    c_x, c_b = np.abs(rk[2][2:2 + Kk]), rk[1].beta(rk[2])
+                if c_x.size == 2 and abs(math.log(c_x[0] / c_x[1])) <= 0.1:
+                    c_x = c_x[:1]  # two terms merged into one: K = 1
+                ends.append((Dk, c_t, c_a, c_b, c_x))
+            if len(ends) > 1:
+                # a family's ends compared on one window (their mean t0 +- W, the block
+                # means of the finest of their last blocks), the gains and the direct path
+                # by linear least squares: the best K = 1 and the best K = 2, K = 2 kept
+                # when it lowers the chi-square by more than chi2_sel
+                Dc = min(e[0] for e in ends)
+                tc_, xc_ = (t, x) if Dc == 1 else _block_mean_cached(Dc)
+                sel = np.abs(tc_ - np.mean([e[1] for e in ends])) <= W
+                tw_, yw_ = tc_[sel], xc_[sel]
+                rss = np.array([_Linear(tw_, yw_, e[1], W, e[2], e[4], deg, real, e[3])
+                                .solve(range(e[4].size))[1] for e in ends])
+                Ks = np.array([e[4].size for e in ends])
+                i1 = int(np.argmin(np.where(Ks == 1, rss, np.inf)))
+                i2 = int(np.argmin(np.where(Ks == 2, rss, np.inf)))
+                if Ks[i1] != 1:
+                    k = i2
+                elif Ks[i2] != 2:
+                    k = i1
+                else:
+                    u2 = rss[i2] / max(tw_.size * (1 if real else 2) - 20, 1)
+                    two = ((u2 > 0 and (rss[i1] - rss[i2]) / u2 > chi2_sel)
+                           or (u2 == 0 and rss[i2] < rss[i1]))
+                    k = i2 if two else i1
+                ends = [ends[k]]
+            e = ends[0]
+            # (unless the continuation ended where an earlier one did)
+            if not any(e[4].size == f[4].size and abs(e[1] - f[1]) < 2e-5
+                       and abs(math.log(e[2] / f[2])) < 2e-4
+                       and abs(e[3] - f[3]) < 2e-4 * f[2] for f in finals):
+                finals.append(e)
+        rbs = [_fit_at(t, x, real, c_t, c_a, c_x, W, deg, beta=c_b, t0_tol=0.01,
+                       dec_tol=None) for _, c_t, c_a, c_b, c_x in finals]
+        rb = rbs[0]
+        for r in rbs[1:]:
+            if r[1].K == rb[1].K:
+                better = r[0] < rb[0]
+            else:  # K = 2 by more than chi2_sel
+                r2_, r1_ = (r, rb) if r[1].K == 2 else (rb, r)
+                dof = r2_[5].size - (r2_[1].n_par if real else r2_[1].n_par / 2)
+                u2 = r2_[0] / max(dof, 1) / (1 if real else 2)
+                two = u2 > 0 and (r1_[0] - r2_[0]) / u2 > chi2_sel
+                better = (r is r2_) == two
+            if better:
+                rb = r
         r_s = ra if ra[0] <= rb[0] else rb
         cost, fit, th, conv, tw, yw = r_s
     exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
@@ -1875,9 +2003,13 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         alpha_r = math.sqrt(2.0 * mu_r)
         # the ridge may follow one edge's chirp, l / v (below 0.2 s) off the centre
         search = min(2 * T_w + XI_GRID[-1] / alpha_r, 2 * T_w + 0.2)
+        # a ridge within EDGE_S of the record's ends is cut on one side: its chirp rate
+        # is then no better than a faint ridge's (the A320 at 7 km 0.3 s from the start:
+        # mu +11 % at z 13); both hypotheses are tried
+        at_edge = min(t0_r - t[0], t[-1] - t0_r) < EDGE_S
         if z_r >= ridge_min_z:  # the ridge's chirp rate is within a few per cent
             hyps.append((alpha_r * ALPHA_GRID, XI_GRID[::2], search, t0_r, ()))
-        else:  # a faint ridge: its chirp rate to some 30 %
+        if z_r < ridge_min_z or at_edge:  # a faint ridge: its chirp rate to some 30 %
             hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_GRID[::2], search, t0_r,
                          ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
     if z_r < ridge_min_z or n_r < 4:

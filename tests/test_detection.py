@@ -238,6 +238,23 @@ def test_noiseless_crossing_recovered_far_below_the_bound(rects, lam, d, nh):
     np.testing.assert_array_equal(D.wipe_bits(y, 20, NH if nh else None)[1], b)
 
 
+@pytest.mark.parametrize("off", [0.5, 0.4])
+@pytest.mark.parametrize("at_end", [False, True])
+def test_noiseless_crossing_near_the_record_edge(off, at_end):
+    # a crossing 0.4 or 0.5 s from the record's start or end (A320, 7 km, L1): the ridge is
+    # cut on one side, its chirp rate off by several per cent; the fit window is clipped to
+    # the record. Recovered to 1e-3 of the bound on the clipped window
+    rng = np.random.default_rng(3)
+    t0 = 10.0 - off if at_end else off
+    t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 50.0, t0, noise=False)
+    det = D.detect(t, y, L1, T_INT)
+    assert det.detected and det.converged
+    w = det.fit_window_s
+    assert (w[1] >= t[-1] - 1e-9) if at_end else (w[0] <= t[0] + 1e-9)  # clipped
+    crlb = bound(D.A320_RECTS, L1, 7e3, 50.0, window=(w[0] - t0, w[1] - t0))
+    assert abs(det.time_s - t0) < 1e-3 * crlb
+
+
 def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
                  chirp_slope=True, v=V, accel=0.0):
     rng = np.random.default_rng(seed)
@@ -407,10 +424,19 @@ ACCEL_CASES = [("gps-l1ca", "A320", 7e3, 350.0, 50.0), ("bds-b3i", "A320", 7e3, 
                ("gps-l1ca", "plate", 7e3, 350.0, 50.0)]
 
 
+# where the accelerating cases are claimed efficient (C/N0 from, dB-Hz; None: nowhere up to
+# 50 dB-Hz), from the measured table in docs/detection.md ("Along-track acceleration": at
+# 45 dB-Hz the L1 A320's side minima in (t0, acc), the B3I 350 m/s one's likelihood)
+ACCEL_CLAIMED_FROM = {("gps-l1ca", "A320", 350.0): 50.0, ("bds-b3i", "A320", 350.0): 50.0,
+                      ("gps-l1ca", "A320", 250.0): 50.0, ("bds-b3i", "A320", 250.0): 45.0,
+                      ("gps-l1ca", "plate", 350.0): None}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, name, d, v, acc", ACCEL_CASES)
 def test_accelerating_thorough(sig, name, d, v, acc):
-    # along-track acceleration: against the bound with the acceleration a nuisance
+    # along-track acceleration: against the bound with the acceleration a nuisance;
+    # asserted where claimed and pd >= 0.9
     rects = D.A320_RECTS if name == "A320" else D.PLATE_40X5_RECTS
     lam = signals.get(sig).wavelength_m
     n = 40
@@ -424,6 +450,9 @@ def test_accelerating_thorough(sig, name, d, v, acc):
               f"{pd:.2f} CRLB(a free) {crlb * 1e3:.3f} ms (a known {c0 * 1e3:.3f}) RMSE/CRLB "
               f"{rmse / crlb:.2f} bias/CRLB {np.mean(err) / crlb:+.2f} sigma/CRLB "
               f"{np.sqrt(np.mean(sig_s ** 2)) / crlb:.2f}")
+        claimed = ACCEL_CLAIMED_FROM[(sig, name, v)]
+        if claimed is not None and cn0 >= claimed and pd >= 0.9:
+            _assert_efficient(err, sig_s, crlb, err.size)
 
 
 @pytest.mark.slow
@@ -558,6 +587,41 @@ def test_batched_pair_scan_equals_the_linear_fits(real):
         np.testing.assert_allclose(rss1[k], lin.rss_many([[i] for i in range(xg.size)]),
                                    rtol=1e-7)
     # and the scan lands on the true chirp rate (to its step) and the wing's half-length
-    al, xi1, pair = D._pair_scan(y, t, T_INT, real, 2.0, 1.05 * a, 2, 0.1, 10, 2.0)
-    assert abs(np.log(al / a)) <= 0.01
-    assert np.min(np.abs(np.log(pair / al / np.array([[0.094], [0.0125]])))) < 0.15
+    ps = D._pair_scan(y, t, T_INT, real, 2.0, 1.05 * a, 2, 0.1, 10, 2.0)
+    assert abs(np.log(ps.alpha / a)) <= 0.01 and ps.beta == 0.0
+    assert np.min(np.abs(np.log(ps.pair / ps.alpha / np.array([[0.094], [0.0125]])))) < 0.15
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_pair_scan_with_the_acceleration_axis(real):
+    # the chirp-rate slope beta (x = alpha tau + beta tau^2) in `_pair_rss` against
+    # `_Linear` with the same beta; and the scan with g = acc / v as a third axis finds an
+    # A320 at 7 km, 350 m/s, 50 m/s^2 (g = 0.143 /s) to its step, and its two half-lengths
+    rng = np.random.default_rng(19)
+    t = np.arange(4000) * T_INT
+    v, acc = 350.0, 50.0
+    y = 1 + D.planform_field(t, 2.0, D.A320_RECTS, L1, 7e3, v, 0.0, acc) + 0.05 * (
+        rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+    y = np.abs(y) if real else y
+    a = np.sqrt(2 / (L1 * 7e3)) * v
+    alphas = a * np.array([0.99, 1.0, 1.01])
+    betas = 0.5 * alphas * np.array([0.0, 0.1, 0.143])
+    xg, pidx = D._XI_SCAN[2]
+    sel = np.abs(t - 2.0) <= 0.5
+    rss1, rss2 = D._pair_rss(t[sel], y[sel], 2.0, 0.5, alphas, xg, pidx, 2, real, betas)
+    for k, (al, be) in enumerate(zip(alphas, betas)):
+        lin = D._Linear(t[sel], y[sel], 2.0, 0.5, al, xg, 2, real, be)
+        np.testing.assert_allclose(rss2[k], lin.rss_many([list(p) for p in pidx]), rtol=1e-7)
+        np.testing.assert_allclose(rss1[k], lin.rss_many([[i] for i in range(xg.size)]),
+                                   rtol=1e-7)
+    R, n_a, xs, g_max, n_g, q = D.PAIR_SCAN_CLEAR
+    ps = D._pair_scan(y, t, T_INT, real, 2.0, 1.01 * a, 2, R, n_a, 2.0, xs, g_max, n_g, q)
+    g_step = q / (ps.alpha ** 2 * ps.W ** 3)
+    assert abs(2 * ps.beta / ps.alpha - acc / v) <= g_step
+    assert abs(np.log(ps.alpha / a)) <= R / n_a
+    assert ps.drop > 25.0  # two terms
+    lv = ps.pair / ps.alpha
+    if real:  # |y| on 0.5 s: the wing (the fuselage's term is weak without the quadrature)
+        assert np.min(np.abs(np.log(lv / (2.5 / v)))) < 0.35
+    else:
+        np.testing.assert_allclose(np.sort(lv), [2.5 / v, 18.8 / v], rtol=0.35)
