@@ -5,7 +5,7 @@ B3I at 20.46 Msps (direct + scattered path + noise at 45 dB-Hz, E/P/L against a 
 with errors), one and two threads (prange over blocks), against the per-block numpy twin, a
 straightforward whole-array numpy implementation (every sample in complex128 at once) and
 this machine's compute-bound rate for a tight complex multiply-accumulate loop, all measured
-in this run (medians of 5 rounds). Then, each in a fresh process: the peak memory (VmHWM)
+in this run (medians of 7 rounds; 1 s of GPS, 0.2 s of B3I). Then, each in a fresh process: the peak memory (VmHWM)
 of correlating 1, 10 and 60 s of GPS L1 C/A (flat in the length: no sample is ever held),
 and the time a new process takes to import the kernels and run them once from the compile
 cache.
@@ -126,7 +126,7 @@ def main():
                                    ("bds-b3i", 30, 20.46e6, 10230, 10.23e6)):
         code = codes.bipolar(signal, prn).astype(float)
         n = int(round(fs * L / fc))
-        n_blocks = 1000 if signal == "gps-l1ca" else 100
+        n_blocks = 1000 if signal == "gps-l1ca" else 200
         b = synth.static_blocks(n_blocks, L, fc, fs, code0_chips=3.3, doppler_hz=1000.0,
                                 scatter_amp=0.1 + 0.05j, scatter_delay_chips=0.1,
                                 replica_code_error_chips=0.05, replica_doppler_error_hz=5.0)
