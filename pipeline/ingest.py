@@ -124,19 +124,19 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
         per_rx.append((chans, n_blocks))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
-    # the intervals start where every channel that locked has settled: before it the
-    # prompt is the pull-in's transient, which a detector would take for a signature
+    # the intervals start where the channels have settled: before it the prompt is the
+    # pull-in's transient, which a detector would take for a signature
     settled = {(k, t): _settled(r, n_t) for k, (chans, _) in enumerate(per_rx)
                for t, (r, _) in chans.items()}
     firsts = [i for i in settled.values() if i is not None]
     # the channels that settled within LATE_S of the first one set the start; a later one
     # (a weak or spurious channel) would cut the record for all, so it is marked not valid
-    late = int(round(LATE_S * fs_hz / n_per))
-    start = max(i for i in firsts if i <= min(firsts) + late) if firsts else 0
+    late_blocks = int(round(LATE_S * fs_hz / n_per))
+    start = max(i for i in firsts if i <= min(firsts) + late_blocks) if firsts else 0
     settled = {key: (i if i is not None and i <= start else None)
                for key, i in settled.items()}
-    if not firsts:  # a record too short for any track to settle (under about 1 s): all of
-        settled = {key: 0 for key in settled}  # it, transient included, as tracked
+    if not firsts:  # no track settled (a record under about 1 s): all of it, transient
+        settled = {key: 0 for key in settled}  # included, as tracked
     prompt = np.zeros((len(tx_id), len(rx), n_t - start), np.complex64)
     early = np.zeros_like(prompt)
     late = np.zeros_like(prompt)
