@@ -1497,6 +1497,12 @@ PAIR_SCAN_FAINT = (0.1, 10, 1)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
 PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
+# the final fit's profile along beta (`_beta_profile`): +- BETA_PROFILE_U units u =
+# 1 / (alpha W^3) (0: none) in steps of BETA_PROFILE_STEP u, a walk ended
+# BETA_PROFILE_STOP noise variances above the lowest cost met
+BETA_PROFILE_U = 22
+BETA_PROFILE_STEP = 0.5
+BETA_PROFILE_STOP = 40.0
 SCAN_GROW = 1.5  # the window's growth from one continuation fit to the next after a scan
 
 
@@ -1626,6 +1632,47 @@ def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real, betas=None):
     return out[0], out[1]
 
 
+def _beta_profile(r, n_u=None, step=None):
+    """The final fit's side minima along beta (the likelihood's minima sit 1 to 2 u apart,
+    u = 1 / (alpha W^3)): beta stepped by step u to +-n_u u each way, each point one
+    Gauss-Newton step of the other parameters (beta held) from the last; a walk ends
+    BETA_PROFILE_STOP noise variances above the lowest cost met; a full fit from the
+    lowest point, kept when its cost is lower."""
+    n_u = BETA_PROFILE_U if n_u is None else n_u
+    step = BETA_PROFILE_STEP if step is None else step
+    cost, fit, th, conv, tw, yw = r
+    W = 0.5 * (tw[-1] - tw[0])
+    u = 1.0 / (th[1] * W ** 3)
+    best = (cost, th)
+    stop = BETA_PROFILE_STOP * cost / max(yw.size, 1)
+    for sgn in (-1.0, 1.0):
+        th_k = th.copy()
+        for k in range(int(n_u / step)):
+            th_k = th_k.copy()
+            th_k[-1] += sgn * step * u
+            _, c_k, A, g = fit.linearise(th_k, yw)
+            dg = np.diag(A)[:-1].copy()
+            dg[dg <= 0] = 1.0
+            try:
+                dth = np.linalg.solve(A[:-1, :-1] + 1e-3 * np.diag(dg), g[:-1])
+            except np.linalg.LinAlgError:
+                break
+            th_n = th_k.copy()
+            th_n[:-1] += dth
+            if th_n[1] > 0:
+                c_n = fit.residual(th_n, yw)[1]
+                if c_n < c_k:
+                    th_k, c_k = th_n, c_n
+            if c_k < best[0]:
+                best = (c_k, th_k)
+            elif c_k > best[0] + stop:
+                break  # out of the lattice's envelope
+    if best[1] is th:
+        return r
+    th_n, c_n, conv_n = _lm(fit, yw, best[1], max_iter=25, t0_tol=0.01)
+    return (c_n, fit, th_n, conv_n, tw, yw) if c_n < cost else r
+
+
 def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_sel,
             coarse_scan, search_s, slope=True):
     """The fit: K = 1 (and K = 2) signatures over t0 +- W; returns the chosen fit.
@@ -1648,7 +1695,10 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     exact F; with the slope (an along-track acceleration), the best of the fit from (3)'s
     constant-speed solution and of continuations in the window (windows growing by 1.5, the
     slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window clipped
-    by the record) and, for a clear ridge, from the joint scans of (1c).
+    by the record) and, for a clear ridge, from the joint scans of (1c); where those fits
+    ended more than 1 u apart along beta (u = 1 / (alpha W^3), the spacing of the
+    likelihood's side minima along beta) and the chosen model has K = 2, a walk along beta
+    over +-22 u from the chosen fit (`_beta_profile`).
     """
     fs = 1.0 / dt
 
@@ -1854,6 +1904,14 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
             if better:
                 rb = r
         r_s = ra if ra[0] <= rb[0] else rb
+        if BETA_PROFILE_U:
+            # (d) the fits ended at different minima along beta (more than 1 u apart,
+            # u = 1 / (alpha W^3)): the likelihood's lattice of side minima along beta is
+            # in play (measured for the two-term A320 signature; K = 1, the plate, not
+            # profiled: there the walk costs some 30 % of the detector's time)
+            b_f = [r[1].beta(r[2]) for r in rbs + [ra]]
+            if r_s[1].K == 2 and max(b_f) - min(b_f) > 1.0 / (r_s[2][1] * W ** 3):
+                r_s = _beta_profile(r_s)
         cost, fit, th, conv, tw, yw = r_s
     exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
     th, cost, conv2 = _lm(exact, yw, th, max_iter=20)  # polish with the exact F

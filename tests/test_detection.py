@@ -426,9 +426,10 @@ ACCEL_CASES = [("gps-l1ca", "A320", 7e3, 350.0, 50.0), ("bds-b3i", "A320", 7e3, 
 
 # where the accelerating cases are claimed efficient (C/N0 from, dB-Hz; None: nowhere up to
 # 50 dB-Hz), from the measured table in docs/detection.md ("Along-track acceleration": at
-# 45 dB-Hz the L1 A320's side minima in (t0, acc), the B3I 350 m/s one's likelihood)
-ACCEL_CLAIMED_FROM = {("gps-l1ca", "A320", 350.0): 50.0, ("bds-b3i", "A320", 350.0): 50.0,
-                      ("gps-l1ca", "A320", 250.0): 50.0, ("bds-b3i", "A320", 250.0): 45.0,
+# 45 dB-Hz the B3I 350 m/s one's likelihood; the L1 A320's side minima along beta are
+# handled by the final fit's walk along beta)
+ACCEL_CLAIMED_FROM = {("gps-l1ca", "A320", 350.0): 45.0, ("bds-b3i", "A320", 350.0): 50.0,
+                      ("gps-l1ca", "A320", 250.0): 45.0, ("bds-b3i", "A320", 250.0): 45.0,
                       ("gps-l1ca", "plate", 350.0): None}
 
 
