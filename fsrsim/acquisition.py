@@ -28,6 +28,7 @@ at which chip 0 starts.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,8 +174,6 @@ def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
     can still be lost when it is within a few dB of the images of stronger ones in every
     cell (e.g. 16-18 dB below six satellites at 58 dB-Hz). ``xcorr_margin`` = 0 keeps
     every detection as searched."""
-    import dataclasses
-
     sig = get(signal)
     res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
     found = []

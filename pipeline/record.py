@@ -39,22 +39,22 @@ from fsrsim import scene as scenemod, signals, simulate as simmod
 
 from . import h5io
 from .executor import progress_bar
-from .recordings import FORMATS, write
+from .ingest import PREFIX
+from .recordings import check_format, write
 
 NOISE_BOUND = 1.74  # the sum-of-uniforms noise's bound per component: sqrt(3)
-PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
 
 def _toml_vec(v):
     return "[" + ", ".join(repr(float(x)) for x in v) + "]"
 
 
-def stations_toml(sc, sig_name):
+def stations_toml(sc, spec):
     lines = ["# written by fsr record: receivers in the order of the recordings"]
     for rid, p in zip(sc.rx_id, sc.rx_pos_m):
         lines += ["", "[[receiver]]", f"id = {json.dumps(rid)}", f"pos_m = {_toml_vec(p)}"]
-    for prn, p in zip(sc.sim_spec().prn, sc.tx_pos_m):
-        lines += ["", "[[transmitter]]", f'id = "{PREFIX[sig_name]}{prn:02d}"',
+    for prn, p in zip(spec.prn, sc.tx_pos_m):
+        lines += ["", "[[transmitter]]", f'id = "{PREFIX[spec.signal]}{prn:02d}"',
                   f"pos_m = {_toml_vec(p)}  # at t = 0"]
     return "\n".join(lines) + "\n"
 
@@ -74,9 +74,7 @@ def _check(sc, spec):
 
 def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
     """Write the recordings of a validated Scenario into out_dir; returns the summary."""
-    if fmt not in FORMATS:
-        raise h5io.InputError(f"--format: unknown sample format {fmt!r}; known: "
-                              f"{', '.join(FORMATS)}")
+    check_format(fmt)
     shown = str(out_dir)
     out_dir = Path(out_dir).resolve()
     names = [f"{r}.dat" for r in sc.rx_id] + ["stations.toml", "truth.json"]
@@ -111,7 +109,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
                         yield x
                 counts.append(write(stage / f"{rid}.dat", chunks(), fmt, full_scale,
                                     stats=stats))
-        (stage / "stations.toml").write_text(stations_toml(sc, spec.signal))
+        (stage / "stations.toml").write_text(stations_toml(sc, spec))
         cr = scenemod.crossings(scene, 0.0, spec.duration_s)
         truth = dict(
             signal=spec.signal, sample_rate_hz=spec.sample_rate_hz, format=fmt,

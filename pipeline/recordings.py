@@ -16,6 +16,13 @@ from .config import ConfigError
 FORMATS = {"gr_complex": (np.float32, 8), "int16": (np.int16, 4), "int8": (np.int8, 2)}
 
 
+def check_format(fmt: str):
+    """Refuse (exit 2) a sample format that is not one of FORMATS."""
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format: unknown sample format {fmt!r}; known: "
+                          f"{', '.join(FORMATS)}")
+
+
 class Samples:
     """A recording, memory-mapped: ``len()`` samples, and ``x[i0:i1]`` (a slice with step 1)
     as complex64, converted only for that range, so a long recording is never held whole."""
@@ -43,9 +50,7 @@ class Samples:
 
 def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
     """The recording memory-mapped (at most max_samples), after the checks of ``read``."""
-    if fmt not in FORMATS:
-        raise ConfigError(f"--format: unknown sample format {fmt!r}; known: "
-                          f"{', '.join(FORMATS)}")
+    check_format(fmt)
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such recording")
@@ -74,9 +79,7 @@ def write(path, blocks_iter, fmt: str, full_scale: float, overwrite=False, stats
     given). Written to NAME.partial, renamed when complete; returns the count."""
     import os
 
-    if fmt not in FORMATS:
-        raise ConfigError(f"--format: unknown sample format {fmt!r}; known: "
-                          f"{', '.join(FORMATS)}")
+    check_format(fmt)
     path = Path(path)
     if path.exists() and not overwrite:
         raise ConfigError(f"{path}: exists; refusing to overwrite it without --overwrite")
