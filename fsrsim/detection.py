@@ -2056,6 +2056,12 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     # stage 3: matched-filter bank, from the hypotheses the ridge allows: around a clear
     # ridge; around a faint one and, as well, over the whole chirp-rate range (signatures
     # whose energy is mostly in the shadow's dip); over the whole range alone without one.
+    # The faint and whole-range banks try every half-length of XI_PAIRS (steps of 1.28):
+    # where the dip carries the energy it fixes l / v = xi / alpha, and a coarser grid
+    # (XI_GRID[::2], steps of 2.66, used before) matched it best at the alpha where one of
+    # its few xi gave the dip's width: the 40 x 5 m plate at 7 km was taken at alpha x 3.1
+    # to 3.6 (xi 2.5) or x 1.3 to 1.4 (xi 0.94) in 12 of its 18 outliers at 45 dB-Hz (L1),
+    # each 5 to 25 noise variances less likely than the fit from the truth.
     hyps = []
     if z_r >= ridge_weak_z and n_r >= 4:
         alpha_r = math.sqrt(2.0 * mu_r)
@@ -2068,13 +2074,13 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         if z_r >= ridge_min_z:  # the ridge's chirp rate is within a few per cent
             hyps.append((alpha_r * ALPHA_GRID, XI_GRID[::2], search, t0_r, ()))
         if z_r < ridge_min_z or at_edge:  # a faint ridge: its chirp rate to some 30 %
-            hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_GRID[::2], search, t0_r,
+            hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_PAIRS, search, t0_r,
                          ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
     if z_r < ridge_min_z or n_r < 4:
         # alpha steps of exp(0.4): the first scan of `_refine` covers exp(+-0.45)
         alphas = np.geomspace(math.sqrt(2 * mu_lo), math.sqrt(2 * mu_hi),
                               max(int(math.ceil(math.log(mu_hi / mu_lo) / 0.8)) + 1, 2))
-        hyps.append((alphas, XI_GRID[::2], 2.0 * n_w * dt, t_centre,
+        hyps.append((alphas, XI_PAIRS, 2.0 * n_w * dt, t_centre,
                      ((0.45, 0.03, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
 
     # stage 4: refinement of each hypothesis; the highest likelihood on a common window

@@ -11,6 +11,8 @@ The long validations are marked slow (pytest -m slow) and their numbers are in
 docs/detection.md.
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -297,6 +299,26 @@ def test_efficiency_fast_constant_speed_known():
     err, sig, pd = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 12, chirp_slope=False)
     assert pd == 1.0
     _assert_efficient(err, sig, bound(D.A320_RECTS, L1, 7e3, 45.0, accel_free=False), n)
+
+
+def test_faint_plate_chirp_rate_is_not_an_alias_of_the_half_length_grid():
+    # The 40 x 5 m plate at 7 km, L1, 45 dB-Hz: a faint ridge (z 2 to 4), the energy in
+    # the shadow's dip, whose width fixes l / v = xi / alpha. With a bank of 5 half-lengths
+    # (steps of 2.66) the detector took alpha where one of them gave the dip's width:
+    # x 3.1 to 3.8 (xi = 2.5) or x 1.2 to 1.4 (xi = 0.94) in 9 of these 30 records. With
+    # the 17 of XI_PAIRS it is 1 of 30. Truth: the chirp rate of the simulation; allowed:
+    # 3 of 30 off by more than 15 % in alpha (the previous bank fails by 6).
+    lam, d, cn0 = L1, 7e3, 45.0
+    rng = np.random.default_rng(31)
+    alpha = math.sqrt(2.0 / (lam * d)) * V
+    off = 0
+    for _ in range(30):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, D.PLATE_40X5_RECTS, lam, d, cn0, t0)
+        det = D.detect(t, y, lam, T_INT)
+        assert det.detected
+        off += abs(math.log(det.alpha_per_s / alpha)) > 0.15
+    assert off <= 3, f"{off} of 30 chirp rates off by more than 15 % in alpha"
 
 
 def test_noiseless_accelerating_crossing():

@@ -1,0 +1,151 @@
+"""The detector against the likelihood itself, run by hand (not a test).
+
+Where the detector misses the Cramer-Rao bound, is it the search (the detector's minimum is
+less likely than one it did not find) or the likelihood (its minimum is at least as likely
+as the one next to the truth, so a maximum-likelihood estimator errs there too)? Per trial:
+
+* the detector (`fsrsim.detection.detect`, defaults);
+* the fit from the truth: the model of the silhouette (K = 2 for the A320-like planform,
+  K = 1 for the plate) fitted by Levenberg-Marquardt on t0 +- 2 s, started at the true
+  t0, chirp rate, half-lengths and acceleration, the acceleration free
+  (`fsrsim.detection._fit_at`). Not an estimator: it is started in the right basin;
+* the detector's solution re-fitted on that same window, so that the two costs compare;
+* the oracle: the more likely of the two. A global maximum-likelihood estimator picks a
+  minimum at least as likely as the oracle's; where the detector's minimum is the more
+  likely one, it does not pick the truth's either. So the oracle's error is the ML
+  estimator's as far as these two minima tell (exact when no third minimum is more likely).
+
+Errors are in units of the bound on t0 +- 2 s with the acceleration a nuisance (as in
+docs/detection.md). A percentile bootstrap over the trials (2000 resamples) gives the 90 %
+interval of each RMSE / CRLB. "outliers": errors beyond 3 CRLB; "dcost": the detector's
+cost minus the truth's, in noise variances (negative: the detector's is more likely).
+
+The trials are those of the slow test (`tests/test_detection.py`, `_monte_carlo`): the same
+seed (by default int(10 C/N0 + d) as there) gives the same records in the same order.
+
+    python benchmarks/detect_oracle.py --signal gps-l1ca --target A320 --d-km 2 --cn0 35
+    python benchmarks/detect_oracle.py --signal bds-b3i --target plate --d-km 7 --cn0 50 -v
+"""
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from fsrsim import detection as D  # noqa: E402
+from fsrsim import signals  # noqa: E402
+
+T_INT = 1e-3
+FIT_W = 2.0
+TARGETS = {"A320": (D.A320_RECTS, (18.8, 2.5)),  # rectangles, along-track half-lengths (m)
+           "plate": (D.PLATE_40X5_RECTS, (20.0,))}
+
+
+def record(rng, rects, lam, d, cn0, t0, v, acc):
+    """The slow test's record (`tests/test_detection.py`, `simulate` without bits): the
+    same draws in the same order."""
+    t = np.arange(10000) * T_INT
+    u = 1 + D.planform_field(t, t0, rects, lam, d, v, 0.0, acc)
+    s2 = 1.0 / (10 ** (cn0 / 10) * T_INT)
+    w = np.sqrt(s2 / 2) * (rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+    return t, u + w
+
+
+def bound(rects, lam, d, cn0, v, acc):
+    """The bound on t0 +- FIT_W with the along-track acceleration a nuisance."""
+    tw = np.arange(-8.0, 8.0, T_INT)
+
+    def model(tt, t0, a=acc):
+        return D.planform_field(tt, t0, rects, lam, d, v, 0.0, a)
+    return D.crossing_time_crlb(model, tw, cn0, T_INT, window_s=FIT_W, nuisance=(acc,),
+                                nuisance_steps=(1e-3,))
+
+
+def rmse_interval(e, rng, n_boot=2000):
+    """RMSE and its 90 % percentile-bootstrap interval."""
+    e = np.asarray(e, float)
+    if e.size == 0:
+        return math.nan, math.nan, math.nan
+    idx = rng.integers(0, e.size, (n_boot, e.size))
+    boot = np.sqrt(np.mean(e[idx] ** 2, axis=1))
+    return float(np.sqrt(np.mean(e ** 2))), *np.percentile(boot, [5, 95])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--signal", default="gps-l1ca", choices=("gps-l1ca", "bds-b3i"))
+    ap.add_argument("--target", default="A320", choices=sorted(TARGETS))
+    ap.add_argument("--d-km", type=float, default=2.0)
+    ap.add_argument("--cn0", type=float, default=35.0, help="dB-Hz")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=None,
+                    help="default int(10 cn0 + d_m), the slow test's")
+    ap.add_argument("--v", type=float, default=200.0, help="speed across the baseline, m/s")
+    ap.add_argument("--accel", type=float, default=0.0, help="along-track, m/s^2")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
+    a = ap.parse_args(argv)
+    d = a.d_km * 1e3
+    seed = int(a.cn0 * 10 + d) if a.seed is None else a.seed
+    rects, half_m = TARGETS[a.target]
+    lam = signals.get(a.signal).wavelength_m
+    alpha = math.sqrt(2.0 / (lam * d)) * a.v
+    xis = np.array(half_m) * alpha / a.v
+    beta = alpha * a.accel / (2.0 * a.v)
+    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel)
+    s2 = 1.0 / (10 ** (a.cn0 / 10) * T_INT)
+    rng = np.random.default_rng(seed)
+    e_det, e_tru, e_orc, dcost = [], [], [], []
+    n_det = 0
+    c0 = time.process_time()
+    for k in range(a.trials):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y = record(rng, rects, lam, d, a.cn0, t0, a.v, a.accel)
+        det = D.detect(t, y, lam, T_INT)
+        if not det.detected:
+            continue
+        n_det += 1
+        win = (t0 - FIT_W, t0 + FIT_W)
+        rt = D._fit_at(t, y, False, t0, alpha, xis, FIT_W, 2, beta=beta, window=win,
+                       max_iter=40, t0_tol=0.01)
+        rd = D._fit_at(t, y, False, det.time_s, det.alpha_per_s,
+                       det.half_lengths_s * det.alpha_per_s, FIT_W, 2,
+                       beta=det.beta_per_s2, window=win, max_iter=40, t0_tol=0.01)
+        et = (rt[1].t_ref + rt[2][0] - t0) / crlb
+        ed = (det.time_s - t0) / crlb
+        dc = (rd[0] - rt[0]) / s2
+        e_det.append(ed)
+        e_tru.append(et)
+        e_orc.append(ed if dc < 0 else et)
+        dcost.append(dc)
+        if a.verbose and abs(ed) > 3:
+            mu_rel = det.alpha_per_s ** 2 / alpha ** 2 - 1
+            print(f"trial {k:3d}: detector {ed:+7.2f} CRLB, from the truth {et:+7.2f}, "
+                  f"dcost {dc:+7.1f}; detector mu {mu_rel:+.3f} rel, acc/v "
+                  f"{det.accel_over_v_per_s:+.3f} /s, K {det.n_terms}, l/v "
+                  f"{np.round(det.half_lengths_s, 4).tolist()} s, ridge z {det.ridge_z:.1f}")
+    ms = 1e3 * (time.process_time() - c0) / max(a.trials, 1)
+    e_det, e_tru, e_orc, dcost = map(np.array, (e_det, e_tru, e_orc, dcost))
+    out = np.abs(e_det) > 3
+    br = np.random.default_rng(1)
+    print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, acc "
+          f"{a.accel:g} m/s^2, seed {seed}: {a.trials} trials, pd {n_det / a.trials:.2f}, "
+          f"CRLB {crlb * 1e3:.3f} ms ({ms:.0f} ms of CPU a trial)")
+    for name, e in (("detector", e_det), ("from the truth", e_tru), ("oracle", e_orc)):
+        r, lo, hi = rmse_interval(e, br)
+        print(f"  {name:15s} RMSE/CRLB {r:.2f} (90 % {lo:.2f} .. {hi:.2f}), bias/CRLB "
+              f"{np.mean(e) if e.size else math.nan:+.2f}")
+    print(f"  outliers beyond 3 CRLB: {int(out.sum())}, the detector's more likely in "
+          f"{int(np.sum(dcost[out] < 0))}; dcost {np.round(np.sort(dcost[out]), 1).tolist()}")
+
+
+if __name__ == "__main__":
+    main()
