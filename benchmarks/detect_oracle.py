@@ -15,7 +15,7 @@ as the one next to the truth, so a maximum-likelihood estimator errs there too)?
   likely one, it does not pick the truth's either. So the oracle's error is the ML
   estimator's as far as these two minima tell (exact when no third minimum is more likely).
 
-Errors are in units of the bound on t0 +- 2 s with the acceleration a nuisance (as in
+Errors are in units of the bound on t0 +- 2 s (or --fit-w, the detector's window too) with the acceleration a nuisance (as in
 docs/detection.md). A percentile bootstrap over the trials (2000 resamples) gives the 90 %
 interval of each RMSE / CRLB. "outliers": errors beyond 3 CRLB; "dcost": the detector's
 cost minus the truth's, in noise variances (negative: the detector's is more likely).
@@ -60,13 +60,13 @@ def record(rng, rects, lam, d, cn0, t0, v, acc):
     return t, u + w
 
 
-def bound(rects, lam, d, cn0, v, acc):
-    """The bound on t0 +- FIT_W with the along-track acceleration a nuisance."""
+def bound(rects, lam, d, cn0, v, acc, fit_w=FIT_W):
+    """The bound on t0 +- fit_w with the along-track acceleration a nuisance."""
     tw = np.arange(-8.0, 8.0, T_INT)
 
     def model(tt, t0, a=acc):
         return D.planform_field(tt, t0, rects, lam, d, v, 0.0, a)
-    return D.crossing_time_crlb(model, tw, cn0, T_INT, window_s=FIT_W, nuisance=(acc,),
+    return D.crossing_time_crlb(model, tw, cn0, T_INT, window_s=fit_w, nuisance=(acc,),
                                 nuisance_steps=(1e-3,))
 
 
@@ -91,6 +91,8 @@ def main(argv=None):
                     help="default int(10 cn0 + d_m), the slow test's")
     ap.add_argument("--v", type=float, default=200.0, help="speed across the baseline, m/s")
     ap.add_argument("--accel", type=float, default=0.0, help="along-track, m/s^2")
+    ap.add_argument("--fit-w", type=float, default=FIT_W,
+                    help="the detector's fit half-window (s), and the bound's (default 2)")
     ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
     a = ap.parse_args(argv)
     d = a.d_km * 1e3
@@ -100,29 +102,31 @@ def main(argv=None):
     alpha = math.sqrt(2.0 / (lam * d)) * a.v
     xis = np.array(half_m) * alpha / a.v
     beta = alpha * a.accel / (2.0 * a.v)
-    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel)
+    W = a.fit_w
+    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel, W)
     s2 = 1.0 / (10 ** (a.cn0 / 10) * T_INT)
     rng = np.random.default_rng(seed)
-    e_det, e_tru, e_orc, dcost = [], [], [], []
+    e_det, e_tru, e_orc, dcost, sig = [], [], [], [], []
     n_det = 0
     c0 = time.process_time()
     for k in range(a.trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
         t, y = record(rng, rects, lam, d, a.cn0, t0, a.v, a.accel)
-        det = D.detect(t, y, lam, T_INT)
+        det = D.detect(t, y, lam, T_INT, fit_half_window_s=W)
         if not det.detected:
             continue
         n_det += 1
-        win = (t0 - FIT_W, t0 + FIT_W)
-        rt = D._fit_at(t, y, False, t0, alpha, xis, FIT_W, 2, beta=beta, window=win,
+        win = (t0 - W, t0 + W)
+        rt = D._fit_at(t, y, False, t0, alpha, xis, W, 2, beta=beta, window=win,
                        max_iter=40, t0_tol=0.01)
         rd = D._fit_at(t, y, False, det.time_s, det.alpha_per_s,
-                       det.half_lengths_s * det.alpha_per_s, FIT_W, 2,
+                       det.half_lengths_s * det.alpha_per_s, W, 2,
                        beta=det.beta_per_s2, window=win, max_iter=40, t0_tol=0.01)
         et = (rt[1].t_ref + rt[2][0] - t0) / crlb
         ed = (det.time_s - t0) / crlb
         dc = (rd[0] - rt[0]) / s2
         e_det.append(ed)
+        sig.append(det.sigma_s / crlb)
         e_tru.append(et)
         e_orc.append(ed if dc < 0 else et)
         dcost.append(dc)
@@ -133,16 +137,20 @@ def main(argv=None):
                   f"{det.accel_over_v_per_s:+.3f} /s, K {det.n_terms}, l/v "
                   f"{np.round(det.half_lengths_s, 4).tolist()} s, ridge z {det.ridge_z:.1f}")
     ms = 1e3 * (time.process_time() - c0) / max(a.trials, 1)
-    e_det, e_tru, e_orc, dcost = map(np.array, (e_det, e_tru, e_orc, dcost))
+    e_det, e_tru, e_orc, dcost, sig = map(np.array, (e_det, e_tru, e_orc, dcost, sig))
     out = np.abs(e_det) > 3
     br = np.random.default_rng(1)
     print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, acc "
           f"{a.accel:g} m/s^2, seed {seed}: {a.trials} trials, pd {n_det / a.trials:.2f}, "
-          f"CRLB {crlb * 1e3:.3f} ms ({ms:.0f} ms of CPU a trial)")
+          f"CRLB on t0 +- {W:g} s {crlb * 1e3:.3f} ms ({ms:.0f} ms of CPU a trial)")
     for name, e in (("detector", e_det), ("from the truth", e_tru), ("oracle", e_orc)):
         r, lo, hi = rmse_interval(e, br)
         print(f"  {name:15s} RMSE/CRLB {r:.2f} (90 % {lo:.2f} .. {hi:.2f}), bias/CRLB "
               f"{np.mean(e) if e.size else math.nan:+.2f}")
+    if sig.size:
+        print(f"  the detector's sigma_s: RMS {np.sqrt(np.mean(sig ** 2)):.2f} CRLB; RMSE / RMS "
+              f"sigma_s {np.sqrt(np.mean(e_det ** 2) / np.mean(sig ** 2)):.2f}; |error| within "
+              f"2 sigma_s in {np.mean(np.abs(e_det) <= 2 * sig):.2f} (Gaussian 0.95)")
     print(f"  outliers beyond 3 CRLB: {int(out.sum())}, the detector's more likely in "
           f"{int(np.sum(dcost[out] < 0))}; dcost {np.round(np.sort(dcost[out]), 1).tolist()}")
 

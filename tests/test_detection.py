@@ -414,7 +414,7 @@ SLOW_CASES = [("gps-l1ca", "A320", 2e3), ("gps-l1ca", "A320", 7e3), ("gps-l1ca",
 CLAIMED_FROM = {("gps-l1ca", "A320", 2e3): 40.0, ("gps-l1ca", "A320", 7e3): 40.0,
                 ("gps-l1ca", "A320", 10e3): 40.0, ("gps-l1ca", "plate", 7e3): 50.0,
                 ("bds-b3i", "A320", 2e3): 40.0, ("bds-b3i", "A320", 7e3): 40.0,
-                ("bds-b3i", "A320", 10e3): 40.0, ("bds-b3i", "plate", 7e3): None}
+                ("bds-b3i", "A320", 10e3): 40.0, ("bds-b3i", "plate", 7e3): 50.0}
 
 
 @pytest.mark.slow
