@@ -60,13 +60,14 @@ def record(rng, rects, lam, d, cn0, t0, v, acc):
     return t, u + w
 
 
-def bound(rects, lam, d, cn0, v, acc, fit_w=FIT_W):
+def bound(rects, lam, d, cn0, v, acc, fit_w=FIT_W, amplitude_only=False):
     """The bound on t0 +- fit_w with the along-track acceleration a nuisance."""
     tw = np.arange(-8.0, 8.0, T_INT)
 
     def model(tt, t0, a=acc):
         return D.planform_field(tt, t0, rects, lam, d, v, 0.0, a)
-    return D.crossing_time_crlb(model, tw, cn0, T_INT, window_s=fit_w, nuisance=(acc,),
+    return D.crossing_time_crlb(model, tw, cn0, T_INT, amplitude_only=amplitude_only,
+                                window_s=fit_w, nuisance=(acc,),
                                 nuisance_steps=(1e-3,))
 
 
@@ -93,6 +94,9 @@ def main(argv=None):
     ap.add_argument("--accel", type=float, default=0.0, help="along-track, m/s^2")
     ap.add_argument("--fit-w", type=float, default=FIT_W,
                     help="the detector's fit half-window (s), and the bound's (default 2)")
+    ap.add_argument("--amplitude-only", action="store_true",
+                    help="|y| for the detector and the fits, against the bound of |y| (the "
+                         "slow test's seed is then int(10 cn0 + d_m) + 1)")
     ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
     a = ap.parse_args(argv)
     d = a.d_km * 1e3
@@ -103,7 +107,8 @@ def main(argv=None):
     xis = np.array(half_m) * alpha / a.v
     beta = alpha * a.accel / (2.0 * a.v)
     W = a.fit_w
-    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel, W)
+    amp = a.amplitude_only
+    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel, W, amp)
     s2 = 1.0 / (10 ** (a.cn0 / 10) * T_INT)
     rng = np.random.default_rng(seed)
     e_det, e_tru, e_orc, dcost, sig = [], [], [], [], []
@@ -112,19 +117,21 @@ def main(argv=None):
     for k in range(a.trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
         t, y = record(rng, rects, lam, d, a.cn0, t0, a.v, a.accel)
-        det = D.detect(t, y, lam, T_INT, fit_half_window_s=W)
+        if amp:
+            y = np.abs(y)
+        det = D.detect(t, y, lam, T_INT, fit_half_window_s=W, amplitude_only=amp)
         if not det.detected:
             continue
         n_det += 1
         win = (t0 - W, t0 + W)
-        rt = D._fit_at(t, y, False, t0, alpha, xis, W, 2, beta=beta, window=win,
+        rt = D._fit_at(t, y, amp, t0, alpha, xis, W, 2, beta=beta, window=win,
                        max_iter=40, t0_tol=0.01)
-        rd = D._fit_at(t, y, False, det.time_s, det.alpha_per_s,
+        rd = D._fit_at(t, y, amp, det.time_s, det.alpha_per_s,
                        det.half_lengths_s * det.alpha_per_s, W, 2,
                        beta=det.beta_per_s2, window=win, max_iter=40, t0_tol=0.01)
         et = (rt[1].t_ref + rt[2][0] - t0) / crlb
         ed = (det.time_s - t0) / crlb
-        dc = (rd[0] - rt[0]) / s2
+        dc = (rd[0] - rt[0]) / (s2 / 2 if amp else s2)  # one real component's variance
         e_det.append(ed)
         sig.append(det.sigma_s / crlb)
         e_tru.append(et)

@@ -966,6 +966,11 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
     i_c = int(round((t0_c - t[0]) / dt))
     n_s = int(round(search_s / dt))
     n_h = int(round(half_w / dt))
+    if (i_c - n_s - n_h < 0 or i_c + n_s + n_h > n - 1) and n >= 2 * 64:
+        # a window the record clips: every candidate's template is cut to the record
+        # (`_matched_filter_clipped`), so that a crossing near an end keeps its full window
+        # on the side the record holds
+        return _matched_filter_clipped(x, t, dt, real, i_c, sets, n_s, n_h, chirp_term)
     # near the record's ends the window shrinks to what is left around the search's centre
     # (at least 64 samples), and the candidates keep whole windows inside the record
     n_h = min(n_h, max(min(i_c, n - 1 - i_c), 64))
@@ -1033,6 +1038,90 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
             n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
             if obj[n_b, j] > best[0]:
                 k = idx[n_b]
+                best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
+    return best[1], best[2], best[3], best[0]
+
+
+def _template_rows(tau, al, xis, real, chirp_term):
+    """The basis of `_matched_filter`'s templates: (n, r, L) rows G(alpha tau; xi_i) (and the
+    chirp term), Re and -Im of each for real input."""
+    xa = al[:, None] * tau[None, :]  # (n, L)
+    rows = []
+    for i in range(xis.shape[1]):
+        g = _F_fast(xa + xis[:, i:i + 1]) - _F_fast(xa - xis[:, i:i + 1])
+        rows.extend([g.real, -g.imag] if real else [g])
+    if chirp_term:
+        g = _dF_fast(xa)
+        rows.extend([g.real, -g.imag] if real else [g])
+    return np.stack(rows, axis=1)
+
+
+def _matched_filter_clipped(x, t, dt, real, i_c, sets, n_s, n_h, chirp_term):
+    """`_matched_filter` for candidates whose window t0 +- half_w the record clips: each
+    candidate's window is cut to the record, and its objective is the drop of the residual
+    sum of squares on the samples it holds, the local mean and the gains free: with a the
+    basis [1, templates] on the window and mask m the record's samples,
+    b_p = sum m a_p^* y, Q_pq = sum m a_p^* a_q (per lag, by FFT correlations of the data and
+    of the mask with each product a_p^* a_q), objective = b^H Q^-1 b - |b_0|^2 / Q_00 (the
+    same as the projection on the mean-free basis where nothing is clipped). Candidates:
+    every sample within i_c +- n_s inside the record whose window holds at least 64 samples
+    of it."""
+    n = x.size
+    L = 2 * n_h + 1
+    i_lo, i_hi = max(i_c - n_s, 0), min(i_c + n_s, n - 1)
+    n_pos = i_hi - i_lo + 1
+    # the data and the mask on i_lo - n_h .. i_hi + n_h, zero outside the record
+    j0 = i_lo - n_h
+    m_len = n_pos + L - 1
+    idx = np.arange(j0, j0 + m_len)
+    inside = (idx >= 0) & (idx < n)
+    xp = np.zeros(m_len, x.dtype)
+    xp[inside] = x[idx[inside]]
+    mp = inside.astype(float)
+    nfft = sp_fft.next_fast_len(m_len + L)
+    Xf = sp_fft.fft(xp, nfft)
+    Mf = sp_fft.fft(mp, nfft)
+    held = np.convolve(mp, np.ones(L), mode="valid")  # samples each window holds (n_pos,)
+    ok = held >= 64
+    tau = (np.arange(L) - n_h) * dt
+
+    def corr(Af, Bf):  # sum_l conj(a(l)) b(j + l), j = 0..n_pos-1, a's spectrum reversed
+        return sp_fft.ifft(Bf * Af, axis=-1)[..., L - 1:L - 1 + n_pos]
+
+    best = (-np.inf, t[min(max(i_c, 0), n - 1)]) + tuple(sets[len(sets) // 2])
+    groups = {}
+    for k, (alpha, xi) in enumerate(sets):
+        groups.setdefault(np.atleast_1d(xi).size, []).append(k)
+    for K, members in groups.items():
+        for c0 in range(0, len(members), 12):
+            ids = members[c0:c0 + 12]
+            al = np.array([sets[k][0] for k in ids])
+            xis = np.array([np.atleast_1d(sets[k][1]) for k in ids])
+            B = _template_rows(tau, al, xis, real, chirp_term)  # (nb, r, L)
+            A = np.concatenate([np.ones((B.shape[0], 1, L), B.dtype), B], axis=1)
+            r1 = A.shape[1]
+            Ar = sp_fft.fft(A[:, :, ::-1].conj(), nfft, axis=2)
+            b = corr(Ar, Xf[None, None, :])  # (nb, r1, n_pos)
+            Q = np.empty((A.shape[0], n_pos, r1, r1), complex)
+            for p_ in range(r1):
+                prod = A[:, p_:p_ + 1, :].conj() * A[:, p_:, :]  # (nb, r1 - p, L)
+                Pf = sp_fft.fft(prod[:, :, ::-1], nfft, axis=2)
+                g = corr(Pf, Mf[None, None, :])  # (nb, r1 - p, n_pos)
+                Q[:, :, p_, p_:] = g.transpose(0, 2, 1)
+                Q[:, :, p_:, p_] = g.conj().transpose(0, 2, 1)
+            if real:
+                Q, b = Q.real, b.real
+            bt = b.transpose(0, 2, 1)  # (nb, n_pos, r1)
+            d = np.sqrt(np.abs(np.einsum("nkii->nki", Q)))
+            d = np.where(d > 0, d, 1.0)
+            Qs = Q / (d[..., :, None] * d[..., None, :]) + 1e-10 * np.eye(r1)
+            sol = np.linalg.solve(Qs, (bt / d)[..., None])[..., 0] / d
+            obj = (np.einsum("nki,nki->nk", bt.conj(), sol).real
+                   - np.abs(bt[..., 0]) ** 2 / np.maximum(np.abs(Q[..., 0, 0]), 1e-300))
+            obj = np.where(ok[None, :], obj, -np.inf)
+            n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
+            if obj[n_b, j] > best[0]:
+                k = ids[n_b]
                 best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
     return best[1], best[2], best[3], best[0]
 

@@ -240,12 +240,14 @@ def test_noiseless_crossing_recovered_far_below_the_bound(rects, lam, d, nh):
     np.testing.assert_array_equal(D.wipe_bits(y, 20, NH if nh else None)[1], b)
 
 
-@pytest.mark.parametrize("off", [0.5, 0.4])
+@pytest.mark.parametrize("off", [0.5, 0.4, 0.3, 0.2, 0.1, 0.0])
 @pytest.mark.parametrize("at_end", [False, True])
 def test_noiseless_crossing_near_the_record_edge(off, at_end):
-    # a crossing 0.4 or 0.5 s from the record's start or end (A320, 7 km, L1): the ridge is
-    # cut on one side, its chirp rate off by several per cent; the fit window is clipped to
-    # the record. Recovered to 1e-3 of the bound on the clipped window
+    # a crossing 0 to 0.5 s from the record's start or end (A320, 7 km, L1): the ridge is
+    # cut on one side, its chirp rate off by 3 to 24 %; the fit window is clipped to the
+    # record, and so are the matched filter's (`_matched_filter_clipped`; before it, with
+    # windows shrunk to what the record held about the search's centre, 0.3 s and nearer
+    # were lost by 0.2 to 0.4 s). Recovered to 1e-3 of the bound on the clipped window
     rng = np.random.default_rng(3)
     t0 = 10.0 - off if at_end else off
     t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 50.0, t0, noise=False)
@@ -255,6 +257,46 @@ def test_noiseless_crossing_near_the_record_edge(off, at_end):
     assert (w[1] >= t[-1] - 1e-9) if at_end else (w[0] <= t[0] + 1e-9)  # clipped
     crlb = bound(D.A320_RECTS, L1, 7e3, 50.0, window=(w[0] - t0, w[1] - t0))
     assert abs(det.time_s - t0) < 1e-3 * crlb
+
+
+def test_crossing_near_the_record_edge_has_an_honest_sigma():
+    # 20 records, the crossing 0.2 s from the start or the end (A320, 7 km, L1, 45 dB-Hz).
+    # On a one-sided window the speed, the gains and the direct path no longer decouple
+    # from t0: the bound with them free is 2 to 3 times the acceleration-only one, and the
+    # detector's sigma_s (its fit's inverse Fisher information) says so. Truth: the
+    # simulated t0; RMSE / RMS(sigma_s) of 20 Gaussian errors is within 1 +- 0.4
+    # (2.5 standard deviations of sqrt(chi2_20 / 20)); no error beyond 5 sigma_s.
+    rng = np.random.default_rng(11)
+    err, sig = [], []
+    for k in range(20):
+        t0 = 9.8 if k % 2 else 0.2
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, t0)
+        det = D.detect(t, y, L1, T_INT)
+        assert det.detected and det.converged
+        err.append(det.time_s - t0)
+        sig.append(det.sigma_s)
+    err, sig = np.array(err), np.array(sig)
+    assert np.all(np.abs(err) < 5 * sig)
+    assert np.sqrt(np.mean(err ** 2) / np.mean(sig ** 2)) == pytest.approx(1.0, abs=0.4)
+
+
+def test_clipped_matched_filter_equals_the_projection_inside_the_record():
+    # `_matched_filter_clipped` (masked windows, the local mean in the basis) against
+    # `_matched_filter` (the mean-free basis, whole windows) where nothing is clipped:
+    # the same objective at every candidate, so the same maximum (Frisch-Waugh)
+    rng = np.random.default_rng(5)
+    for real in (False, True):
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, 5.0)
+        x = np.abs(y) if real else y
+        a = math.sqrt(2.0 / (L1 * 7e3)) * V
+        sets = [(a * r, xi) for r in (0.95, 1.0, 1.05) for xi in (0.3, 1.0)]
+        sets += [(a, np.array([2.0, 0.3]))]
+        ref = D._matched_filter(x, t, T_INT, real, 5.0, sets, 0.1, 1.0)
+        i_c = int(round(5.0 / T_INT))
+        got = D._matched_filter_clipped(x, t, T_INT, real, i_c, sets, 100, 1000, True)
+        assert got[0] == ref[0] and got[1] == ref[1]
+        np.testing.assert_array_equal(np.atleast_1d(got[2]), np.atleast_1d(ref[2]))
+        assert got[3] == pytest.approx(ref[3], rel=1e-7)
 
 
 def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
