@@ -668,6 +668,11 @@ class Detection:
     beta_per_s2: the chirp-rate slope of x = alpha tau + beta tau^2 (0 with
     chirp_slope=False); accel_over_v_per_s: 2 beta / alpha = acc / v (1/s), the along-track
     acceleration over the speed.
+    ambiguity_index: sigma_s B, B = mu (t2 - t1) the signature's Doppler span over the fit
+    window: sigma_s in units of the spacing 1 / B of the likelihood's side minima in t0.
+    Below AMBIGUITY_THRESHOLD (0.18) the error is sigma_s to within 1.2 to 1.5; above it the
+    likelihood's threshold region, where side minima as likely as the truth's make the
+    error 2 to 4 x sigma_s (docs/detection.md, measured).
     """
 
     detected: bool
@@ -696,6 +701,7 @@ class Detection:
     tf_map: TFMap | None = None
     beta_per_s2: float = 0.0
     accel_over_v_per_s: float = 0.0
+    ambiguity_index: float = math.nan
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1586,6 +1592,10 @@ PAIR_SCAN_FAINT = (0.1, 10, 1)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
 PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
+# `Detection.ambiguity_index` (sigma_s mu (t2 - t1)) above which the likelihood's threshold
+# region begins and sigma_s understates the error (2 to 4 x beyond it, 1.2 to 1.5 x below;
+# measured over the slow suite's 2626 detections, docs/detection.md "The ambiguity index")
+AMBIGUITY_THRESHOLD = 0.18
 # the final fit's profile along beta (`_beta_profile`): +- BETA_PROFILE_U units u =
 # 1 / (alpha W^3) (0: none) in steps of BETA_PROFILE_STEP u, a walk ended
 # BETA_PROFILE_STOP noise variances above the lowest cost met
@@ -2253,4 +2263,5 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     det.chi2_dof = float(sig2_c / noise_rec) if noise_rec > 0 else math.nan
     det.beta_per_s2 = float(fit.beta(th))
     det.accel_over_v_per_s = float(2.0 * det.beta_per_s2 / alpha)
+    det.ambiguity_index = float(det.sigma_s * det.chirp_rate_hzps * (tw[-1] - tw[0]))
     return det

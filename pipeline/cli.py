@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fsrsim import detection
 from fsrsim.estimators import METHODS, MODELS, GeometryError
 from fsrsim.scene import SceneError
 
@@ -420,6 +421,10 @@ def cmd_detect(args):
         if r["detected"]:
             human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
                          f" ms, {r['chirp_rate_hzps']:.3g} Hz/s, SNR {r['snr_db']:.1f} dB"
+                         + (f", ambiguity {r['ambiguity_index']:.2f} (above "
+                            f"{detection.AMBIGUITY_THRESHOLD}: the error may be 2-4 x the "
+                            f"sigma)" if (r.get("ambiguity_index") or 0.0)
+                            > detection.AMBIGUITY_THRESHOLD else "")
                          + (f"  (true {r['true_time_s']:.6f})" if r.get("true_time_s")
                             is not None else ""))
         else:

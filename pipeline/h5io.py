@@ -238,7 +238,10 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
             "measured", ["tx", "rx"])
         docs = dict(p_value="P(statistic this large | noise only)",
                     statistic="max cell over mean cell of the detection map",
-                    threshold="the statistic's threshold at the stated p_fa")
+                    threshold="the statistic's threshold at the stated p_fa",
+                    ambiguity_index="sigma of the crossing time times the signature's Doppler "
+                    "span over the fit window; above 0.18 the likelihood's threshold region, "
+                    "where the error is 2 to 4 x the sigma (docs/detection.md)")
         for k, v in (more or {}).items():
             put(g, k, v, "1", docs.get(k, k), ["tx", "rx"])
         for name, m in (maps or {}).items():

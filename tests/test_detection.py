@@ -343,6 +343,21 @@ def test_efficiency_fast_constant_speed_known():
     _assert_efficient(err, sig, bound(D.A320_RECTS, L1, 7e3, 45.0, accel_free=False), n)
 
 
+def test_ambiguity_index_is_sigma_times_the_doppler_span():
+    # ambiguity_index = sigma_s mu (t2 - t1): against the bound, the true chirp rate
+    # v^2 / (lambda d) and the +-2 s window (the reported sigma is the bound to 10 %,
+    # `_assert_efficient`); A320 at 2 km, L1: about 0.07 at 45 dB-Hz, 0.22 at 35 (the
+    # likelihood's threshold region, above AMBIGUITY_THRESHOLD)
+    mu = V ** 2 / (L1 * 2e3)
+    for cn0, seed in ((45.0, 3), (35.0, 4)):
+        rng = np.random.default_rng(seed)
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, cn0, 5.1)
+        det = D.detect(t, y, L1, T_INT)
+        expected = bound(D.A320_RECTS, L1, 2e3, cn0) * mu * 2 * FIT_W
+        assert det.ambiguity_index == pytest.approx(expected, rel=0.15)
+        assert (det.ambiguity_index > D.AMBIGUITY_THRESHOLD) == (cn0 < 40)
+
+
 def test_faint_plate_chirp_rate_is_not_an_alias_of_the_half_length_grid():
     # The 40 x 5 m plate at 7 km, L1, 45 dB-Hz: a faint ridge (z 2 to 4), the energy in
     # the shadow's dip, whose width fixes l / v = xi / alpha. With a bank of 5 half-lengths
