@@ -1586,7 +1586,7 @@ def _xi_scan(t, x, real, t0, alpha, xis, W, deg, rel_range=0.45, rel_step=0.06):
 
 # `_pair_scan` before the model's fits for a faint ridge or none: (range R of log alpha,
 # steps a side, grid of half-lengths: 1 all of XI_PAIRS, 2 every other one)
-PAIR_SCAN_FAINT = (0.1, 10, 1)
+PAIR_SCAN_FAINT = (0.2, 20, 1)
 # ... and for a clear ridge with the slope fitted, the scan with the acceleration as a third
 # axis: (R, alpha steps a side at most, grid, |acc / v| range (1/s), acc steps a side at most)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
@@ -1826,6 +1826,12 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         ps = _pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
                         max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps)
         alpha_c, xi_c = ps.alpha, ps.xi1
+        # the one-term fit starts from the best single half-length of the whole scan (its
+        # own alpha): the pair's alpha, over the wider range the two-term signature needs,
+        # misleads a one-term one
+        start1 = (ps.alpha1, ps.single)
+    else:
+        start1 = (alpha_c, xi_c)
     # (1c) a clear ridge with the slope fitted: the scan with the acceleration a third axis
     # (`PAIR_SCAN_CLEAR`) and the same at constant speed on a longer window
     # (`PAIR_SCAN_CLEAR_CS`; on the short window alpha and acc trade off); they start the
@@ -1858,7 +1864,7 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
         return r[0], r[1].t_ref + r[2][0], r[2][1], np.abs(r[2][2:2 + K])
 
     # (2) the model: K = 1, or K = 2 from the best pair of the xi grid
-    r1 = _fit_at(tb, xb, real, t0_c, alpha_c, xi_c, Wb, deg, max_iter=15)
+    r1 = _fit_at(tb, xb, real, t0_c, start1[0], start1[1], Wb, deg, max_iter=15)
     n_eff = r1[5].size
     s2_1 = r1[0] / max(n_eff - (r1[1].n_par if real else r1[1].n_par / 2), 1)
     unit = s2_1 if real else s2_1 / 2  # the variance of one real residual component
@@ -2018,8 +2024,9 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
 
 
 def _common_window_rss(t, x, real, cands, half_w, deg):
-    """Residual sum of squares of each hypothesis's final fit on one common window (the
-    candidates' mean t0 +- (half_w + half their spread), clipped to the record), the gains
+    """(residual sums of squares, number of samples) of each hypothesis's final fit on one
+    common window (the candidates' mean t0 +- (half_w + half their spread), clipped to the
+    record), the gains
     and the direct path re-fitted by linear least squares at the fit's nonlinear parameters
     (t0, alpha, beta, half-lengths): the likelihoods of the hypotheses on the same samples.
     (Each fit's own window is shortened for a fast chirp, so its chi-square per degree of
@@ -2036,7 +2043,7 @@ def _common_window_rss(t, x, real, cands, half_w, deg):
     for t0, alpha, beta, xi in pars:
         lin = _Linear(tw, yw, t0, scale, alpha, xi, deg, real, beta)
         out.append(lin.solve(range(xi.size))[1])
-    return np.array(out)
+    return np.array(out), int(tw.size)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -2209,7 +2216,14 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     if len(cands) == 1:
         best = (0.0,) + cands[0]
     elif cands:
-        scores = _common_window_rss(t, x, real, cands, fit_half_window_s, int(direct_degree))
+        rss, n_w = _common_window_rss(t, x, real, cands, fit_half_window_s,
+                                      int(direct_degree))
+        # the same model selection as within a hypothesis (`_refine`): a two-term
+        # signature must lower the chi-square by more than model_select_chi2 (in variances
+        # of one real residual component) to win over a one-term one
+        unit = float(np.min(rss)) / max(n_w * (1 if real else 2), 1)
+        Ks = np.array([c[0][0][1].K for c in cands])
+        scores = rss + (Ks - 1) * float(model_select_chi2) * unit
         k = int(np.argmin(scores))
         best = (scores[k],) + cands[k]
     try:
