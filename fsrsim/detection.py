@@ -1005,20 +1005,12 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
     groups = {}
     for k, (alpha, xi) in enumerate(sets):
         groups.setdefault(np.atleast_1d(xi).size, []).append(k)
-    for K, members in groups.items():
+    for members in groups.values():
         for c0 in range(0, len(members), 24):
             idx = members[c0:c0 + 24]
             al = np.array([sets[k][0] for k in idx])
             xis = np.array([np.atleast_1d(sets[k][1]) for k in idx])  # (n, K)
-            xa = al[:, None] * tau[None, :]  # (n, L)
-            rows = []
-            for i in range(K):
-                g = _F_fast(xa + xis[:, i:i + 1]) - _F_fast(xa - xis[:, i:i + 1])
-                rows.extend([g.real, -g.imag] if real else [g])
-            if chirp_term:  # lim G(x; xi) / (2 xi), xi -> 0: a part short along the track
-                g = _dF_fast(xa)
-                rows.extend([g.real, -g.imag] if real else [g])
-            basis = np.stack(rows, axis=1)  # (n, r, L)
+            basis = _template_rows(tau, al, xis, real, chirp_term)  # (n, r, L)
             mean = basis.mean(axis=2, keepdims=True)
             bm = basis - mean
             Q = np.einsum("nrl,nsl->nrs", bm.conj(), bm)
@@ -1049,14 +1041,15 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
 
 
 def _template_rows(tau, al, xis, real, chirp_term):
-    """The basis of `_matched_filter`'s templates: (n, r, L) rows G(alpha tau; xi_i) (and the
-    chirp term), Re and -Im of each for real input."""
+    """The basis of `_matched_filter`'s templates for alphas al (n,) and half-lengths xis
+    (n, K): (n, r, L) rows G(alpha tau; xi_i) (and the chirp term), Re and -Im of each for
+    real input."""
     xa = al[:, None] * tau[None, :]  # (n, L)
     rows = []
     for i in range(xis.shape[1]):
         g = _F_fast(xa + xis[:, i:i + 1]) - _F_fast(xa - xis[:, i:i + 1])
         rows.extend([g.real, -g.imag] if real else [g])
-    if chirp_term:
+    if chirp_term:  # lim G(x; xi) / (2 xi), xi -> 0: a part short along the track
         g = _dF_fast(xa)
         rows.extend([g.real, -g.imag] if real else [g])
     return np.stack(rows, axis=1)
@@ -1098,7 +1091,7 @@ def _matched_filter_clipped(x, t, dt, real, i_c, sets, n_s, n_h, chirp_term):
     groups = {}
     for k, (alpha, xi) in enumerate(sets):
         groups.setdefault(np.atleast_1d(xi).size, []).append(k)
-    for K, members in groups.items():
+    for members in groups.values():
         for c0 in range(0, len(members), 12):
             ids = members[c0:c0 + 12]
             al = np.array([sets[k][0] for k in ids])
@@ -2026,9 +2019,9 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
 def _common_window_rss(t, x, real, cands, half_w, deg):
     """(residual sums of squares, number of samples) of each hypothesis's final fit on one
     common window (the candidates' mean t0 +- (half_w + half their spread), clipped to the
-    record), the gains
-    and the direct path re-fitted by linear least squares at the fit's nonlinear parameters
-    (t0, alpha, beta, half-lengths): the likelihoods of the hypotheses on the same samples.
+    record), the gains and the direct path re-fitted by linear least squares at the fit's
+    nonlinear parameters (t0, alpha, beta, half-lengths): the likelihoods of the hypotheses
+    on the same samples.
     (Each fit's own window is shortened for a fast chirp, so its chi-square per degree of
     freedom is not comparable across hypotheses.)"""
     pars = []
