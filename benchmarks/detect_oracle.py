@@ -81,42 +81,28 @@ def rmse_interval(e, rng, n_boot=2000):
     return float(np.sqrt(np.mean(e ** 2))), *np.percentile(boot, [5, 95])
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--signal", default="gps-l1ca", choices=("gps-l1ca", "bds-b3i"))
-    ap.add_argument("--target", default="A320", choices=sorted(TARGETS))
-    ap.add_argument("--d-km", type=float, default=2.0)
-    ap.add_argument("--cn0", type=float, default=35.0, help="dB-Hz")
-    ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=None,
-                    help="default int(10 cn0 + d_m), the slow test's")
-    ap.add_argument("--v", type=float, default=200.0, help="speed across the baseline, m/s")
-    ap.add_argument("--accel", type=float, default=0.0, help="along-track, m/s^2")
-    ap.add_argument("--fit-w", type=float, default=FIT_W,
-                    help="the detector's fit half-window (s), and the bound's (default 2)")
-    ap.add_argument("--amplitude-only", action="store_true",
-                    help="|y| for the detector and the fits, against the bound of |y| (the "
-                         "slow test's seed is then int(10 cn0 + d_m) + 1)")
-    ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
-    a = ap.parse_args(argv)
-    d = a.d_km * 1e3
-    seed = int(a.cn0 * 10 + d) if a.seed is None else a.seed
-    rects, half_m = TARGETS[a.target]
-    lam = signals.get(a.signal).wavelength_m
-    alpha = math.sqrt(2.0 / (lam * d)) * a.v
-    xis = np.array(half_m) * alpha / a.v
-    beta = alpha * a.accel / (2.0 * a.v)
-    W = a.fit_w
-    amp = a.amplitude_only
-    crlb = bound(rects, lam, d, a.cn0, a.v, a.accel, W, amp)
-    s2 = 1.0 / (10 ** (a.cn0 / 10) * T_INT)
+def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, seed=None,
+             v=200.0, accel=0.0, fit_w=FIT_W, amplitude_only=False, verbose=False):
+    """One point: dict of per-detected-trial arrays, in units of the bound (det, truth,
+    oracle, sigma), the cost differences (dcost, noise variances), pd, the bound crlb_s,
+    seed and the CPU time a trial (ms)."""
+    d = d_km * 1e3
+    seed = int(cn0 * 10 + d) if seed is None else seed
+    rects, half_m = TARGETS[target]
+    lam = signals.get(signal).wavelength_m
+    alpha = math.sqrt(2.0 / (lam * d)) * v
+    xis = np.array(half_m) * alpha / v
+    beta = alpha * accel / (2.0 * v)
+    W, amp = fit_w, amplitude_only
+    crlb = bound(rects, lam, d, cn0, v, accel, W, amp)
+    s2 = 1.0 / (10 ** (cn0 / 10) * T_INT)
     rng = np.random.default_rng(seed)
     e_det, e_tru, e_orc, dcost, sig = [], [], [], [], []
     n_det = 0
     c0 = time.process_time()
-    for k in range(a.trials):
+    for k in range(trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
-        t, y = record(rng, rects, lam, d, a.cn0, t0, a.v, a.accel)
+        t, y = record(rng, rects, lam, d, cn0, t0, v, accel)
         if amp:
             y = np.abs(y)
         det = D.detect(t, y, lam, T_INT, fit_half_window_s=W, amplitude_only=amp)
@@ -137,22 +123,50 @@ def main(argv=None):
         e_tru.append(et)
         e_orc.append(ed if dc < 0 else et)
         dcost.append(dc)
-        if a.verbose and abs(ed) > 3:
+        if verbose and abs(ed) > 3:
             mu_rel = det.alpha_per_s ** 2 / alpha ** 2 - 1
             print(f"trial {k:3d}: detector {ed:+7.2f} CRLB, from the truth {et:+7.2f}, "
                   f"dcost {dc:+7.1f}; detector mu {mu_rel:+.3f} rel, acc/v "
                   f"{det.accel_over_v_per_s:+.3f} /s, K {det.n_terms}, l/v "
                   f"{np.round(det.half_lengths_s, 4).tolist()} s, ridge z {det.ridge_z:.1f}")
-    ms = 1e3 * (time.process_time() - c0) / max(a.trials, 1)
-    e_det, e_tru, e_orc, dcost, sig = map(np.array, (e_det, e_tru, e_orc, dcost, sig))
+    ms = 1e3 * (time.process_time() - c0) / max(trials, 1)
+    out = {k: np.array(v_) for k, v_ in (("det", e_det), ("truth", e_tru), ("oracle", e_orc),
+                                         ("dcost", dcost), ("sigma", sig))}
+    out.update(pd=n_det / max(trials, 1), crlb_s=crlb, seed=seed, ms=ms)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--signal", default="gps-l1ca", choices=("gps-l1ca", "bds-b3i"))
+    ap.add_argument("--target", default="A320", choices=sorted(TARGETS))
+    ap.add_argument("--d-km", type=float, default=2.0)
+    ap.add_argument("--cn0", type=float, default=35.0, help="dB-Hz")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=None,
+                    help="default int(10 cn0 + d_m), the slow test's")
+    ap.add_argument("--v", type=float, default=200.0, help="speed across the baseline, m/s")
+    ap.add_argument("--accel", type=float, default=0.0, help="along-track, m/s^2")
+    ap.add_argument("--fit-w", type=float, default=FIT_W,
+                    help="the detector's fit half-window (s), and the bound's (default 2)")
+    ap.add_argument("--amplitude-only", action="store_true",
+                    help="|y| for the detector and the fits, against the bound of |y| (the "
+                         "slow test's seed is then int(10 cn0 + d_m) + 1)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
+    a = ap.parse_args(argv)
+    r = evaluate(a.signal, a.target, a.d_km, a.cn0, a.trials, a.seed, a.v, a.accel, a.fit_w,
+                 a.amplitude_only, a.verbose)
+    e_det, dcost, sig = r["det"], r["dcost"], r["sigma"]
     out = np.abs(e_det) > 3
     br = np.random.default_rng(1)
     print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, acc "
-          f"{a.accel:g} m/s^2, seed {seed}: {a.trials} trials, pd {n_det / a.trials:.2f}, "
-          f"CRLB on t0 +- {W:g} s {crlb * 1e3:.3f} ms ({ms:.0f} ms of CPU a trial)")
-    for name, e in (("detector", e_det), ("from the truth", e_tru), ("oracle", e_orc)):
-        r, lo, hi = rmse_interval(e, br)
-        print(f"  {name:15s} RMSE/CRLB {r:.2f} (90 % {lo:.2f} .. {hi:.2f}), bias/CRLB "
+          f"{a.accel:g} m/s^2, seed {r['seed']}: {a.trials} trials, pd {r['pd']:.2f}, "
+          f"CRLB on t0 +- {a.fit_w:g} s {r['crlb_s'] * 1e3:.3f} ms ({r['ms']:.0f} ms of CPU "
+          f"a trial)")
+    for name, e in (("detector", e_det), ("from the truth", r["truth"]),
+                    ("oracle", r["oracle"])):
+        rm, lo, hi = rmse_interval(e, br)
+        print(f"  {name:15s} RMSE/CRLB {rm:.2f} (90 % {lo:.2f} .. {hi:.2f}), bias/CRLB "
               f"{np.mean(e) if e.size else math.nan:+.2f}")
     if sig.size:
         print(f"  the detector's sigma_s: RMS {np.sqrt(np.mean(sig ** 2)):.2f} CRLB; RMSE / RMS "

@@ -552,6 +552,36 @@ def test_amplitude_only_thorough(sig, d):
             _assert_efficient(err, sig_s, crlb, err.size)
 
 
+def _oracle_tool():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "detect_oracle.py"
+    spec = importlib.util.spec_from_file_location("detect_oracle", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, name, d_km, cn0", [("gps-l1ca", "A320", 2.0, 35.0),
+                                                  ("bds-b3i", "A320", 2.0, 35.0),
+                                                  ("gps-l1ca", "plate", 7.0, 45.0),
+                                                  ("bds-b3i", "plate", 7.0, 45.0)])
+def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
+    # where the criterion is unmet (the likelihood's threshold region; docs/detection.md,
+    # "Session 4"): the fit from the truth is efficient (the bound is right locally: 0.99 to
+    # 1.12 measured; allowed 1.3, over 2.5 standard errors of 100 trials above), and the
+    # detector is within 1.35 x the oracle, the more likely of its minimum and the truth's
+    # (measured 1.14 to 1.24: the search's loss on top of the likelihood's threshold)
+    r = _oracle_tool().evaluate(sig, name, d_km, cn0, trials=100)
+    rmse = {k: float(np.sqrt(np.mean(r[k] ** 2))) for k in ("det", "truth", "oracle")}
+    print(f"\noracle {sig} {name} {d_km:g} km {cn0:g} dB-Hz: pd {r['pd']:.2f} detector "
+          f"{rmse['det']:.2f} from the truth {rmse['truth']:.2f} oracle {rmse['oracle']:.2f}")
+    assert r["pd"] >= 0.9
+    assert rmse["truth"] <= 1.3
+    assert rmse["det"] <= 1.35 * rmse["oracle"]
+
+
 @pytest.mark.slow
 def test_false_alarm_rate_thorough():
     rng = np.random.default_rng(77)
