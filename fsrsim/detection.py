@@ -1002,42 +1002,47 @@ def _matched_filter(x, t, dt, real, t0_c, sets, search_s, half_w, chirp_term=Tru
     tau = (np.arange(L) - n_h) * dt
     best = (-np.inf, t0_c) + tuple(sets[len(sets) // 2])
     # the sets in batches of equal K: one array of templates, one FFT, batched solves
+    for idx, basis in _template_batches(sets, tau, real, chirp_term, 24):  # (n, r, L)
+        mean = basis.mean(axis=2, keepdims=True)
+        bm = basis - mean
+        Q = np.einsum("nrl,nsl->nrs", bm.conj(), bm)
+        if real:
+            Q = Q.real
+        # correlation <basis_k, seg[j:j+L]>, j = 0..n_pos-1, less mean_k * window sum:
+        # by FFT, or for a few lags as one matrix product with the lagged windows
+        if n_pos <= 64:
+            nb_, nr_ = basis.shape[0], basis.shape[1]
+            corr = (basis.conj().reshape(nb_ * nr_, L) @ lagged.T).reshape(nb_, nr_, n_pos)
+        else:
+            Gf = sp_fft.fft(basis[:, :, ::-1].conj(), nfft, axis=2)
+            corr = sp_fft.ifft(Xs[None, None, :] * Gf, axis=2)[:, :, L - 1:L - 1 + n_pos]
+        corr = corr - mean.conj() * win_sum[None, None, :]
+        if real:
+            corr = corr.real
+        d = np.sqrt(np.abs(np.einsum("nrr->nr", Q)))
+        d = np.where(d > 0, d, 1.0)
+        Qs = Q / (d[:, :, None] * d[:, None, :]) + 1e-10 * np.eye(Q.shape[1])[None]
+        Qi = np.linalg.inv(Qs) / (d[:, :, None] * d[:, None, :])
+        obj = np.einsum("nkj,nkl,nlj->nj", corr.conj(), Qi, corr).real  # (n, n_pos)
+        n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
+        if obj[n_b, j] > best[0]:
+            k = idx[n_b]
+            best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
+    return best[1], best[2], best[3], best[0]
+
+
+def _template_batches(sets, tau, real, chirp_term, size):
+    """`sets` ((alpha, xi) pairs, xi a float or (K,)) in batches of at most `size` with
+    equal K: (indices into sets, their basis `_template_rows` (n, r, L)) for each."""
     groups = {}
-    for k, (alpha, xi) in enumerate(sets):
+    for k, (_, xi) in enumerate(sets):
         groups.setdefault(np.atleast_1d(xi).size, []).append(k)
     for members in groups.values():
-        for c0 in range(0, len(members), 24):
-            idx = members[c0:c0 + 24]
-            al = np.array([sets[k][0] for k in idx])
-            xis = np.array([np.atleast_1d(sets[k][1]) for k in idx])  # (n, K)
-            basis = _template_rows(tau, al, xis, real, chirp_term)  # (n, r, L)
-            mean = basis.mean(axis=2, keepdims=True)
-            bm = basis - mean
-            Q = np.einsum("nrl,nsl->nrs", bm.conj(), bm)
-            if real:
-                Q = Q.real
-            # correlation <basis_k, seg[j:j+L]>, j = 0..n_pos-1, less mean_k * window sum:
-            # by FFT, or for a few lags as one matrix product with the lagged windows
-            if n_pos <= 64:
-                nb_, nr_ = basis.shape[0], basis.shape[1]
-                corr = (basis.conj().reshape(nb_ * nr_, L) @ lagged.T).reshape(nb_, nr_,
-                                                                               n_pos)
-            else:
-                Gf = sp_fft.fft(basis[:, :, ::-1].conj(), nfft, axis=2)
-                corr = sp_fft.ifft(Xs[None, None, :] * Gf, axis=2)[:, :, L - 1:L - 1 + n_pos]
-            corr = corr - mean.conj() * win_sum[None, None, :]
-            if real:
-                corr = corr.real
-            d = np.sqrt(np.abs(np.einsum("nrr->nr", Q)))
-            d = np.where(d > 0, d, 1.0)
-            Qs = Q / (d[:, :, None] * d[:, None, :]) + 1e-10 * np.eye(Q.shape[1])[None]
-            Qi = np.linalg.inv(Qs) / (d[:, :, None] * d[:, None, :])
-            obj = np.einsum("nkj,nkl,nlj->nj", corr.conj(), Qi, corr).real  # (n, n_pos)
-            n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
-            if obj[n_b, j] > best[0]:
-                k = idx[n_b]
-                best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
-    return best[1], best[2], best[3], best[0]
+        for c0 in range(0, len(members), size):
+            ids = members[c0:c0 + size]
+            al = np.array([sets[k][0] for k in ids])
+            xis = np.array([np.atleast_1d(sets[k][1]) for k in ids])  # (n, K)
+            yield ids, _template_rows(tau, al, xis, real, chirp_term)
 
 
 def _template_rows(tau, al, xis, real, chirp_term):
@@ -1088,40 +1093,32 @@ def _matched_filter_clipped(x, t, dt, real, i_c, sets, n_s, n_h, chirp_term):
         return sp_fft.ifft(Bf * Af, axis=-1)[..., L - 1:L - 1 + n_pos]
 
     best = (-np.inf, t[min(max(i_c, 0), n - 1)]) + tuple(sets[len(sets) // 2])
-    groups = {}
-    for k, (alpha, xi) in enumerate(sets):
-        groups.setdefault(np.atleast_1d(xi).size, []).append(k)
-    for members in groups.values():
-        for c0 in range(0, len(members), 12):
-            ids = members[c0:c0 + 12]
-            al = np.array([sets[k][0] for k in ids])
-            xis = np.array([np.atleast_1d(sets[k][1]) for k in ids])
-            B = _template_rows(tau, al, xis, real, chirp_term)  # (nb, r, L)
-            A = np.concatenate([np.ones((B.shape[0], 1, L), B.dtype), B], axis=1)
-            r1 = A.shape[1]
-            Ar = sp_fft.fft(A[:, :, ::-1].conj(), nfft, axis=2)
-            b = corr(Ar, Xf[None, None, :])  # (nb, r1, n_pos)
-            Q = np.empty((A.shape[0], n_pos, r1, r1), complex)
-            for p_ in range(r1):
-                prod = A[:, p_:p_ + 1, :].conj() * A[:, p_:, :]  # (nb, r1 - p, L)
-                Pf = sp_fft.fft(prod[:, :, ::-1], nfft, axis=2)
-                g = corr(Pf, Mf[None, None, :])  # (nb, r1 - p, n_pos)
-                Q[:, :, p_, p_:] = g.transpose(0, 2, 1)
-                Q[:, :, p_:, p_] = g.conj().transpose(0, 2, 1)
-            if real:
-                Q, b = Q.real, b.real
-            bt = b.transpose(0, 2, 1)  # (nb, n_pos, r1)
-            d = np.sqrt(np.abs(np.einsum("nkii->nki", Q)))
-            d = np.where(d > 0, d, 1.0)
-            Qs = Q / (d[..., :, None] * d[..., None, :]) + 1e-10 * np.eye(r1)
-            sol = np.linalg.solve(Qs, (bt / d)[..., None])[..., 0] / d
-            obj = (np.einsum("nki,nki->nk", bt.conj(), sol).real
-                   - np.abs(bt[..., 0]) ** 2 / np.maximum(np.abs(Q[..., 0, 0]), 1e-300))
-            obj = np.where(ok[None, :], obj, -np.inf)
-            n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
-            if obj[n_b, j] > best[0]:
-                k = ids[n_b]
-                best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
+    for ids, B in _template_batches(sets, tau, real, chirp_term, 12):  # (nb, r, L)
+        A = np.concatenate([np.ones((B.shape[0], 1, L), B.dtype), B], axis=1)
+        r1 = A.shape[1]
+        Ar = sp_fft.fft(A[:, :, ::-1].conj(), nfft, axis=2)
+        b = corr(Ar, Xf[None, None, :])  # (nb, r1, n_pos)
+        Q = np.empty((A.shape[0], n_pos, r1, r1), complex)
+        for p_ in range(r1):
+            prod = A[:, p_:p_ + 1, :].conj() * A[:, p_:, :]  # (nb, r1 - p, L)
+            Pf = sp_fft.fft(prod[:, :, ::-1], nfft, axis=2)
+            g = corr(Pf, Mf[None, None, :])  # (nb, r1 - p, n_pos)
+            Q[:, :, p_, p_:] = g.transpose(0, 2, 1)
+            Q[:, :, p_:, p_] = g.conj().transpose(0, 2, 1)
+        if real:
+            Q, b = Q.real, b.real
+        bt = b.transpose(0, 2, 1)  # (nb, n_pos, r1)
+        d = np.sqrt(np.abs(np.einsum("nkii->nki", Q)))
+        d = np.where(d > 0, d, 1.0)
+        Qs = Q / (d[..., :, None] * d[..., None, :]) + 1e-10 * np.eye(r1)
+        sol = np.linalg.solve(Qs, (bt / d)[..., None])[..., 0] / d
+        obj = (np.einsum("nki,nki->nk", bt.conj(), sol).real
+               - np.abs(bt[..., 0]) ** 2 / np.maximum(np.abs(Q[..., 0, 0]), 1e-300))
+        obj = np.where(ok[None, :], obj, -np.inf)
+        n_b, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
+        if obj[n_b, j] > best[0]:
+            k = ids[n_b]
+            best = (obj[n_b, j], t[i_lo + j], sets[k][0], sets[k][1])
     return best[1], best[2], best[3], best[0]
 
 
@@ -1139,6 +1136,14 @@ def _coherent_band(alpha, rel_step):
     return math.sqrt(0.5 * alpha ** 2 / (4.0 * max(rel_step, 1e-12)))
 
 
+def _bank_decimation(a_max, W, lv, rel_step, dt):
+    """Block length D for a matched-filter bank on t0 +- W whose alphas reach a_max in
+    steps of rel_step: the highest beat f_max = mu_max (W + lv) (lv the largest l / v with a
+    margin), or twice `_coherent_band` when that is lower; D = 0.15 / (f_max dt), 1 to 8."""
+    f_max = min(0.5 * a_max ** 2 * (W + lv), 2.0 * _coherent_band(a_max, rel_step))
+    return int(min(max(math.floor(0.15 / (f_max * dt)), 1), 8))
+
+
 def _alpha_scan(x, t, dt, real, t0, alpha, xi, W, rel_range, rel_step, search_s,
                 lv_factors=(1.0,), chirp_term=True):
     """Scan alpha over exp(+-rel_range) in steps of rel_step and t0 over +-search_s on the
@@ -1153,10 +1158,7 @@ def _alpha_scan(x, t, dt, real, t0, alpha, xi, W, rel_range, rel_step, search_s,
     means lose nothing the scan could use."""
     xi = np.atleast_1d(np.asarray(xi, float))
     rels = np.exp(np.arange(-rel_range, rel_range + 1e-9, rel_step))
-    a_max = alpha * rels[-1]
-    f_max = min(0.5 * a_max ** 2 * (W + 1.25 * np.max(xi) / alpha),
-                2.0 * _coherent_band(a_max, rel_step))
-    D = int(min(max(math.floor(0.15 / (f_max * dt)), 1), 8))
+    D = _bank_decimation(alpha * rels[-1], W, 1.25 * np.max(xi) / alpha, rel_step, dt)
     xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
     sets = [(alpha * r, xi * q / r) for r in rels for q in lv_factors]
     t0_s, alpha_s, xi_s, obj = _matched_filter(xb, tb, D * dt, real, t0, sets,
@@ -1213,7 +1215,7 @@ class _Fit:
     (Re d_0, Im d_0, .., Re d_D, Im d_D), or real (p_0, .., p_D) for amplitude-only input."""
 
     def __init__(self, t, t_ref, scale, K, deg, real, fast=False, slope=False):
-        self.t, self.t_ref, self.K, self.deg, self.real = t, t_ref, K, deg, real
+        self.t_ref, self.K, self.deg, self.real = t_ref, K, deg, real
         self.F = _F_fast if fast else _F
         self.dF = _dF_fast if fast else _dF
         self.fast = bool(fast)
@@ -2190,11 +2192,8 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         sets = [(a, xi) for a in alphas for xi in xis_mf if xi / a <= search + half_mf]
         # a wide bank (alpha steps of 10 % or more) on block means (`_alpha_scan`'s rule)
         rel = math.log(alphas[1] / alphas[0]) if alphas.size > 1 else 0.0
-        Dm = 1
-        if rel >= 0.09:
-            f_mf = min(0.5 * alphas[-1] ** 2 * (half_mf + 1.25 * XI_GRID[-1] / alphas[-1]),
-                       2.0 * _coherent_band(alphas[-1], rel))
-            Dm = int(min(max(math.floor(0.15 / (f_mf * dt)), 1), 8))
+        Dm = (_bank_decimation(alphas[-1], half_mf, 1.25 * XI_GRID[-1] / alphas[-1], rel, dt)
+              if rel >= 0.09 else 1)
         xm_, tm_ = _block_mean(x, t, Dm) if Dm > 1 else (x, t)
         t0_m, alpha_m, xi_m, _ = _matched_filter(xm_, tm_, Dm * dt, real, centre, sets,
                                                  search, half_mf)
