@@ -196,13 +196,23 @@ def correlator_signal(sc: scenemod.Scene, spec: SimSpec, progress=None):
     return dict(t_s=t_s, Sm=Sm, field=field)
 
 
-def code_period_terms(sc, sig, n, k, t_blk):
+def _secondary_signs(sig, prn, n_blocks):
+    """The secondary code's sign (+-1) of each of n_blocks code periods from the first
+    (ones without a secondary code)."""
+    sec = np.asarray(sig.secondary_code(prn), float)
+    if not sec.size:
+        return np.ones(n_blocks)
+    return 1.0 - 2.0 * sec[np.arange(n_blocks) % sec.size]
+
+
+def code_period_terms(sc, sig, n, k, t_blk, t_code_blk=None):
     """Per code period (centres t_blk (n_b,)) of pair (n, k): the shadow field S at the
     centre and its baseline terms g (``fsrsim.scene.shadow_field``); at the period's start
-    the direct path's range (m) and range rate (m/s) and its code phase (chips); the
+    the direct path's range (m) and range rate (m/s) and its code phase (chips), taken at
+    the periods centred at t_code_blk instead where given (`pair_signal`'s code_t_s); the
     scattered path's excess delay tau (chips, >= 0)."""
     S, g = scenemod.shadow_field(sc, n, k, t_blk)
-    t0 = t_blk - 0.5 * sig.code_period_s
+    t0 = (t_blk if t_code_blk is None else t_code_blk) - 0.5 * sig.code_period_s
     rng_d, rate_d = _direct_terms(sc, n, k, t0)
     code0 = sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
     tau = np.clip(g["excess_path_m"] / signals.C_MPS * sig.chip_rate_hz, 0.0, None)
@@ -261,20 +271,19 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
     t_blk = (np.arange(n_blocks) + 0.5) * Tc
     for n in range(len(tx_id)):  # the block parameters (128 B a code period) at once
         b_blk, _ = data_bits(spec, tx_id[n], n, n_blocks)
-        sec = np.asarray(sig.secondary_code(spec.prn[n]), float)
-        nh = (1.0 - 2.0 * sec[np.arange(n_blocks) % sec.size]) if sec.size else 1.0
+        nh = _secondary_signs(sig, spec.prn[n], n_blocks)
         blocks, _ = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
         sats.append((codes.bipolar(spec.signal, spec.prn[n]).astype(float), blocks,
                      math.sqrt(10 ** (spec.cn0_dbhz[n] / 10) / fs)))
     noise_db = 10 * math.log10(fs)  # the C/N0 at which unit amplitude has unit noise
+    rx_key = stable_key(f"rx:{rx_id[k]}")
     for b0 in range(0, n_blocks, chunk_blocks):
         b1 = min(n_blocks, b0 + chunk_blocks)
         x = None
         for i, (chips_pm, blocks, amp) in enumerate(sats):  # the noise with the first
             x = synth.synthesize(chips_pm, fs, n_per, blocks[b0:b1],
                                  noise_db if i == 0 else None, seed=seed32,
-                                 channel=stable_key(f"rx:{rx_id[k]}"), block0=b0,
-                                 amplitude=amp, out=x)
+                                 channel=rx_key, block0=b0, amplitude=amp, out=x)
         yield x
 
 
@@ -295,11 +304,9 @@ def pair_signal(sc, spec, n, k, t_s, rho=None, n_per=None, K=None, code_t_s=None
     t_c = np.asarray(t_s, float)
     offs = (np.arange(K) + 0.5 - 0.5 * K)[None, :] * Tc
     t_blk = (t_c[:, None] + offs).ravel()
-    S, g, _, rate_d, code0, tau = code_period_terms(sc, sig, n, k, t_blk)
-    if code_t_s is not None:
-        t0 = (np.asarray(code_t_s, float)[:, None] + offs).ravel() - 0.5 * Tc
-        rng_d, rate_d = _direct_terms(sc, n, k, t0)
-        code0 = sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
+    t_code = None if code_t_s is None else (np.asarray(code_t_s, float)[:, None]
+                                            + offs).ravel()
+    S, g, _, rate_d, code0, tau = code_period_terms(sc, sig, n, k, t_blk, t_code)
     drift = -sig.chip_rate_hz * rate_d / signals.C_MPS * Tc
     R = sampled_code_correlation(rho, n_per, code0, tau, drift)
     per = S * np.sinc(g["doppler_hz"] * Tc) * R
@@ -378,8 +385,7 @@ def simulate(sc: scenemod.Scene, spec: SimSpec, tx_id, rx_id, progress=None):
         b_blk, bits = data_bits(spec, tx_id[n], n, n_blocks)
         bits_all.append(bits)
         chips_pm = codes.bipolar(spec.signal, spec.prn[n]).astype(float)
-        sec = np.asarray(sig.secondary_code(spec.prn[n]), float)
-        nh = (1.0 - 2.0 * sec[np.arange(n_blocks) % sec.size]) if sec.size else np.ones(n_blocks)
+        nh = _secondary_signs(sig, spec.prn[n], n_blocks)
         cn0 = spec.cn0_dbhz[n]
         for k in range(n_rx):
             blocks, S = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)

@@ -549,9 +549,12 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
     if not HAVE_NUMBA:
         x = synthesize_numpy(code, fs_hz, n_per_block, blocks, None, seed, channel, block0)
         x *= np.complex64(amplitude)
-        if cn0_dbhz is not None:
-            x += synthesize_numpy(code, fs_hz, n_per_block, _silent(blocks), cn0_dbhz, seed,
-                                  channel, block0)
+        if cn0_dbhz is not None:  # the noise alone (the signal scaled without it)
+            sigma = math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+            n = int(n_per_block)
+            for m in range(blocks.shape[0]):
+                x[m * n:(m + 1) * n] += _noise_numpy(seed, channel, block0 + m, n,
+                                                     sigma).astype(np.complex64)
         if out is None:
             return x
         out += x
@@ -567,12 +570,6 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
                   int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0),
                   float(amplitude), acc, out)
     return out
-
-
-def _silent(blocks):
-    b = np.array(blocks, np.float64)
-    b[:, 5] = 0.0
-    return b
 
 
 def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=None):

@@ -196,10 +196,7 @@ def nh_search(prompt, nh, T_s, n_fft=None):
         w = x[:, o:o + n * L].reshape(x.shape[0], n, L) * c
         grid[o] = np.mean(np.abs(np.fft.fft(w, n_fft, axis=2)) ** 2, axis=(0, 1))
     o, k = np.unravel_index(np.argmax(grid), grid.shape)
-    a, b, cc = np.log(np.maximum(grid[o, [(k - 1) % n_fft, k, (k + 1) % n_fft]], 1e-300))
-    den = a - 2 * b + cc
-    delta = 0.5 * (a - cc) / den if den < 0 else 0.0
-    freq = (np.fft.fftfreq(n_fft)[k] + delta / n_fft) / T_s
+    freq = _peak_cycles(grid[o], k) / T_s
     mean = np.mean(grid)
     return int(o), float(freq), float(grid[o, k] / mean) if mean > 0 else 0.0
 
@@ -230,11 +227,17 @@ def squared_search(prompt, T_s, n_fft=None):
     x = np.atleast_2d(np.asarray(prompt, complex)) ** 2
     n_fft = n_fft or 1 << int(math.ceil(math.log2(10 * x.shape[1])))
     spec = np.sum(np.abs(np.fft.fft(x, n_fft, axis=1)) ** 2, axis=0)
-    k = int(np.argmax(spec))
-    a, b, c = np.log(np.maximum(spec[[(k - 1) % n_fft, k, (k + 1) % n_fft]], 1e-300))
+    return float(_peak_cycles(spec, int(np.argmax(spec))) / (2 * T_s))
+
+
+def _peak_cycles(spec, k):
+    """The frequency (cycles a sample) of the peak at bin k of a power spectrum (n,),
+    refined by a parabola through the log powers of bins k - 1, k, k + 1 (cyclic)."""
+    n = spec.size
+    a, b, c = np.log(np.maximum(spec[[(k - 1) % n, k, (k + 1) % n]], 1e-300))
     den = a - 2 * b + c
     delta = 0.5 * (a - c) / den if den < 0 else 0.0
-    return float((np.fft.fftfreq(n_fft)[k] + delta / n_fft) / (2 * T_s))
+    return np.fft.fftfreq(n)[k] + delta / n
 
 
 def bit_sync_power(prompt, period):
