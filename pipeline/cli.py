@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from fsrsim import detection
 from fsrsim.estimators import METHODS, MODELS, GeometryError
 from fsrsim.scene import SceneError
 
@@ -283,8 +282,6 @@ def cmd_acquire(args):
 def _check_rx_args(args):
     """The --signal, a finite sample rate above its chip rate, a finite Doppler span of
     0 .. 100 kHz; returns the signal."""
-    import math
-
     from fsrsim import signals
 
     try:
@@ -404,6 +401,8 @@ def _check_p_fa(p_fa):
 
 
 def cmd_detect(args):
+    from fsrsim.detection import AMBIGUITY_THRESHOLD
+
     from . import detect as detstage
 
     _check_p_fa(args.p_fa)
@@ -422,9 +421,8 @@ def cmd_detect(args):
             human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
                          f" ms, {r['chirp_rate_hzps']:.3g} Hz/s, SNR {r['snr_db']:.1f} dB"
                          + (f", ambiguity {r['ambiguity_index']:.2f} (above "
-                            f"{detection.AMBIGUITY_THRESHOLD}: the error may be 2-4 x the "
-                            f"sigma)" if (r.get("ambiguity_index") or 0.0)
-                            > detection.AMBIGUITY_THRESHOLD else "")
+                            f"{AMBIGUITY_THRESHOLD}: the error may be 2-4 x the sigma)"
+                            if (r["ambiguity_index"] or 0.0) > AMBIGUITY_THRESHOLD else "")
                          + (f"  (true {r['true_time_s']:.6f})" if r.get("true_time_s")
                             is not None else ""))
         else:
@@ -598,6 +596,8 @@ def cmd_inspect(args):
 
 
 def build_parser():
+    from .recordings import FORMATS
+
     p = argparse.ArgumentParser(prog="fsr", description="GNSS forward-scatter radar: "
                                 "simulate crossings and estimate a target's motion")
     p.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
@@ -715,7 +715,7 @@ def build_parser():
     common(rc)
     rc.add_argument("--out", type=Path, required=True, help="folder: RX.dat per receiver, "
                     "stations.toml, truth.json")
-    rc.add_argument("--format", choices=("gr_complex", "int16", "int8"), default="int16")
+    rc.add_argument("--format", choices=tuple(FORMATS), default="int16")
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
     rc.set_defaults(func=cmd_record)
 

@@ -257,14 +257,14 @@ class Scenario:
         from fsrsim import simulate
 
         sg = self.signal
+        fid = fidelity or sg["fidelity"]
         spec = simulate.SimSpec(
             signal=sg["name"],
             cn0_dbhz=tuple(sg["cn0_dbhz"] if s.cn0_dbhz is None else s.cn0_dbhz
                            for s in self.transmitters),
             prn=default_prns(sg["name"], [s.prn for s in self.transmitters]),
             t_int_s=sg["t_int_s"], duration_s=self.duration_s, seed=self.seed,
-            fidelity=fidelity or sg["fidelity"], sample_rate_hz=_sample_rate(
-                sg, fidelity or sg["fidelity"]),
+            fidelity=fid, sample_rate_hz=_sample_rate(sg, fid),
             truth_field=truth_field)
         try:
             simulate.check_spec(spec)

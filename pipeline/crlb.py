@@ -67,11 +67,11 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
     a_true = np.asarray(scene.target_acc_mps2, float)
 
     def exact_model(tt, tc, da=0.0):  # the signature shifted, the code phases kept
-        if da == 0.0:
-            return simmod.pair_signal(scene, spec, n, k, tt - (tc - t0), code_t_s=tt)[0]
-        a = a_true + da * vhat
-        moved = dataclasses.replace(scene, target_pos_m=P0 - V0 * t0 + 0.5 * a * t0**2,
-                                    target_vel_mps=V0 - a * t0, target_acc_mps2=a)
+        moved = scene
+        if da != 0.0:
+            a = a_true + da * vhat
+            moved = dataclasses.replace(scene, target_pos_m=P0 - V0 * t0 + 0.5 * a * t0**2,
+                                        target_vel_mps=V0 - a * t0, target_acc_mps2=a)
         return simmod.pair_signal(moved, spec, n, k, tt - (tc - t0), code_t_s=tt)[0]
 
     nuis = () if constant_speed else (0.0,)

@@ -215,6 +215,8 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
     parent_path: the correlations file detected (its provenance is copied); more: extra
     (n_tx, n_rx) arrays of the detector (p_value, statistic, threshold); maps: {pair name:
     fsrsim.detection.TFMap} stored under /maps."""
+    from fsrsim.detection import AMBIGUITY_THRESHOLD
+
     with contextlib.ExitStack() as stack:
         pf = stack.enter_context(h5py.File(parent_path, "r")) if parent_path else None
         f = stack.enter_context(atomic_h5(path, overwrite))
@@ -240,8 +242,9 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
                     statistic="max cell over mean cell of the detection map",
                     threshold="the statistic's threshold at the stated p_fa",
                     ambiguity_index="sigma of the crossing time times the signature's Doppler "
-                    "span over the fit window; above 0.18 the likelihood's threshold region, "
-                    "where the error is 2 to 4 x the sigma (docs/detection.md)")
+                    f"span over the fit window; above {AMBIGUITY_THRESHOLD} the likelihood's "
+                    "threshold region, where the error is 2 to 4 x the sigma "
+                    "(docs/detection.md)")
         for k, v in (more or {}).items():
             put(g, k, v, "1", docs.get(k, k), ["tx", "rx"])
         for name, m in (maps or {}).items():

@@ -40,6 +40,11 @@ from .recordings import open_samples
 PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
 
+def sat_id(signal, prn):
+    """The transmitter id ingest gives a satellite (G05, C30): stations.toml's ids."""
+    return f"{PREFIX[signal]}{int(prn):02d}"
+
+
 def read_stations(path, n_files):
     path = Path(path)
     try:
@@ -70,9 +75,9 @@ def _settled(r, n_t):
     coherent integration) began, from which the phase-lock detector holds for 2 SETTLE_MS
     blocks. None: never (before it, the loop's pull-in and bandwidth changes leave phase
     excursions of 0.2 rad lasting 100 ms, which a detector takes for a signature)."""
-    lk = np.asarray(r.locked[:n_t], bool)
     if r.coherent_start_ms < 0:
         return None
+    lk = np.asarray(r.locked[:n_t], bool)
     w = 2 * SETTLE_MS
     i0 = r.coherent_start_ms + SETTLE_MS
     if lk.size < i0 + w:
@@ -120,7 +125,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
             cn0 = (float(np.mean(nwpr)) if nwpr.size else
                    10 * np.log10(max(a.metric - 1.0, 1e-3) / sig.code_period_s))
-            chans[f"{PREFIX[signal]}{a.prn:02d}"] = (r, cn0)
+            chans[sat_id(signal, a.prn)] = (r, cn0)
         per_rx.append((chans, n_blocks))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
@@ -133,10 +138,9 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     # (a weak or spurious channel) would cut the record for all, so it is marked not valid
     late_blocks = int(round(LATE_S * fs_hz / n_per))
     start = max(i for i in firsts if i <= min(firsts) + late_blocks) if firsts else 0
-    settled = {key: (i if i is not None and i <= start else None)
-               for key, i in settled.items()}
-    if not firsts:  # no track settled (a record under about 1 s): all of it, transient
-        settled = {key: 0 for key in settled}  # included, as tracked
+    # kept: settled by the start; if no track settled (a record under about 1 s), all of it,
+    # transient included, as tracked
+    keep = {key: not firsts or (i is not None and i <= start) for key, i in settled.items()}
     prompt = np.zeros((len(tx_id), len(rx), n_t - start), np.complex64)
     early = np.zeros_like(prompt)
     late = np.zeros_like(prompt)
@@ -144,7 +148,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     cn0 = np.full((len(tx_id), len(rx)), np.nan, np.float32)
     for k, (chans, _) in enumerate(per_rx):
         for n, tid in enumerate(tx_id):
-            if tid not in chans or settled[(k, tid)] is None:
+            if tid not in chans or not keep[(k, tid)]:
                 continue
             r, c = chans[tid]
             rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], n_per / fs_hz, start,

@@ -12,7 +12,8 @@ and each pair's true crossing time). Then
         --stations DIR/stations.toml -o corr.h5
 
 runs the receiver (acquisition, tracking) on them, and ``fsr replay`` the rest of the chain.
-The files are written into ``DIR.partial/`` and moved into DIR when all are complete.
+The files are written into a staging folder of this run's own beside DIR
+(``.DIR.partial-XXXX``) and moved into DIR when all are complete.
 
 Scale: unit noise variance per complex sample, each satellite at amplitude
 sqrt((C/N0) / fs). The integer formats map the full scale 1.74 + 2.5 sum(amplitudes) to
@@ -39,7 +40,7 @@ from fsrsim import scene as scenemod, signals, simulate as simmod
 
 from . import h5io
 from .executor import progress_bar
-from .ingest import PREFIX
+from .ingest import sat_id
 from .recordings import check_format, write
 
 NOISE_BOUND = 1.74  # the sum-of-uniforms noise's bound per component: sqrt(3)
@@ -54,7 +55,7 @@ def stations_toml(sc, spec):
     for rid, p in zip(sc.rx_id, sc.rx_pos_m):
         lines += ["", "[[receiver]]", f"id = {json.dumps(rid)}", f"pos_m = {_toml_vec(p)}"]
     for prn, p in zip(spec.prn, sc.tx_pos_m):
-        lines += ["", "[[transmitter]]", f'id = "{PREFIX[spec.signal]}{prn:02d}"',
+        lines += ["", "[[transmitter]]", f'id = "{sat_id(spec.signal, prn)}"',
                   f"pos_m = {_toml_vec(p)}  # at t = 0"]
     return "\n".join(lines) + "\n"
 
@@ -85,8 +86,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
             if (out_dir / nme).exists():
                 raise h5io.OutputExists(f"{out_dir / nme}: exists; refusing to overwrite it "
                                         "without --overwrite")
-    spec = sc.sim_spec("sample")
-    simmod.check_spec(spec)
+    spec = sc.sim_spec("sample")  # (checked there)
     _check(sc, spec)
     scene = sc.scene()
     sig = signals.get(spec.signal)
@@ -116,7 +116,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
             full_scale=full_scale, clipped=stats["clipped"], samples=counts[0],
             duration_s=counts[0] / spec.sample_rate_hz,
             files=[f"{r}.dat" for r in sc.rx_id],
-            transmitters=[dict(id=t, ingest_id=f"{PREFIX[spec.signal]}{p:02d}", prn=int(p),
+            transmitters=[dict(id=t, ingest_id=sat_id(spec.signal, p), prn=int(p),
                                cn0_dbhz=float(c), amplitude=a)
                           for t, p, c, a in zip(sc.tx_id, spec.prn, spec.cn0_dbhz, amps)],
             crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],

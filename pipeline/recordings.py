@@ -41,11 +41,11 @@ class Samples:
         if not isinstance(sl, slice) or sl.step not in (None, 1):
             raise TypeError("Samples: only slices with step 1")
         i0, i1, _ = sl.indices(self._n)
-        iq = np.asarray(self._raw[2 * i0:2 * max(i0, i1)], np.float32).reshape(-1, 2)
+        iq = np.array(self._raw[2 * i0:2 * max(i0, i1)], np.float32)  # I, Q interleaved
         if self._raw.dtype.kind == "f" and not np.all(np.isfinite(iq)):
-            bad = i0 + int(np.flatnonzero(~np.isfinite(iq).all(axis=1))[0])
+            bad = i0 + int(np.flatnonzero(~np.isfinite(iq.reshape(-1, 2)).all(axis=1))[0])
             raise ConfigError(f"{self._path}: sample {bad} is not finite (NaN or inf)")
-        return (iq[:, 0] + 1j * iq[:, 1]).astype(np.complex64)
+        return iq.view(np.complex64)  # (one copy: I and Q are a complex64's two halves)
 
 
 def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
