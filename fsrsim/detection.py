@@ -702,6 +702,8 @@ class Detection:
     beta_per_s2: float = 0.0
     accel_over_v_per_s: float = 0.0
     ambiguity_index: float = math.nan
+    sigma_fisher_s: float = math.nan
+    side_minima_weight: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1597,6 +1599,12 @@ AMBIGUITY_THRESHOLD = 0.18
 BETA_PROFILE_U = 22
 BETA_PROFILE_STEP = 0.5
 BETA_PROFILE_STOP = 40.0
+# the reported sigma takes in the final fit's side minima along beta (`_side_minima`)
+SIDE_MINIMA = True
+SIDE_MINIMA_NLL = 9.0  # minima less likely than the fit's by more (negative log-likelihood)
+SIDE_MINIMA_FITS = 4  # at most this many of them (the most likely) confirmed and kept
+SIDE_MINIMA_STEP = 1.0  # the walk's step (u) and its end above the lowest cost (noise
+SIDE_MINIMA_STOP = 20.0  # variances); the range is BETA_PROFILE_U
 SCAN_GROW = 1.5  # the window's growth from one continuation fit to the next after a scan
 
 
@@ -1726,19 +1734,21 @@ def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real, betas=None):
     return out[0], out[1]
 
 
-def _beta_profile(r, n_u=None, step=None):
-    """The final fit's side minima along beta (the likelihood's minima sit 1 to 2 u apart,
-    u = 1 / (alpha W^3)): beta stepped by step u to +-n_u u each way, each point one
-    Gauss-Newton step of the other parameters (beta held) from the last; a walk ends
-    BETA_PROFILE_STOP noise variances above the lowest cost met; a full fit from the
-    lowest point, kept when its cost is lower."""
+def _beta_walk(fit, yw, th, cost, n_u=None, step=None, stop=None):
+    """The cost along beta from th: beta stepped by step u to +-n_u u each way (u = 1 /
+    (alpha W^3), W the half-span of the fit's samples), each point one Gauss-Newton step of
+    the other parameters (beta held) from the last; a walk ends stop noise variances (cost
+    / N) above the lowest cost met. Returns (best, path): best = (cost, th) the lowest point
+    met (th itself when none is lower), path = [(k, th_k, cost_k)] every point with its
+    offset k in u, th's own first (k = 0), then the negative side outwards, then the
+    positive."""
     n_u = BETA_PROFILE_U if n_u is None else n_u
     step = BETA_PROFILE_STEP if step is None else step
-    cost, fit, th, conv, tw, yw = r
-    W = 0.5 * (tw[-1] - tw[0])
+    stop = (BETA_PROFILE_STOP if stop is None else stop) * cost / max(yw.size, 1)
+    W = 0.5 * (fit.t[-1] - fit.t[0])
     u = 1.0 / (th[1] * W ** 3)
     best = (cost, th)
-    stop = BETA_PROFILE_STOP * cost / max(yw.size, 1)
+    path = [(0.0, th, cost)]
     for sgn in (-1.0, 1.0):
         th_k = th.copy()
         for k in range(int(n_u / step)):
@@ -1757,14 +1767,73 @@ def _beta_profile(r, n_u=None, step=None):
                 c_n = fit.residual(th_n, yw)[1]
                 if c_n < c_k:
                     th_k, c_k = th_n, c_n
+            path.append((sgn * (k + 1) * step, th_k, c_k))
             if c_k < best[0]:
                 best = (c_k, th_k)
             elif c_k > best[0] + stop:
                 break  # out of the lattice's envelope
+    return best, path
+
+
+def _beta_profile(r, n_u=None, step=None):
+    """The final fit's side minima along beta (the likelihood's minima sit 1 to 2 u apart,
+    u = 1 / (alpha W^3)): the walk of `_beta_walk`; a full fit from its lowest point, kept
+    when its cost is lower."""
+    cost, fit, th, conv, tw, yw = r
+    best, _ = _beta_walk(fit, yw, th, cost, n_u, step)
     if best[1] is th:
         return r
     th_n, c_n, conv_n = _lm(fit, yw, best[1], max_iter=25, t0_tol=0.01)
     return (c_n, fit, th_n, conv_n, tw, yw) if c_n < cost else r
+
+
+def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
+    """The likelihood's side minima along beta around the final fit, and their weights.
+
+    fit, yw: the final fit's model (with the slope; tabulated F) and samples, th its
+    solution. The walk of `_beta_walk` from th, on block means of the window where its band
+    allows (`_decimation`; the cost of block means of D samples times D is the samples'
+    to the model's smoothing), and the local minima along its path within SIDE_MINIMA_NLL
+    of th's likelihood. The SIDE_MINIMA_FITS most likely are each confirmed by a
+    Levenberg-Marquardt fit from there (every parameter free, on the walk's block means),
+    the others taken where the walk left them (their cost an upper bound: a weight on the
+    low side). Each is kept when it is more than sigma_t0 / 2 from th's crossing time and
+    from the others kept (a minimum of its own, with the samples' cost there), dropped when
+    it falls back into th's basin (a bump of the walk's one-step profile). Weights: the likelihood relative to the lowest,
+    exp(-(cost_k - cost_min) / nll_unit) (nll_unit: sigma^2 for complex samples, 2 sigma_A^2
+    for amplitude-only: the cost in units of the negative log-likelihood).
+    Returns (t0_k, w_k): the minima's crossing times (s) and normalised weights, th's first."""
+    cost = fit.residual(th, yw)[1]
+    K = fit.K
+    W = 0.5 * (fit.t[-1] - fit.t[0])
+    Dw = _decimation(th[1], W, float(np.max(np.abs(th[2:2 + K]))) / th[1], dt)
+    wfit, yb = fit, yw
+    if Dw > 1:
+        yb, tb = _block_mean(yw, fit.t, Dw)
+        wfit = _Fit(tb, fit.t_ref, fit.scale, K, fit.deg, fit.real, fast=True, slope=True)
+    _, path = _beta_walk(wfit, yb, th, wfit.residual(th, yb)[1], step=SIDE_MINIMA_STEP,
+                         stop=SIDE_MINIMA_STOP)
+    n_neg = sum(1 for p in path if p[0] < 0)
+    # one line of points by beta: the negative side reversed, th's, the positive side
+    line = path[1:1 + n_neg][::-1] + path[:1] + path[1 + n_neg:]
+    c = np.array([p[2] for p in line]) * Dw
+    lo = np.r_[True, c[1:] < c[:-1]]
+    hi = np.r_[c[:-1] <= c[1:], True]
+    t_m, c_m = [fit.t_ref + th[0]], [cost]
+    cand = [i for i in np.flatnonzero(lo & hi)
+            if i != n_neg and (c[i] - c[n_neg]) / nll_unit <= SIDE_MINIMA_NLL]
+    for j, i in enumerate(sorted(cand, key=lambda i: c[i])):
+        th_k = line[i][1]
+        if j < SIDE_MINIMA_FITS:
+            th_k = _lm(wfit, yb, th_k, max_iter=8, t0_tol=0.3)[0]
+        c_k = fit.residual(th_k, yw)[1]
+        t_k = fit.t_ref + th_k[0]
+        if all(abs(t_k - u) > 0.5 * sigma_t0 for u in t_m):
+            t_m.append(t_k)
+            c_m.append(c_k)
+    lw = -(np.array(c_m) - min(c_m)) / max(nll_unit, 1e-300)
+    w = np.exp(lw)
+    return np.array(t_m), w / w.sum()
 
 
 def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_sel,
@@ -2251,7 +2320,16 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     xi = np.abs(xi)
     order = np.argsort(-xi)
     det.time_s = float(t0)
-    det.sigma_s = float(math.sqrt(max(var_t0, 0.0)))
+    det.sigma_fisher_s = float(math.sqrt(max(var_t0, 0.0)))
+    var_side = 0.0
+    if fit.slope and SIDE_MINIMA:
+        # the likelihood's side minima along beta, in the sigma (`_side_minima`)
+        fast = _Fit(tw, fit.t_ref, fit.scale, fit.K, int(direct_degree), real, fast=True,
+                    slope=True)
+        t_k, w_k = _side_minima(fast, yw, th, sig2_c, det.sigma_fisher_s, dt)
+        var_side = float(np.sum(w_k * (t_k - t0) ** 2))
+        det.side_minima_weight = float(1.0 - w_k[0])
+    det.sigma_s = float(math.sqrt(max(var_t0, 0.0) + var_side))
     det.alpha_per_s = float(alpha)
     det.chirp_rate_hzps = float(0.5 * alpha ** 2)
     det.v2_over_d_mps2 = det.chirp_rate_hzps * wavelength_m
@@ -2269,5 +2347,5 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     det.chi2_dof = float(sig2_c / noise_rec) if noise_rec > 0 else math.nan
     det.beta_per_s2 = float(fit.beta(th))
     det.accel_over_v_per_s = float(2.0 * det.beta_per_s2 / alpha)
-    det.ambiguity_index = float(det.sigma_s * det.chirp_rate_hzps * (tw[-1] - tw[0]))
+    det.ambiguity_index = float(det.sigma_fisher_s * det.chirp_rate_hzps * (tw[-1] - tw[0]))
     return det

@@ -44,7 +44,9 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                detected=np.zeros(shape, bool), chirp_rate_hzps=np.full(shape, np.nan),
                snr_db=np.full(shape, np.nan), p_value=np.full(shape, np.nan),
                statistic=np.full(shape, np.nan), threshold=np.full(shape, np.nan),
-               ambiguity_index=np.full(shape, np.nan))
+               ambiguity_index=np.full(shape, np.nan),
+               crossing_time_sigma_fisher_s=np.full(shape, np.nan),
+               side_minima_weight=np.full(shape, np.nan))
     results = {}
     bar = progress_bar(int(np.sum(c["valid"])), "detect", "pair", progress)
     for n in range(n_tx):
@@ -69,7 +71,9 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s",
                                                              d.sigma_s),
                              ("chirp_rate_hzps", d.chirp_rate_hzps), ("snr_db", d.snr_db),
-                             ("ambiguity_index", d.ambiguity_index)):
+                             ("ambiguity_index", d.ambiguity_index),
+                             ("crossing_time_sigma_fisher_s", d.sigma_fisher_s),
+                             ("side_minima_weight", d.side_minima_weight)):
                 if out["detected"][n, k]:
                     out[key][n, k] = val
             out["p_value"][n, k] = d.p_value
@@ -112,6 +116,8 @@ def summary(c, det):
                        chirp_rate_hzps=f(det["chirp_rate_hzps"][n, k]),
                        snr_db=f(det["snr_db"][n, k]), detected=ok,
                        ambiguity_index=f(det["ambiguity_index"][n, k]),
+                       sigma_fisher_s=f(det["crossing_time_sigma_fisher_s"][n, k]),
+                       side_minima_weight=f(det["side_minima_weight"][n, k]),
                        p_value=(float(det["p_value"][n, k])
                                 if math.isfinite(det["p_value"][n, k]) else None))
             if tc is not None:
@@ -130,7 +136,8 @@ def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
                                      else "along-track acceleration fitted"),
                           more=dict(p_value=det["p_value"], statistic=det["statistic"],
                                     threshold=det["threshold"],
-                                    ambiguity_index=det["ambiguity_index"]),
+                                    ambiguity_index=det["ambiguity_index"],
+                                    side_minima_weight=det["side_minima_weight"]),
                           maps={f"{c['tx_id'][n]}-{c['rx_id'][k]}": r.tf_map
                                 for (n, k), r in results.items()
                                 if keep_maps and getattr(r, "tf_map", None) is not None})

@@ -230,6 +230,10 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
             ["tx", "rx"])
         put(g, "crossing_time_sigma_s", det["crossing_time_sigma_s"], "s",
             "1-sigma of the crossing time; NaN where not detected", ["tx", "rx"])
+        if "crossing_time_sigma_fisher_s" in det:
+            put(g, "crossing_time_sigma_fisher_s", det["crossing_time_sigma_fisher_s"], "s",
+                "the local part of the 1-sigma: the fit's inverse Fisher information, without "
+                "the likelihood's side minima; NaN where not detected", ["tx", "rx"])
         put(g, "detected", np.asarray(det["detected"], bool), "1",
             "a crossing was detected on this baseline", ["tx", "rx"])
         n = np.shape(det["crossing_time_s"])
@@ -241,10 +245,13 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
         docs = dict(p_value="P(statistic this large | noise only)",
                     statistic="max cell over mean cell of the detection map",
                     threshold="the statistic's threshold at the stated p_fa",
-                    ambiguity_index="sigma of the crossing time times the signature's Doppler "
+                    ambiguity_index="local sigma of the crossing time times the signature's Doppler "
                     f"span over the fit window; above {AMBIGUITY_THRESHOLD} the likelihood's "
                     "threshold region, where the error is 2 to 4 x the sigma "
-                    "(docs/detection.md)")
+                    "(docs/detection.md)",
+                    side_minima_weight="the likelihood's weight of its side minima along the "
+                    "chirp-rate slope, other than the reported crossing's; their spread is "
+                    "in crossing_time_sigma_s")
         for k, v in (more or {}).items():
             put(g, k, v, "1", docs.get(k, k), ["tx", "rx"])
         for name, m in (maps or {}).items():

@@ -56,9 +56,15 @@ def test_detect_json_and_file(tmp_path, capsys):
     with h5py.File(d) as f:
         assert "maps/T1-R1/power" in f and "provenance/parents/simulate" in f
         assert f["detections/p_value"][0, 0] < 1e-3
-        # sigma x the Doppler span over the +-2 s fit window, as the JSON says
+        # the local sigma x the Doppler span over the +-2 s fit window, as the JSON says
         assert f["detections/ambiguity_index"][0, 0] == pytest.approx(
-            r["sigma_s"] * r["chirp_rate_hzps"] * 4.0, rel=1e-3)
+            r["sigma_fisher_s"] * r["chirp_rate_hzps"] * 4.0, rel=1e-3)
+        # the reported sigma takes in the side minima: at least the local one
+        assert r["sigma_s"] >= r["sigma_fisher_s"] > 0
+        assert f["detections/crossing_time_sigma_fisher_s"][0, 0] == pytest.approx(
+            r["sigma_fisher_s"])
+        assert f["detections/side_minima_weight"][0, 0] == pytest.approx(
+            r["side_minima_weight"])
         assert r["ambiguity_index"] == pytest.approx(f["detections/ambiguity_index"][0, 0])
     png = tmp_path / "tf.png"
     rc, _, err = run(capsys, "plot", c, "--kind", "tfmap", "-o", png)

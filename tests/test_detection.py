@@ -301,8 +301,9 @@ def test_clipped_matched_filter_equals_the_projection_inside_the_record():
 
 def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
                  chirp_slope=True, v=V, accel=0.0):
+    """(errors, reported sigma_s, pd, sigma_fisher_s) over the detected trials."""
     rng = np.random.default_rng(seed)
-    err, sig, hits = [], [], 0
+    err, sig, sig_f, hits = [], [], [], 0
     for _ in range(n):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)  # the middle of the 10 s record, not known
         t, y, _ = simulate(rng, rects, lam, d, cn0, t0, phase=phase, v=v, accel=accel)
@@ -312,15 +313,17 @@ def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
             hits += 1
             err.append(det.time_s - t0)
             sig.append(det.sigma_s)
-    return np.array(err), np.array(sig), hits / n
+            sig_f.append(det.sigma_fisher_s)
+    return np.array(err), np.array(sig), hits / n, np.array(sig_f)
 
 
 def _assert_efficient(err, sig, crlb, n):
+    # sig: the local sigma (sigma_fisher_s)
     rmse = np.sqrt(np.mean(err ** 2))
     assert rmse <= 1.5 * crlb, f"RMSE {rmse:.3g} s > 1.5 CRLB {crlb:.3g} s"
     # bias: the specification CRLB / 3 plus 4 standard errors of the mean of n trials
     assert abs(np.mean(err)) <= crlb / 3 + 4 * rmse / np.sqrt(n)
-    # the reported 1-sigma is the fit's inverse Fisher information: the bound, to 10 %
+    # the local 1-sigma is the fit's inverse Fisher information: the bound, to 10 %
     assert np.sqrt(np.mean(sig ** 2)) == pytest.approx(crlb, rel=0.1)
 
 
@@ -330,17 +333,18 @@ def _assert_efficient(err, sig, crlb, n):
 ])
 def test_efficiency_fast(rects, lam, d, cn0, seed):
     n = 24
-    err, sig, pd = _monte_carlo(rects, lam, d, cn0, n, seed)
+    err, sig, pd, sig_f = _monte_carlo(rects, lam, d, cn0, n, seed)
     assert pd == 1.0
-    _assert_efficient(err, sig, bound(rects, lam, d, cn0), n)
+    _assert_efficient(err, sig_f, bound(rects, lam, d, cn0), n)
 
 
 def test_efficiency_fast_constant_speed_known():
     # chirp_slope=False: the speed known to be constant, the bound on t0 alone
     n = 16
-    err, sig, pd = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 12, chirp_slope=False)
+    err, sig, pd, sig_f = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 12,
+                                       chirp_slope=False)
     assert pd == 1.0
-    _assert_efficient(err, sig, bound(D.A320_RECTS, L1, 7e3, 45.0, accel_free=False), n)
+    _assert_efficient(err, sig_f, bound(D.A320_RECTS, L1, 7e3, 45.0, accel_free=False), n)
 
 
 def test_ambiguity_index_is_sigma_times_the_doppler_span():
@@ -356,6 +360,48 @@ def test_ambiguity_index_is_sigma_times_the_doppler_span():
         expected = bound(D.A320_RECTS, L1, 2e3, cn0) * mu * 2 * FIT_W
         assert det.ambiguity_index == pytest.approx(expected, rel=0.15)
         assert (det.ambiguity_index > D.AMBIGUITY_THRESHOLD) == (cn0 < 40)
+
+
+def test_sigma_takes_in_the_side_minima_in_the_threshold_region():
+    # A320 at 2 km, L1, 35 dB-Hz: the likelihood's threshold region (ambiguity index
+    # about 0.22), where side minima along the chirp-rate slope are nearly as likely as the
+    # fit's and the fit's inverse Fisher information alone understates the error (by 1.7
+    # to 1.9 on 100 trials, docs/detection.md). Truth: the simulated t0. With the side
+    # minima's spread in sigma_s, RMSE / RMS(sigma_s) of 30 trials is within 1 +- 0.35
+    # (2.5 standard deviations of sqrt(chi2_30 / 30) for Gaussian errors) and the errors
+    # are within 2 sigma_s in at least 80 % (Gaussian 95 %); sigma_s >= sigma_fisher_s.
+    # (Measured on these 29 detections: 1.03 and 0.93; with sigma_fisher_s 1.57 and 0.83.)
+    n = 30
+    rng = np.random.default_rng(2351)
+    err, sig, sig_f, w = [], [], [], []
+    for _ in range(n):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, 35.0, t0)
+        det = D.detect(t, y, L1, T_INT)
+        if not det.detected:  # pd about 0.99 here
+            continue
+        err.append(det.time_s - t0)
+        sig.append(det.sigma_s)
+        sig_f.append(det.sigma_fisher_s)
+        w.append(det.side_minima_weight)
+    err, sig, sig_f, w = map(np.array, (err, sig, sig_f, w))
+    assert err.size >= 27
+    assert np.all(sig >= sig_f) and np.all((w >= 0) & (w <= 1))
+    assert np.any(w > 0.1)
+    ratio = np.sqrt(np.mean(err ** 2) / np.mean(sig ** 2))
+    assert ratio == pytest.approx(1.0, abs=0.35), ratio
+    assert np.mean(np.abs(err) <= 2 * sig) >= 0.8
+
+
+def test_sigma_is_the_fisher_one_without_side_minima():
+    # 50 dB-Hz, A320 at 7 km (ambiguity index about 0.05): no side minimum within
+    # SIDE_MINIMA_NLL of the fit's, so sigma_s is its inverse Fisher information exactly
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 50.0, 5.0 + rng.uniform(-0.5, 0.5))
+        det = D.detect(t, y, L1, T_INT)
+        assert det.side_minima_weight < 1e-4
+        assert det.sigma_s == pytest.approx(det.sigma_fisher_s, rel=1e-4)
 
 
 def test_faint_plate_chirp_rate_is_not_an_alias_of_the_half_length_grid():
@@ -394,11 +440,12 @@ def test_noiseless_accelerating_crossing():
 
 def test_amplitude_only_reaches_its_own_bound():
     n = 16
-    err, sig, pd = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 21, amplitude_only=True)
+    err, sig, pd, sig_f = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 21,
+                                       amplitude_only=True)
     assert pd == 1.0
     crlb_amp = bound(D.A320_RECTS, L1, 7e3, 45.0, amplitude_only=True)
     assert crlb_amp > bound(D.A320_RECTS, L1, 7e3, 45.0)
-    _assert_efficient(err, sig, crlb_amp, n)
+    _assert_efficient(err, sig_f, crlb_amp, n)
 
 
 def test_residual_direct_phase_is_absorbed():
@@ -407,9 +454,9 @@ def test_residual_direct_phase_is_absorbed():
     # direct path known (the extra nuisance costs < 0.5 %, test above)
     n = 12
     phase = lambda t: 0.5 + 0.05 * t + 0.2 * np.sin(2 * np.pi * 0.05 * t)  # noqa: E731
-    err, sig, pd = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 31, phase=phase)
+    err, sig, pd, sig_f = _monte_carlo(D.A320_RECTS, L1, 7e3, 45.0, n, 31, phase=phase)
     assert pd == 1.0
-    _assert_efficient(err, sig, bound(D.A320_RECTS, L1, 7e3, 45.0), n)
+    _assert_efficient(err, sig_f, bound(D.A320_RECTS, L1, 7e3, 45.0), n)
 
 
 def test_detection_map_on_request():
@@ -483,19 +530,21 @@ def test_efficiency_thorough(sig, name, d):
     claimed = CLAIMED_FROM[(sig, name, d)]
     n = 100
     for cn0 in (30.0, 35.0, 40.0, 45.0, 50.0):
-        err, sig_s, pd = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + d))
+        err, sig_s, pd, sig_f = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + d))
         crlb = bound(rects, lam, d, cn0)
         if err.size:
             rmse = np.sqrt(np.mean(err ** 2))
             n_out = int(np.sum(np.abs(err) > 5 * crlb))
             print(f"\n{sig} {name} {d / 1e3:.0f} km {cn0:.0f} dB-Hz: pd {pd:.2f} CRLB "
                   f"{crlb * 1e3:.3f} ms RMSE/CRLB {rmse / crlb:.2f} bias/CRLB "
-                  f"{np.mean(err) / crlb:+.2f} sigma/CRLB "
-                  f"{np.sqrt(np.mean(sig_s ** 2)) / crlb:.2f} |err| > 5 CRLB: {n_out}")
+                  f"{np.mean(err) / crlb:+.2f} sigma_fisher/CRLB "
+                  f"{np.sqrt(np.mean(sig_f ** 2)) / crlb:.2f} RMSE/RMS(sigma_s) "
+                  f"{rmse / np.sqrt(np.mean(sig_s ** 2)):.2f} |err| <= 2 sigma_s "
+                  f"{np.mean(np.abs(err) <= 2 * sig_s):.2f} |err| > 5 CRLB: {n_out}")
         else:
             print(f"\n{sig} {name} {d / 1e3:.0f} km {cn0:.0f} dB-Hz: pd {pd:.2f}")
         if claimed is not None and cn0 >= claimed and pd >= 0.9:
-            _assert_efficient(err, sig_s, crlb, err.size)
+            _assert_efficient(err, sig_f, crlb, err.size)
 
 
 ACCEL_CASES = [("gps-l1ca", "A320", 7e3, 350.0, 50.0), ("bds-b3i", "A320", 7e3, 350.0, 50.0),
@@ -521,18 +570,19 @@ def test_accelerating_thorough(sig, name, d, v, acc):
     lam = signals.get(sig).wavelength_m
     n = 40
     for cn0 in (45.0, 50.0):
-        err, sig_s, pd = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + acc), v=v,
-                                      accel=acc)
+        err, sig_s, pd, sig_f = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + acc),
+                                             v=v, accel=acc)
         crlb = bound(rects, lam, d, cn0, v=v, accel=acc)
         c0 = bound(rects, lam, d, cn0, v=v, accel=acc, accel_free=False)
         rmse = np.sqrt(np.mean(err ** 2))
         print(f"\n{sig} {name} {d / 1e3:.0f} km v {v:.0f} a {acc:.0f} {cn0:.0f} dB-Hz: pd "
               f"{pd:.2f} CRLB(a free) {crlb * 1e3:.3f} ms (a known {c0 * 1e3:.3f}) RMSE/CRLB "
-              f"{rmse / crlb:.2f} bias/CRLB {np.mean(err) / crlb:+.2f} sigma/CRLB "
-              f"{np.sqrt(np.mean(sig_s ** 2)) / crlb:.2f}")
+              f"{rmse / crlb:.2f} bias/CRLB {np.mean(err) / crlb:+.2f} sigma_fisher/CRLB "
+              f"{np.sqrt(np.mean(sig_f ** 2)) / crlb:.2f} RMSE/RMS(sigma_s) "
+              f"{rmse / np.sqrt(np.mean(sig_s ** 2)):.2f}")
         claimed = ACCEL_CLAIMED_FROM[(sig, name, v)]
         if claimed is not None and cn0 >= claimed and pd >= 0.9:
-            _assert_efficient(err, sig_s, crlb, err.size)
+            _assert_efficient(err, sig_f, crlb, err.size)
 
 
 @pytest.mark.slow
@@ -541,15 +591,16 @@ def test_amplitude_only_thorough(sig, d):
     lam = signals.get(sig).wavelength_m
     n = 60
     for cn0 in (40.0, 45.0, 50.0):
-        err, sig_s, pd = _monte_carlo(D.A320_RECTS, lam, d, cn0, n, int(cn0 * 10 + d) + 1,
-                                      amplitude_only=True)
+        err, sig_s, pd, sig_f = _monte_carlo(D.A320_RECTS, lam, d, cn0, n,
+                                             int(cn0 * 10 + d) + 1, amplitude_only=True)
         crlb = bound(D.A320_RECTS, lam, d, cn0, amplitude_only=True)
         rmse = np.sqrt(np.mean(err ** 2))
         print(f"\n|y| {sig} A320 {d / 1e3:.0f} km {cn0:.0f} dB-Hz: pd {pd:.2f} CRLB(|y|) "
               f"{crlb * 1e3:.3f} ms RMSE/CRLB {rmse / crlb:.2f} bias/CRLB "
-              f"{np.mean(err) / crlb:+.2f}")
+              f"{np.mean(err) / crlb:+.2f} RMSE/RMS(sigma_s) "
+              f"{rmse / np.sqrt(np.mean(sig_s ** 2)):.2f}")
         if cn0 >= 45.0:
-            _assert_efficient(err, sig_s, crlb, err.size)
+            _assert_efficient(err, sig_f, crlb, err.size)
 
 
 def _oracle_tool():
