@@ -77,8 +77,11 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    complex, K = 1 and K = 2 tried and K = 2 kept when it lowers the chi-square by more than
    ``model_select_chi2``. The noise variance is measured from the fit's residual,
    sigma^2 = RSS / (N - n_par / 2) (complex), sigma_A^2 = RSS / (N - n_par) (amplitude), and
-   sigma_s is the t0 element of the inverse Fisher information of the fit at its solution,
-   cov = (sigma^2 / 2) [Re(J^H J)]^-1 (complex), sigma_A^2 (J^T J)^-1 (amplitude). The
+   sigma_fisher_s is the t0 element of the inverse Fisher information of the fit at its
+   solution, cov = (sigma^2 / 2) [Re(J^H J)]^-1 (complex), sigma_A^2 (J^T J)^-1 (amplitude);
+   with the slope fitted, sigma_s adds the spread of the likelihood's side minima along the
+   slope (`_side_minima`), sigma_s^2 = sigma_fisher_s^2 + sum_k w_k (t_k - t0)^2, the w_k
+   their likelihoods relative to the fit's (all but nil outside the threshold region). The
    searches use a tabulated F (`_F_fast`, error < 5e-6); the final fit and its information
    use scipy's exact Fresnel integrals. The hot loops (the table look-ups, the model and its
    Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`,
@@ -651,8 +654,12 @@ class Detection:
     """One channel's crossing.
 
     detected: the max-cell test fired (p_value <= p_fa). time_s: crossing time (s; NaN when
-    not detected). sigma_s: 1-sigma of time_s from the fit's inverse Fisher information with
-    the measured noise variance (s). chirp_rate_hzps: mu = alpha^2 / 2 of the fit (Hz/s).
+    not detected). sigma_s: 1-sigma of time_s (s): sqrt(sigma_fisher_s^2 + sum_k w_k (t_k -
+    time_s)^2) over the likelihood's minima along the chirp-rate slope (minima_time_s t_k,
+    minima_weight w_k, `_side_minima`; sigma_fisher_s alone with chirp_slope=False).
+    sigma_fisher_s: the fit's inverse Fisher information with the measured noise variance
+    (s), the local part. side_minima_weight: 1 - w_0, the likelihood's weight of the minima
+    other than the reported one (0 outside the threshold region). chirp_rate_hzps: mu = alpha^2 / 2 of the fit (Hz/s).
     snr_db: 10 log10(sum |S_fit|^2 / sigma^2) over the fit window (sigma^2 the complex noise
     variance; for amplitude-only input 2 x the measured |y| variance). statistic: max cell over
     mean cell of the detection map; threshold: its value at p_fa; p_value: P(statistic >
@@ -668,11 +675,14 @@ class Detection:
     beta_per_s2: the chirp-rate slope of x = alpha tau + beta tau^2 (0 with
     chirp_slope=False); accel_over_v_per_s: 2 beta / alpha = acc / v (1/s), the along-track
     acceleration over the speed.
-    ambiguity_index: sigma_s B, B = mu (t2 - t1) the signature's Doppler span over the fit
-    window: sigma_s in units of the spacing 1 / B of the likelihood's side minima in t0.
-    Below AMBIGUITY_THRESHOLD (0.18) the error is sigma_s to within 1.2 to 1.5; above it the
-    likelihood's threshold region, where side minima as likely as the truth's make the
-    error 2 to 4 x sigma_s (docs/detection.md, measured).
+    ambiguity_index: sigma_fisher_s B, B = mu (t2 - t1) the signature's Doppler span over
+    the fit window: the local sigma in units of the spacing 1 / B of the likelihood's side
+    minima in t0. Below AMBIGUITY_THRESHOLD (0.18) the error is sigma_fisher_s to within 1.2
+    to 1.5; above it the likelihood's threshold region, where side minima as likely as the
+    truth's make the error 2 to 4 x sigma_fisher_s, and sigma_s, which takes them in, is
+    within about 1.1 to 1.3 of it (docs/detection.md, measured).
+    minima_time_s, minima_weight: the minima along the slope (the reported one first) and
+    their normalised likelihood weights (empty with chirp_slope=False).
     """
 
     detected: bool
@@ -704,6 +714,8 @@ class Detection:
     ambiguity_index: float = math.nan
     sigma_fisher_s: float = math.nan
     side_minima_weight: float = 0.0
+    minima_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    minima_weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1589,8 +1601,9 @@ PAIR_SCAN_FAINT = (0.2, 20, 1)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
 PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
-# `Detection.ambiguity_index` (sigma_s mu (t2 - t1)) above which the likelihood's threshold
-# region begins and sigma_s understates the error (2 to 4 x beyond it, 1.2 to 1.5 x below;
+# `Detection.ambiguity_index` (sigma_fisher_s mu (t2 - t1)) above which the likelihood's
+# threshold region begins and sigma_fisher_s understates the error (2 to 4 x beyond it, 1.2
+# to 1.5 x below;
 # measured over the slow suite's 2626 detections, docs/detection.md "The ambiguity index")
 AMBIGUITY_THRESHOLD = 0.18
 # the final fit's profile along beta (`_beta_profile`): +- BETA_PROFILE_U units u =
@@ -2329,6 +2342,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         t_k, w_k = _side_minima(fast, yw, th, sig2_c, det.sigma_fisher_s, dt)
         var_side = float(np.sum(w_k * (t_k - t0) ** 2))
         det.side_minima_weight = float(1.0 - w_k[0])
+        det.minima_time_s, det.minima_weight = t_k, w_k
     det.sigma_s = float(math.sqrt(max(var_t0, 0.0) + var_side))
     det.alpha_per_s = float(alpha)
     det.chirp_rate_hzps = float(0.5 * alpha ** 2)

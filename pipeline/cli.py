@@ -421,7 +421,9 @@ def cmd_detect(args):
             human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
                          f" ms, {r['chirp_rate_hzps']:.3g} Hz/s, SNR {r['snr_db']:.1f} dB"
                          + (f", ambiguity {r['ambiguity_index']:.2f} (above "
-                            f"{AMBIGUITY_THRESHOLD}: the error may be 2-4 x the sigma)"
+                            f"{AMBIGUITY_THRESHOLD}: the likelihood's threshold region, "
+                            f"side minima weigh {r['side_minima_weight'] or 0.0:.2f} in the "
+                            "sigma)"
                             if (r["ambiguity_index"] or 0.0) > AMBIGUITY_THRESHOLD else "")
                          + (f"  (true {r['true_time_s']:.6f})" if r.get("true_time_s")
                             is not None else ""))
