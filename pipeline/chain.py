@@ -3,8 +3,9 @@ estimate a stored correlations file), with the JSON summary and the one-page rep
 (DESIGN.md sections 1 and 7).
 
 Folder: ``correlations.h5`` (run only), ``detections.h5``, ``estimate.h5``,
-``summary.json``, ``report.png``. The stages write into ``DIR.partial/``; only when all of
-them have finished are the files moved into DIR (and a file of a previous run that this
+``summary.json``, ``report.png``. The stages write into a staging folder of this run's own
+beside DIR (``.DIR.partial-XXXX/``, `staged_folder`); only when all of them have finished
+are the files moved into DIR (and a file of a previous run that this
 one does not produce, e.g. an estimate now refused, removed), so a failed or killed run
 leaves DIR as it was. All outputs are checked before any work: an existing folder is
 refused whole unless ``--overwrite``.
@@ -12,10 +13,8 @@ refused whole unless ``--overwrite``.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from fsrsim.estimators import GeometryError
 from . import detect as detstage
 from . import estimate as eststage
 from . import h5io
+from .folders import refuse_existing, staged_folder
 
 NAMES = ("correlations.h5", "detections.h5", "estimate.h5", "summary.json", "report.png")
 
@@ -35,39 +35,14 @@ def outputs(folder, with_correlations=True):
 
 
 def check_outputs(folder, overwrite, with_correlations=True):
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise h5io.OutputExists(f"{folder}: exists and is not a folder")
-    if not overwrite:
-        for p in outputs(folder, with_correlations):
-            if p.exists():
-                raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
-                                        "--overwrite")
+    refuse_existing(folder, [p.name for p in outputs(folder, with_correlations)], overwrite)
 
 
-@contextlib.contextmanager
 def staging(folder, with_correlations=True):
-    """A DIR.partial/ folder for the stages; its files replace DIR's when the block ends
-    normally (also with an exit code of 2: a refused estimate is a complete result)."""
-    folder = Path(folder)
-    stage = folder.with_name(folder.name + ".partial")
-    if stage.exists():
-        shutil.rmtree(stage)
-    try:
-        stage.mkdir(parents=True)
-    except OSError as exc:
-        raise h5io.InputError(f"{folder}: cannot write the outputs here ({exc})") from None
-    try:
-        yield stage
-        folder.mkdir(parents=True, exist_ok=True)
-        for p in outputs(folder, with_correlations):
-            new = stage / p.name
-            if new.exists():
-                os.replace(new, p)
-            else:
-                p.unlink(missing_ok=True)  # a previous run's file this run did not produce
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+    """The stages' staging folder (`staged_folder`); its files replace DIR's when the block
+    ends normally (also with an exit code of 2: a refused estimate is a complete result),
+    and a previous run's output this run did not produce is removed."""
+    return staged_folder(folder, [p.name for p in outputs(folder, with_correlations)])
 
 
 def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite,

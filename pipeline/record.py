@@ -28,10 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +37,7 @@ from fsrsim import scene as scenemod, signals, simulate as simmod
 
 from . import h5io
 from .executor import progress_bar
+from .folders import refuse_existing, staged_folder
 from .ingest import sat_id
 from .recordings import check_format, write
 
@@ -79,25 +77,16 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
     shown = str(out_dir)
     out_dir = Path(out_dir).resolve()
     names = [f"{r}.dat" for r in sc.rx_id] + ["stations.toml", "truth.json"]
-    if out_dir.exists() and not out_dir.is_dir():
-        raise h5io.OutputExists(f"{shown}: exists and is not a folder")
-    if not overwrite:
-        for nme in names:
-            if (out_dir / nme).exists():
-                raise h5io.OutputExists(f"{out_dir / nme}: exists; refusing to overwrite it "
-                                        "without --overwrite")
+    refuse_existing(out_dir, names, overwrite, shown)
     spec = sc.sim_spec("sample")  # (checked there)
     _check(sc, spec)
     scene = sc.scene()
     sig = signals.get(spec.signal)
     amps = [math.sqrt(10 ** (c / 10) / spec.sample_rate_hz) for c in spec.cn0_dbhz]
     full_scale = NOISE_BOUND + 2.5 * sum(amps)
-    try:  # a staging folder of this run's own beside DIR (never someone else's)
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
-    except OSError as exc:
-        raise h5io.InputError(f"{shown}: cannot write the recordings here ({exc})") from None
-    try:
+    # a previous recording's files this one does not replace are removed with the move
+    old = _previous_files(out_dir) if overwrite else []
+    with staged_folder(out_dir, names, old, shown, "the recordings") as stage:
         n_per = int(round(spec.sample_rate_hz * sig.code_period_s))
         n_blocks = int(np.floor(spec.duration_s / sig.code_period_s + 1e-9))
         counts, stats = [], {"clipped": 0}
@@ -125,15 +114,6 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
                        for n in range(len(sc.tx_id)) for k in range(len(sc.rx_id))],
             source=f"simulation:{sc.name}", seed=int(spec.seed))
         (stage / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        old = _previous_files(out_dir) if overwrite else []
-        for nme in names:
-            os.replace(stage / nme, out_dir / nme)
-        for f in old:  # a previous recording's files this one does not replace
-            if f not in names:
-                (out_dir / f).unlink(missing_ok=True)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
     return dict(output=shown, files=[str(Path(shown) / f"{r}.dat") for r in sc.rx_id],
                 samples=counts[0], format=fmt, sample_rate_hz=spec.sample_rate_hz,
                 signal=spec.signal, clipped=stats["clipped"])

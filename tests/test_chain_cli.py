@@ -223,11 +223,17 @@ def test_detect_bad_files(tmp_path, capsys):
 def test_run_folder_is_replaced_whole_or_not_at_all(tmp_path, capsys, monkeypatch, a320_t3):
     """Found in review: a bad --p-fa is refused before any work; a run whose estimate is now
     refused removes the previous run's estimate.h5; a run failing half-way leaves the
-    folder exactly as it was (the stages write into DIR.partial)."""
+    folder exactly as it was (the stages write into a staging folder of their own)."""
     out = tmp_path / "run"
     rc, _, err = run(capsys, "run", a320_t3, "--out", out, "--p-fa", "2", "--quiet")
     assert rc == 2 and "--p-fa" in err and not out.exists()
+    keep = tmp_path / "run.partial"  # someone else's folder of that name is not touched
+    keep.mkdir()
+    (keep / "precious.txt").write_text("mine")
     assert run(capsys, "run", a320_t3, "--out", out, "--quiet")[0] == 0
+    assert (keep / "precious.txt").read_text() == "mine"
+    keep.joinpath("precious.txt").unlink()
+    keep.rmdir()
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     from pipeline import detect as detstage
 
@@ -238,7 +244,7 @@ def test_run_folder_is_replaced_whole_or_not_at_all(tmp_path, capsys, monkeypatc
     rc, _, err = run(capsys, "run", a320_t3, "--out", out, "--quiet", "--overwrite")
     assert rc == 1
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert not (tmp_path / "run.partial").exists()
+    assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]  # staging removed
     monkeypatch.undo()
     rc, o, _ = run(capsys, "run", BENCH, "--out", out, "--quiet", "--overwrite", "--json")
     assert rc == 2 and json.loads(o)["estimate"] is None  # one baseline: refused

@@ -1,0 +1,55 @@
+"""Output folders written whole or not at all: `fsr run`, `fsr replay` (pipeline.chain) and
+`fsr record` (pipeline.record) refuse existing outputs before any work, write into a
+staging folder of their own beside the folder, and move the files in only when all are
+complete."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from . import h5io
+
+
+def refuse_existing(folder, names, overwrite, shown=None):
+    """Refuse (OutputExists, exit 2) a folder that is a file, or, without overwrite, one
+    that holds any of names; before any work."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise h5io.OutputExists(f"{shown or folder}: exists and is not a folder")
+    if not overwrite:
+        for n in names:
+            if (folder / n).exists():
+                raise h5io.OutputExists(f"{folder / n}: exists; refusing to overwrite it "
+                                        "without --overwrite")
+
+
+@contextlib.contextmanager
+def staged_folder(folder, names, stale=(), shown=None, what="the outputs"):
+    """A staging folder of this run's own beside folder (``.NAME.partial-XXXX``, never
+    another run's) for the files `names`. When the block ends normally, each of names
+    written there replaces folder's, those not written and the `stale` ones (a previous
+    run's files this one does not make) are removed from folder; when it raises, folder is
+    left as it was. The staging folder is removed either way."""
+    folder = Path(folder)
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{folder.name}.partial-", dir=folder.parent))
+    except OSError as exc:
+        raise h5io.InputError(f"{shown or folder}: cannot write {what} here ({exc})") from None
+    try:
+        yield stage
+        folder.mkdir(parents=True, exist_ok=True)
+        for n in names:
+            if (stage / n).exists():
+                os.replace(stage / n, folder / n)
+            else:
+                (folder / n).unlink(missing_ok=True)
+        for n in stale:
+            if n not in names:
+                (folder / n).unlink(missing_ok=True)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
