@@ -252,6 +252,17 @@ def pair_blocks(sc, sig, n, k, t_blk, sign):
     return blocks, S
 
 
+def recording_layout(spec: SimSpec):
+    """(n_per, n_blocks, amplitudes) of the raw recording of `receiver_samples`: samples a
+    code period, the whole code periods in the duration, and each satellite's amplitude
+    sqrt((C/N0)_n / fs) against the unit noise variance per complex sample."""
+    sig = signals.get(spec.signal)
+    fs = spec.sample_rate_hz
+    n_per = int(round(fs * sig.code_period_s))
+    n_blocks = int(math.floor(spec.duration_s / sig.code_period_s + 1e-9))
+    return n_per, n_blocks, [math.sqrt(10 ** (c / 10) / fs) for c in spec.cn0_dbhz]
+
+
 def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
     """The IF recording of receiver k, as a generator of complex64 chunks of
     ``chunk_blocks`` code periods (never the whole recording): every satellite's direct
@@ -264,8 +275,7 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
     sig = signals.get(spec.signal)
     Tc = sig.code_period_s
     fs = spec.sample_rate_hz
-    n_per = int(round(fs * Tc))
-    n_blocks = int(math.floor(spec.duration_s / Tc + 1e-9))
+    n_per, n_blocks, amps = recording_layout(spec)
     seed32 = sample_noise_seed(spec.seed)
     sats = []
     t_blk = (np.arange(n_blocks) + 0.5) * Tc
@@ -274,7 +284,7 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
         nh = _secondary_signs(sig, spec.prn[n], n_blocks)
         blocks, _ = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
         sats.append((codes.bipolar(spec.signal, spec.prn[n]).astype(float), blocks,
-                     math.sqrt(10 ** (spec.cn0_dbhz[n] / 10) / fs)))
+                     amps[n]))
     noise_db = 10 * math.log10(fs)  # the C/N0 at which unit amplitude has unit noise
     rx_key = stable_key(f"rx:{rx_id[k]}")
     for b0 in range(0, n_blocks, chunk_blocks):

@@ -27,13 +27,12 @@ strong ones.
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 
 import numpy as np
 
-from fsrsim import scene as scenemod, signals, simulate as simmod
+from fsrsim import scene as scenemod, simulate as simmod
 
 from . import h5io
 from .executor import progress_bar
@@ -81,14 +80,11 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
     spec = sc.sim_spec("sample")  # (checked there)
     _check(sc, spec)
     scene = sc.scene()
-    sig = signals.get(spec.signal)
-    amps = [math.sqrt(10 ** (c / 10) / spec.sample_rate_hz) for c in spec.cn0_dbhz]
+    n_per, n_blocks, amps = simmod.recording_layout(spec)
     full_scale = NOISE_BOUND + 2.5 * sum(amps)
     # a previous recording's files this one does not replace are removed with the move
     old = _previous_files(out_dir) if overwrite else []
     with staged_folder(out_dir, names, old, shown, "the recordings") as stage:
-        n_per = int(round(spec.sample_rate_hz * sig.code_period_s))
-        n_blocks = int(np.floor(spec.duration_s / sig.code_period_s + 1e-9))
         counts, stats = [], {"clipped": 0}
         with progress_bar(len(sc.rx_id) * n_blocks, "record", "ms", progress) as bar:
             for k, rid in enumerate(sc.rx_id):
