@@ -417,11 +417,6 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
                 dll_step = cfg.dll_bw_hz * 4.0 * T * _envelope_dll(e, l_, d)
                 if (m + 1) % 20 == 0 and m + 1 >= 60:
                     df_code = squared_search([out[k][:m + 1] for k in "EPL"], T)
-                if m == n0 - 1:
-                    w = np.exp(-2j * math.pi * df_code * T * np.arange(n0))
-                    edge = bit_sync_power(out["P"][:n0] * w, bit_period)
-                    filt.x = f = f + df_code
-                    df_code = 0.0
             elif o_ is None:
                 dll_step = cfg.dll_bw_hz * 4.0 * T * _envelope_dll(e, l_, d)
             elif (m + 1 - o_) % bit_period == 0:
@@ -431,8 +426,12 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
                     np.dot(out["L"][m + 1 - bit_period:m + 1], w), d)
             if nh_c is not None and (m + 1) % bit_period == 0 and m + 1 >= 3 * bit_period:
                 o_, df_code, _ = nh_search([out[k][:m + 1] for k in "EPL"], secondary, T)
-            if m == n0 - 1 and nh_c is not None:
-                nh_off = o_
+            if m == n0 - 1:  # stage 0's end: its frequency into the carrier NCO
+                if nh_c is None:  # the bit edges, on the prompts with that frequency wiped
+                    w = np.exp(-2j * math.pi * df_code * T * np.arange(n0))
+                    edge = bit_sync_power(out["P"][:n0] * w, bit_period)
+                else:
+                    nh_off = o_
                 filt.x = f = f + df_code
                 df_code = 0.0
         elif m < q:
