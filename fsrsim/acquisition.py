@@ -146,19 +146,23 @@ def _local_peaks(grid, g, i0, k0, dopplers, n_max=8):
     return tuple(out)
 
 
+def _replica(signal, fs_hz, r):
+    """One code period of acquisition r's replica: its code at its phase, its Doppler."""
+    n = int(round(fs_hz * get(signal).code_period_s))
+    t = np.arange(n) / fs_hz
+    c = np.roll(sampled_code(signal, r.prn, fs_hz, n).astype(float), r.code_phase_samples)
+    return c * np.exp(2j * np.pi * r.doppler_hz * t)
+
+
+def _rho2(ra, rb):
+    return float(np.abs(np.vdot(rb, ra) / ra.size) ** 2)
+
+
 def cross_correlation(signal, fs_hz, a, b):
     """|rho|^2 of two acquisitions' replicas over one code period: the power that satellite
     a, at unit amplitude with its code phase and Doppler, puts into b's replica at b's cell,
     relative to a's own peak (Gold codes: at most (65/1023)^2 for C/A at equal Doppler)."""
-    sig = get(signal)
-    n = int(round(fs_hz * sig.code_period_s))
-    t = np.arange(n) / fs_hz
-
-    def replica(r):
-        c = np.roll(sampled_code(signal, r.prn, fs_hz, n).astype(float), r.code_phase_samples)
-        return c * np.exp(2j * np.pi * r.doppler_hz * t)
-
-    return float(np.abs(np.vdot(replica(b), replica(a)) / n) ** 2)
+    return _rho2(_replica(signal, fs_hz, a), _replica(signal, fs_hz, b))
 
 
 def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
@@ -176,13 +180,15 @@ def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
     every detection as searched."""
     sig = get(signal)
     res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
-    found = []
+    found, kept = [], []  # the kept detections and their replicas (`cross_correlation`)
     for r in sorted((r for r in res if r.detected), key=lambda r: -r.metric):
         for f, k, m in ((r.doppler_hz, r.code_phase_samples, r.metric),) + r.alternatives:
             c = dataclasses.replace(r, doppler_hz=f, code_phase_samples=k, metric=m)
-            leak = sum(cross_correlation(signal, fs_hz, a, c) * (a.metric - 1) for a in found)
+            rc = _replica(signal, fs_hz, c) if found else None
+            leak = sum(_rho2(ra, rc) * (a.metric - 1) for a, ra in zip(found, kept))
             if m - xcorr_margin * leak > r.threshold:
                 found.append(c)
+                kept.append(rc if rc is not None else _replica(signal, fs_hz, c))
                 break
     found.sort(key=lambda r: -r.metric)
     return found, res
