@@ -659,7 +659,8 @@ class Detection:
     minima_weight w_k, `_side_minima`; sigma_fisher_s alone with chirp_slope=False).
     sigma_fisher_s: the fit's inverse Fisher information with the measured noise variance
     (s), the local part. side_minima_weight: 1 - w_0, the likelihood's weight of the minima
-    other than the reported one (0 outside the threshold region). chirp_rate_hzps: mu = alpha^2 / 2 of the fit (Hz/s).
+    other than the reported one (0 outside the threshold region). chirp_rate_hzps:
+    mu = alpha^2 / 2 of the fit (Hz/s).
     snr_db: 10 log10(sum |S_fit|^2 / sigma^2) over the fit window (sigma^2 the complex noise
     variance; for amplitude-only input 2 x the measured |y| variance). statistic: max cell over
     mean cell of the detection map; threshold: its value at p_fa; p_value: P(statistic >
@@ -1812,9 +1813,10 @@ def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
     the others taken where the walk left them (their cost an upper bound: a weight on the
     low side). Each is kept when it is more than sigma_t0 / 2 from th's crossing time and
     from the others kept (a minimum of its own, with the samples' cost there), dropped when
-    it falls back into th's basin (a bump of the walk's one-step profile). Weights: the likelihood relative to the lowest,
-    exp(-(cost_k - cost_min) / nll_unit) (nll_unit: sigma^2 for complex samples, 2 sigma_A^2
-    for amplitude-only: the cost in units of the negative log-likelihood).
+    it falls back into th's basin (a bump of the walk's one-step profile). Weights: the
+    likelihood relative to the lowest, exp(-(cost_k - cost_min) / nll_unit) (nll_unit:
+    sigma^2 for complex samples, 2 sigma_A^2 for amplitude-only: the cost in units of the
+    negative log-likelihood).
     Returns (t0_k, w_k): the minima's crossing times (s) and normalised weights, th's first."""
     cost = fit.residual(th, yw)[1]
     K = fit.K
@@ -2337,8 +2339,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     var_side = 0.0
     if fit.slope and SIDE_MINIMA:
         # the likelihood's side minima along beta, in the sigma (`_side_minima`)
-        fast = _Fit(tw, fit.t_ref, fit.scale, fit.K, int(direct_degree), real, fast=True,
-                    slope=True)
+        fast = _Fit(tw, fit.t_ref, fit.scale, fit.K, fit.deg, real, fast=True, slope=True)
         t_k, w_k = _side_minima(fast, yw, th, sig2_c, det.sigma_fisher_s, dt)
         var_side = float(np.sum(w_k * (t_k - t0) ** 2))
         det.side_minima_weight = float(1.0 - w_k[0])

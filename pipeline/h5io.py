@@ -245,10 +245,10 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
         docs = dict(p_value="P(statistic this large | noise only)",
                     statistic="max cell over mean cell of the detection map",
                     threshold="the statistic's threshold at the stated p_fa",
-                    ambiguity_index="local sigma of the crossing time times the signature's Doppler "
-                    f"span over the fit window; above {AMBIGUITY_THRESHOLD} the likelihood's "
-                    "threshold region, where the error is 2 to 4 x the sigma "
-                    "(docs/detection.md)",
+                    ambiguity_index="local sigma of the crossing time times the signature's "
+                    f"Doppler span over the fit window; above {AMBIGUITY_THRESHOLD} the "
+                    "likelihood's threshold region, where the error is 2 to 4 x the local "
+                    "sigma (docs/detection.md)",
                     side_minima_weight="the likelihood's weight of its side minima along the "
                     "chirp-rate slope, other than the reported crossing's; their spread is "
                     "in crossing_time_sigma_s")
