@@ -249,17 +249,7 @@ def cmd_acquire(args):
     if not 0 < args.p_fa < 1:
         raise cfgmod.ConfigError(f"--p-fa: expected a probability between 0 and 1, found "
                                  f"{args.p_fa}")
-    prns = None
-    if args.prn:
-        try:
-            prns = [int(p) for p in args.prn.split(",")]
-        except ValueError:
-            raise cfgmod.ConfigError(f"--prn: expected PRN numbers separated by commas, found "
-                                     f"{args.prn!r}") from None
-        bad = [p for p in prns if p not in sig.prns]
-        if bad:
-            raise cfgmod.ConfigError(f"--prn: {sig.name} has no PRN {bad[0]} (PRNs "
-                                     f"{sig.prns[0]}-{sig.prns[-1]})")
+    prns = _prn_list(args.prn, sig)
     n_per = int(round(args.sample_rate_hz * sig.code_period_s))
     x = read(args.file, args.format, max_samples=n_per * args.max_periods)
     if x.size < n_per:
@@ -297,16 +287,34 @@ def _check_rx_args(args):
     return sig
 
 
+def _prn_list(text, sig):
+    """--prn's comma-separated PRNs, checked against the signal's (None: all of them)."""
+    if not text:
+        return None
+    try:
+        prns = [int(p) for p in text.split(",")]
+    except ValueError:
+        raise cfgmod.ConfigError(f"--prn: expected PRN numbers separated by commas, found "
+                                 f"{text!r}") from None
+    bad = [p for p in prns if p not in sig.prns]
+    if bad:
+        raise cfgmod.ConfigError(f"--prn: {sig.name} has no PRN {bad[0]} (PRNs "
+                                 f"{sig.prns[0]}-{sig.prns[-1]})")
+    return prns
+
+
 def cmd_ingest(args):
     from . import ingest
 
     _check_outputs(args, [args.output], args.files)
-    _check_rx_args(args)
+    sig = _check_rx_args(args)
+    prns = _prn_list(args.prn, sig)
     if not (math.isfinite(args.carrier_smoothing_s) and args.carrier_smoothing_s >= 0):
         raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a finite value >= 0, found "
                                  f"{args.carrier_smoothing_s}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
-                      args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s)
+                      args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s,
+                      prns=prns)
     ingest.write(args.output, c, args.overwrite)
     n = int(np.sum(c["valid"]))
     _emit(args, dict(output=str(args.output), channels=n, satellites=list(c["tx_id"])),
@@ -693,6 +701,9 @@ def build_parser():
     n.add_argument("--format", default="gr_complex")
     n.add_argument("--stations", type=Path, required=True, help="stations TOML")
     n.add_argument("--doppler-max-hz", type=float, default=10e3)
+    n.add_argument("--prn", default=None, help="comma-separated PRNs to search (default: "
+                   "all of the signal's; the satellites of --stations, e.g. 19,20, make the "
+                   "acquisition that many times faster)")
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")

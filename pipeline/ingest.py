@@ -88,7 +88,10 @@ def _settled(r, n_t):
 
 
 def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
-           carrier_smoothing_s=2.0):
+           carrier_smoothing_s=2.0, prns=None):
+    """The correlations of recordings `files` (one per receiver of `stations`): per file,
+    acquisition of `prns` (None: all of the signal's) on its first 10 code periods, then
+    tracking of every satellite found; returns the correlations dict of `write`."""
     sig = signals.get(signal)
     rx, tx_known = read_stations(stations, len(files))
     n_per = int(round(fs_hz * sig.code_period_s))
@@ -100,7 +103,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
                                      f"({n_per} samples)")
         head = x[: n_per * min(n_blocks, 10)]
-        found, _ = acquire(head, fs_hz, signal, doppler_max_hz=doppler_max_hz, p_fa=p_fa)
+        found, _ = acquire(head, fs_hz, signal, prns, doppler_max_hz=doppler_max_hz,
+                           p_fa=p_fa)
         chans = {}
         for a0 in found:
             # refine the Doppler to 50 Hz before tracking: the 500 Hz grid leaves up to

@@ -101,6 +101,16 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
     # the intervals start after the tracks settled (about 0.6 s), in seconds from sample 0
     assert 0.3 < c["t_s"][0] < 1.5
     np.testing.assert_allclose(np.diff(c["t_s"]), 1e-3, rtol=1e-9)
+    # --prn: the search restricted to the listed PRNs finds the same channel, tracked the
+    # same; a PRN the signal does not have is refused (exit 2) before any work
+    args = (rec / "R1.dat", rec / "R2.dat", "--signal", "gps-l1ca", "--sample-rate-hz",
+            "4.092e6", "--format", "int8", "--stations", rec / "stations.toml")
+    rc, out, _ = run(capsys, "ingest", *args, "--prn", "19,3", "-o", recorded / "c19.h5")
+    assert rc == 0, out
+    np.testing.assert_array_equal(h5io.read_correlations(recorded / "c19.h5")["prompt"],
+                                  c["prompt"])
+    rc, _, err = run(capsys, "ingest", *args, "--prn", "19,38", "-o", recorded / "c38.h5")
+    assert rc == 2 and "no PRN 38" in err and not (recorded / "c38.h5").exists()
     rc, out, _ = run(capsys, "detect", corr, "-o", recorded / "det.h5", "--json")
     assert rc == 0
     truth = {c_["rx"]: c_["time_s"] for c_ in
