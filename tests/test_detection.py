@@ -623,14 +623,21 @@ def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
     # "Session 4"): the fit from the truth is efficient (the bound is right locally: 0.99 to
     # 1.12 measured; allowed 1.3, over 2.5 standard errors of 100 trials above), and the
     # detector is within 1.35 x the oracle, the more likely of its minimum and the truth's
-    # (measured 1.14 to 1.24: the search's loss on top of the likelihood's threshold)
+    # (measured 1.14 to 1.24: the search's loss on top of the likelihood's threshold).
+    # The reported sigma takes the side minima in (session 5): RMSE / RMS(sigma_s) within
+    # 0.7 to 1.5 (measured 1.12 to 1.33; with the local sigma alone 1.87 to 2.20) and at
+    # least 80 % of the errors within 2 sigma_s (measured 0.84 to 0.91)
     r = _oracle_tool().evaluate(sig, name, d_km, cn0, trials=100)
     rmse = {k: float(np.sqrt(np.mean(r[k] ** 2))) for k in ("det", "truth", "oracle")}
+    calib = rmse["det"] / float(np.sqrt(np.mean(r["sigma"] ** 2)))
+    cover = float(np.mean(np.abs(r["det"]) <= 2 * r["sigma"]))
     print(f"\noracle {sig} {name} {d_km:g} km {cn0:g} dB-Hz: pd {r['pd']:.2f} detector "
-          f"{rmse['det']:.2f} from the truth {rmse['truth']:.2f} oracle {rmse['oracle']:.2f}")
+          f"{rmse['det']:.2f} from the truth {rmse['truth']:.2f} oracle {rmse['oracle']:.2f} "
+          f"RMSE/RMS(sigma_s) {calib:.2f} within 2 sigma_s {cover:.2f}")
     assert r["pd"] >= 0.9
     assert rmse["truth"] <= 1.3
     assert rmse["det"] <= 1.35 * rmse["oracle"]
+    assert 0.7 <= calib <= 1.5 and cover >= 0.8
 
 
 @pytest.mark.slow
