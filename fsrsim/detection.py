@@ -1604,8 +1604,8 @@ PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
 # `Detection.ambiguity_index` (sigma_fisher_s mu (t2 - t1)) above which the likelihood's
 # threshold region begins and sigma_fisher_s understates the error (2 to 4 x beyond it, 1.2
-# to 1.5 x below;
-# measured over the slow suite's 2626 detections, docs/detection.md "The ambiguity index")
+# to 1.5 x below; measured over the slow suite's 2626 detections, docs/detection.md "The
+# ambiguity index")
 AMBIGUITY_THRESHOLD = 0.18
 # the final fit's profile along beta (`_beta_profile`): +- BETA_PROFILE_U units u =
 # 1 / (alpha W^3) (0: none) in steps of BETA_PROFILE_STEP u, a walk ended
@@ -2335,7 +2335,8 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     xi = np.abs(xi)
     order = np.argsort(-xi)
     det.time_s = float(t0)
-    det.sigma_fisher_s = float(math.sqrt(max(var_t0, 0.0)))
+    var_t0 = max(var_t0, 0.0)
+    det.sigma_fisher_s = float(math.sqrt(var_t0))
     var_side = 0.0
     if fit.slope and SIDE_MINIMA:
         # the likelihood's side minima along beta, in the sigma (`_side_minima`)
@@ -2344,7 +2345,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         var_side = float(np.sum(w_k * (t_k - t0) ** 2))
         det.side_minima_weight = float(1.0 - w_k[0])
         det.minima_time_s, det.minima_weight = t_k, w_k
-    det.sigma_s = float(math.sqrt(max(var_t0, 0.0) + var_side))
+    det.sigma_s = float(math.sqrt(var_t0 + var_side))
     det.alpha_per_s = float(alpha)
     det.chirp_rate_hzps = float(0.5 * alpha ** 2)
     det.v2_over_d_mps2 = det.chirp_rate_hzps * wavelength_m

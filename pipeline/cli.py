@@ -702,8 +702,8 @@ def build_parser():
     n.add_argument("--stations", type=Path, required=True, help="stations TOML")
     n.add_argument("--doppler-max-hz", type=float, default=10e3)
     n.add_argument("--prn", default=None, help="comma-separated PRNs to search (default: "
-                   "all of the signal's; the satellites of --stations, e.g. 19,20, make the "
-                   "acquisition that many times faster)")
+                   "all of the signal's); naming only the recording's satellites, e.g. "
+                   "19,20, makes the acquisition much faster")
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")
