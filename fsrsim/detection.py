@@ -2292,12 +2292,12 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     if len(cands) == 1:
         best = (0.0,) + cands[0]
     elif cands:
-        rss, n_w = _common_window_rss(t, x, real, cands, fit_half_window_s,
-                                      int(direct_degree))
+        rss, n_common = _common_window_rss(t, x, real, cands, fit_half_window_s,
+                                           int(direct_degree))
         # the same model selection as within a hypothesis (`_refine`): a two-term
         # signature must lower the chi-square by more than model_select_chi2 (in variances
         # of one real residual component) to win over a one-term one
-        unit = float(np.min(rss)) / max(n_w * (1 if real else 2), 1)
+        unit = float(np.min(rss)) / max(n_common * (1 if real else 2), 1)
         Ks = np.array([c[0][0][1].K for c in cands])
         scores = rss + (Ks - 1) * float(model_select_chi2) * unit
         k = int(np.argmin(scores))

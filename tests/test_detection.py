@@ -371,9 +371,13 @@ def test_sigma_takes_in_the_side_minima_in_the_threshold_region():
     # (2.5 standard deviations of sqrt(chi2_30 / 30) for Gaussian errors) and the errors
     # are within 2 sigma_s in at least 80 % (Gaussian 95 %); sigma_s >= sigma_fisher_s.
     # (Measured on these 29 detections: 1.03 and 0.93; with sigma_fisher_s 1.57 and 0.83.)
+    # chi2_dof, the fit's noise over the record's (the detection map's median cell), is
+    # 1 for a model that fits: within 0.1 (about 4.5 standard deviations of the two noise
+    # estimates' ratio, from 4000 samples and about 10^4 cells). These faint-ridge records
+    # run several hypotheses, whose comparison once overwrote the map's window length.
     n = 30
     rng = np.random.default_rng(2351)
-    err, sig, sig_f, w = [], [], [], []
+    err, sig, sig_f, w, chi2 = [], [], [], [], []
     for _ in range(n):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
         t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, 35.0, t0)
@@ -384,8 +388,10 @@ def test_sigma_takes_in_the_side_minima_in_the_threshold_region():
         sig.append(det.sigma_s)
         sig_f.append(det.sigma_fisher_s)
         w.append(det.side_minima_weight)
+        chi2.append(det.chi2_dof)
     err, sig, sig_f, w = map(np.array, (err, sig, sig_f, w))
     assert err.size >= 27
+    np.testing.assert_allclose(chi2, 1.0, atol=0.1)
     assert np.all(sig >= sig_f) and np.all((w >= 0) & (w <= 1))
     assert np.any(w > 0.1)
     ratio = np.sqrt(np.mean(err ** 2) / np.mean(sig ** 2))
