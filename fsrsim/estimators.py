@@ -168,6 +168,14 @@ def _pairs(cr: Crossings):
 def check_geometry(cr: Crossings, n_unknown: int, what: str):
     """Refuse configurations that cannot be solved, saying why (paper appendix A)."""
     used, n_idx, k_idx = _pairs(cr)
+    for name, pos, ids in (("receiver", cr.rx_pos_m, np.unique(k_idx)),
+                           ("transmitter", cr.tx_pos_m, np.unique(n_idx))):
+        bad = [j for j in ids if not np.all(np.isfinite(pos[:, j]))]
+        if bad:
+            label = (lambda j: cr.names(0, j).split("-")[1]) if name == "receiver" else (
+                lambda j: cr.names(j, 0).split("-")[0])
+            raise GeometryError(f"{what}: {name} position not finite (NaN or infinite) for "
+                                + ", ".join(label(j) for j in bad))
     P = n_idx.size
     if P < n_unknown:
         missing = [cr.names(n, k) for n in range(cr.n_tx) for k in range(cr.n_rx)
@@ -386,11 +394,14 @@ def _plane_to_3d(X, s, n_par):
     return pos, vel, acc, M
 
 
-def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par):
+def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=True):
     """Covariance (B, P, P) of the rows' residuals r = C X - F from the stated errors.
 
     r_i = (y_t - y_r)(X(tau) - x_t) + (x_r - x_t)(Y(tau) - y_t); station errors enter
     through their in-plane coordinates, time errors through tau (and the time origin).
+    stations=False: the time errors' part alone. (This is the weighting's model: the frame,
+    which moves with the measured stations, is held fixed; the reported covariance takes it
+    in, `_station_jacobian_cov`.)
     """
     B, P = s["tau"].shape
     Xf = np.zeros((B, 6))
@@ -405,6 +416,8 @@ def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par):
     Jt = _time_error_jac(rate, s["iref"])  # (B, P, P)
     sig_t = cr.sigma_s[n_idx, k_idx]
     Sigma = np.einsum("bij,j,bkj->bik", Jt, sig_t**2, Jt)
+    if not stations:
+        return Sigma
     # station errors: d r / d (x_t, y_t, x_r, y_r)
     d_xt, d_yt = -(Yt - yr), Xt - xr
     d_xr, d_yr = Yt - yt, -(Xt - xt)
@@ -425,6 +438,54 @@ def _finish(method, model, pos, vel, acc, cov9, chi2, dof, used, t_ref, n_iter=0
                     n_iter=n_iter, extra=extra or {})
 
 
+def _station_jacobian_cov(cr, n_idx, k_idx, out_of):
+    """Covariance (B, 9, 9) of an estimate from the stations' stated position errors.
+
+    out_of(cr') -> (B, 9) is the estimate (position, velocity, acceleration) from the same
+    times with the stations of cr'. Its derivatives with respect to every coordinate of each
+    used station are taken by central differences, so that whatever depends on the measured
+    stations is included: in the paper's plane that is also the frame itself (origin R1, the
+    receivers' line, the transmitters' side), which an error of R1 normal to the plane moves
+    with the whole solution.
+    """
+    B = cr.time_s.shape[0]
+    cov = np.zeros((B, 9, 9))
+    for name, sig, idx in (("rx_pos_m", cr.rx_sigma_m, np.unique(k_idx)),
+                           ("tx_pos_m", cr.tx_sigma_m, np.unique(n_idx))):
+        base = getattr(cr, name)
+        for j in idx:
+            if not sig[j] > 0:
+                continue
+            h = max(1e-7 * float(np.max(np.abs(base[:, j, :]))), 1e-3)  # m
+            for ax in range(3):
+                outs = []
+                for sgn in (1.0, -1.0):
+                    arr = base.copy()
+                    arr[:, j, ax] += sgn * h
+                    outs.append(out_of(replace(cr, **{name: arr})))
+                d = (outs[0] - outs[1]) / (2.0 * h)  # (B, 9)
+                cov += sig[j] ** 2 * d[:, :, None] * d[:, None, :]
+    return cov
+
+
+def _residual_chi2(r, C, w, Sigma):
+    """Chi-square of the residuals r = F - C X of a fit with diagonal weights w (B, P):
+    r^T pinv(S_r) r, S_r = (I - H) Sigma (I - H)^T, H = C (C^T W C)^-1 C^T W, of rank
+    P - n_par. (r^T Sigma^-1 r is a chi-square only for the generalised fit, whose weights
+    are Sigma^-1.)"""
+    P = C.shape[-2]
+    CW = C * w[..., None]
+    H = C @ np.linalg.pinv(np.swapaxes(CW, -1, -2) @ C) @ np.swapaxes(CW, -1, -2)
+    IH = np.eye(P) - H
+    Sr = IH @ Sigma @ np.swapaxes(IH, -1, -2)
+    scale = np.sqrt(np.maximum(np.diagonal(Sr, axis1=-2, axis2=-1), 0.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    rs = r / scale
+    inv = np.linalg.pinv(Sr / scale[..., :, None] / scale[..., None, :], rcond=1e-10,
+                         hermitian=True)
+    return np.einsum("bi,bij,bj->b", rs, inv, rs)
+
+
 def _plane_family(cr: Crossings, model: str, weighting: str):
     n_par = _n_par(model, 2)
     what = f"method '{weighting}' ({model})"
@@ -433,23 +494,53 @@ def _plane_family(cr: Crossings, model: str, weighting: str):
     C, F = _paper_design(s, n_par)
     _check_rank(C, n_par, what, _orders(n_par, 2), np.ptp(s["t"][0]))
     X, covLS = _lstsq(C, F)  # eq. (8)
+    # the weighting's row model (time and in-plane station errors) and the time errors'
+    # part alone; the covariance's station part follows the whole chain (frame included)
     if weighting == "paper":
+        w = np.ones(C.shape[:2])
         Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-        covX = _sandwich(C, covLS, np.ones(C.shape[:2]), Sigma)
+        Sigma_t = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)
+        covX = _sandwich(C, covLS, w, Sigma_t)
+
+        def solve(C_, F_):
+            return _lstsq(C_, F_)[0]
     elif weighting == "wls":
         for _ in range(GLS_ITER):
             Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
             w = 1.0 / _floor_var(np.diagonal(Sigma, axis1=-2, axis2=-1))
             X, covW = _lstsq(C * np.sqrt(w)[..., None], F * np.sqrt(w))
         Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-        covX = _sandwich(C, covW, w, Sigma)
+        Sigma_t = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)
+        covX = _sandwich(C, covW, w, Sigma_t)
+        sw = np.sqrt(w)
+
+        def solve(C_, F_):
+            return _lstsq(C_ * sw[..., None], F_ * sw)[0]
     else:
         for _ in range(GLS_ITER):
             Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-            X, covX, _ = _gls(C, F, Sigma)
-    chi2 = _chi2(F - np.einsum("bpi,bi->bp", C, X), Sigma)
+            X, covG, _ = _gls(C, F, Sigma)
+        L = _whitener(Sigma)
+        Cw = np.linalg.solve(L, C)
+        St = np.linalg.solve(L, np.swapaxes(np.linalg.solve(
+            L, _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)), -1, -2))
+        G = covG @ np.swapaxes(Cw, -1, -2)
+        covX = G @ St @ np.swapaxes(G, -1, -2)
+
+        def solve(C_, F_):
+            return _lstsq(np.linalg.solve(L, C_), np.linalg.solve(L, F_[..., None])[..., 0])[0]
+    r = F - np.einsum("bpi,bi->bp", C, X)
+    chi2 = _chi2(r, Sigma) if weighting == "gls" else _residual_chi2(r, C, w, Sigma)
     pos, vel, acc, M = _plane_to_3d(X, s, n_par)
     cov9 = M @ covX @ np.swapaxes(M, -1, -2)
+
+    def out_of(cr_):
+        s_ = _plane_setup(cr_, n_idx, k_idx)
+        C_, F_ = _paper_design(s_, n_par)
+        p_, v_, a_, _ = _plane_to_3d(solve(C_, F_), s_, n_par)
+        return np.concatenate([p_, v_, a_], axis=-1)
+
+    cov9 = cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of)
     return _finish(weighting, model, pos, vel, acc, cov9, chi2,
                    C.shape[-2] - n_par, used, s["t_ref"], extra=dict(plane=s, X=X))
 
@@ -649,6 +740,12 @@ def _ml(cr: Crossings, model: str, plane: bool):
         _orders(n_par, dim), np.ptp(t_meas[0][used]))
     th = c + np.einsum("bij,bj->bi", M, q)
     _, cov = _lstsq(st["Jw"], st["rw"])
+    if plane:
+        # the weights' model holds the stations' partials for a fixed 3-D trajectory, but
+        # the plane's frame moves with the measured stations: here the time errors' part
+        # alone, the stations' part below through the whole chain (`_station_jacobian_cov`)
+        Kq = cov @ np.swapaxes(np.linalg.solve(np.swapaxes(st["L"], -1, -2), st["Jw"]), -1, -2)
+        cov = np.einsum("bip,p,bjp->bij", Kq, sig_t**2, Kq)
     cov9 = M @ cov @ np.swapaxes(M, -1, -2)
     # Report the state where the fitted trajectory crosses the first baseline (the paper's
     # estimand, the intersection with it), not at its noisy measured time: tau1 is the
@@ -674,6 +771,29 @@ def _ml(cr: Crossings, model: str, plane: bool):
     G[:, 0:3, :] += vel[:, :, None] * dt1[:, None, :]
     G[:, 3:6, :] += th[:, 6:9, None] * dt1[:, None, :]
     cov9 = G @ cov9 @ np.swapaxes(G, -1, -2)
+    if plane:
+        def out_of(cr_):
+            """The reported state from cr_'s stations, the fit linearised at q."""
+            s_ = _plane_setup(cr_, n_idx, k_idx)
+            _, _, _, M_ = _plane_to_3d(np.zeros((B, n_par)), s_, n_par)
+            c_ = np.zeros((B, 9))
+            c_[:, 0:3] = s_["origin"]
+            geom_ = PairGeometry(cr_.tx_pos_m,
+                                 np.broadcast_to(cr_.tx_vel_mps, cr_.tx_pos_m.shape),
+                                 cr_.rx_pos_m)
+
+            def crossings(theta, guess):
+                return refine_crossing_times_s(geom_, theta[:, 0:3], theta[:, 3:6],
+                                               theta[:, 6:9], t_ref, guess)
+            t_q = crossings(c_ + np.einsum("bij,bj->bi", M_, q), st["t_hat"])
+            dr = (st["t_hat"] - t_q)[:, n_idx, k_idx]  # the residuals' change at q
+            th_ = c_ + np.einsum("bij,bj->bi", M_, q + np.einsum("bip,bp->bi", Kq, dr))
+            tau_ = (crossings(th_, t_q)[bi, nr, kr] - t_ref)[:, None]
+            return np.concatenate([th_[:, 0:3] + th_[:, 3:6] * tau_
+                                   + 0.5 * th_[:, 6:9] * tau_**2,
+                                   th_[:, 3:6] + th_[:, 6:9] * tau_, th_[:, 6:9]], axis=-1)
+
+        cov9 = cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of)
     return _finish(method, model, pos, vel, th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t1, n_iter=it,
                    extra=dict(converged=converged, residual_s=st["r"]))

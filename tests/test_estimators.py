@@ -294,3 +294,81 @@ def test_auto_reports_the_chosen_models_reference_and_dof():
     # line3d's chi-square is in its own metric, so ca and cv are nested: LRT statistic >= 0
     e3 = estimate(cr, "line3d", "auto")
     assert np.all(e3.extra["lrt_statistic"] > -1e-6)
+
+
+def _batch(tx, rx, tc, sig_t, sig_rx, sig_tx, n, seed):
+    """n trials of tc, tx and rx with independent Gaussian errors (stated as drawn)."""
+    from fsrsim.estimators import Crossings
+
+    rng = np.random.default_rng(seed)
+    n_tx, n_rx = tc.shape
+    st_ = np.full((n_tx, n_rx), float(sig_t))
+    return Crossings(tx[None] + sig_tx * rng.standard_normal((n, n_tx, 3)), np.zeros_like(tx),
+                     rx[None] + sig_rx * rng.standard_normal((n, n_rx, 3)),
+                     tc[None] + st_ * rng.standard_normal((n, n_tx, n_rx)), st_,
+                     np.full(n_rx, float(sig_rx)), np.full(n_tx, float(sig_tx)))
+
+
+@pytest.mark.parametrize("method", ["paper", "wls", "gls", "mlplane"])
+@pytest.mark.parametrize("errors", [(0.0, 5.0, 0.0), (0.0, 0.0, 1000.0)],
+                         ids=["receivers", "transmitters"])
+def test_reported_covariance_follows_the_moving_frame(table3, method, errors):
+    """The paper's frame (origin R1, x along the receivers, y towards the transmitters) is
+    built from the measured stations, so a station error moves the frame and the solution
+    with it (R1 normal to the plane moves the position 1:1). The reported standard
+    deviations equal the Monte Carlo spread of 2000 trials within 8 % for all nine
+    components (the sample standard deviation's relative standard error is 1.6 %: 5 of
+    them). Before the frame was taken in: position x, y 0.63 to 0.66 of the spread
+    (receivers), mlplane 0.2 to 0.4, and its velocity 10 to 14 x the spread (transmitters)."""
+    sc = table3
+    tx, rx = sc.tx_pos_m.copy(), _table3_coplanar(sc)
+    p, v, a = (np.array(x) for x in (sc.target_pos_m, sc.target_vel_mps, sc.target_acc_mps2))
+    geom = PairGeometry(tx, np.zeros_like(tx), rx)
+    tc = crossing_times_s(geom, p, v, a, 0.0, 0.0, sc.duration_s)
+    t1 = np.nanmin(tc)
+    P, V = target_state(p, v, a, t1)
+    truth = np.concatenate([P, V, a])
+    cr = _batch(tx, rx, tc, *errors, 2000, 7)
+    e = estimate(cr, method, "ca")
+    err = np.concatenate([e.pos_m, e.vel_mps, e.acc_mps2], axis=1) - truth
+    reported = np.sqrt(np.median(np.diagonal(e.cov, axis1=1, axis2=2), axis=0))
+    np.testing.assert_allclose(reported / err.std(axis=0), 1.0, atol=0.08)
+
+
+@pytest.mark.parametrize("method", ["paper", "wls"])
+def test_unweighted_fit_chi_square_is_a_chi_square(method):
+    """The paper's fit is unweighted, so r^T Sigma^-1 r of its residuals is not a
+    chi-square (with exact stations the reference row has no variance: it was 1e10 x its
+    degrees of freedom, and 'auto' chose 'ca' in 2 of 3 constant-velocity trials). On a
+    constant-velocity truth with time errors alone the chi-square per degree of freedom
+    averages 1 within 0.1 (its standard error with 2000 trials is 0.02) and 'auto' keeps
+    'cv' in 1 - alpha of the trials (binomial band, 4 sigma)."""
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_3t3r.toml")
+    tx = sc.tx_pos_m.copy()
+    o, ex, ey = (x[0] for x in plane_basis(sc.rx_pos_m[None], tx[None]))
+    rx = o + np.outer((sc.rx_pos_m - o) @ ex, ex) + np.outer((sc.rx_pos_m - o) @ ey, ey)
+    p, v = np.array(sc.target_pos_m), np.array(sc.target_vel_mps)
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, np.zeros(3), 0.0,
+                          0.0, 10.0)
+    n, alpha = 2000, 0.05
+    cr = _batch(tx, rx, tc, 3e-4, 0.0, 0.0, n, 21)
+    for model in ("ca", "cv"):
+        e = estimate(cr, method, model)
+        assert np.mean(e.chi2) / e.dof == pytest.approx(1.0, abs=0.1), model
+    frac_cv = np.mean(estimate(cr, method, "auto", alpha=alpha).model == "cv")
+    assert abs(frac_cv - (1 - alpha)) < 4 * np.sqrt(alpha * (1 - alpha) / n), frac_cv
+
+
+@pytest.mark.parametrize("method", ["paper", "mlplane", "line3d"])
+def test_non_finite_station_is_named(table3, method):
+    """A NaN station coordinate is a GeometryError naming the station, not a LinAlgError."""
+    sc = table3
+    rx = _table3_coplanar(sc)
+    tc = crossing_times_s(PairGeometry(sc.tx_pos_m, np.zeros_like(sc.tx_pos_m), rx),
+                          np.array(sc.target_pos_m), np.array(sc.target_vel_mps),
+                          np.array(sc.target_acc_mps2), 0.0, 0.0, sc.duration_s)
+    rx[1, 2] = np.nan
+    with pytest.raises(GeometryError, match="receiver position not finite.*R2"):
+        estimate(single(sc.tx_pos_m, rx, tc), method, "ca")
