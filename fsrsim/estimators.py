@@ -486,7 +486,7 @@ def _residual_chi2(r, C, w, Sigma):
     return np.einsum("bi,bij,bj->b", rs, inv, rs)
 
 
-def _plane_family(cr: Crossings, model: str, weighting: str):
+def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = True):
     n_par = _n_par(model, 2)
     what = f"method '{weighting}' ({model})"
     used, n_idx, k_idx = check_geometry(cr, n_par, what)
@@ -540,7 +540,10 @@ def _plane_family(cr: Crossings, model: str, weighting: str):
         p_, v_, a_, _ = _plane_to_3d(solve(C_, F_), s_, n_par)
         return np.concatenate([p_, v_, a_], axis=-1)
 
-    cov9 = cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of)
+    if covariance:
+        cov9 = cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of)
+    else:
+        cov9 = np.full_like(cov9, np.nan)
     return _finish(weighting, model, pos, vel, acc, cov9, chi2,
                    C.shape[-2] - n_par, used, s["t_ref"], extra=dict(plane=s, X=X))
 
@@ -572,7 +575,7 @@ def _station_cov_3d(cr, n_idx, k_idx, d_rx, d_tx):
     return Sigma
 
 
-def _line3d(cr: Crossings, model: str):
+def _line3d(cr: Crossings, model: str, covariance: bool = True):
     n_par = _n_par(model, 3)
     what = f"method 'line3d' ({model})"
     used, n_idx, k_idx = check_geometry(cr, (n_par + 1) // 2, what)
@@ -624,7 +627,7 @@ def _line3d(cr: Crossings, model: str):
                    A.shape[-2] - n_par, used, t_ref)
 
 
-def _ml(cr: Crossings, model: str, plane: bool):
+def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
     """Gauss-Newton on the measured crossing times with the exact Doppler-zero model."""
     method = "mlplane" if plane else "ml3d"
     dim = 2 if plane else 3
@@ -635,7 +638,8 @@ def _ml(cr: Crossings, model: str, plane: bool):
     if not plane:
         _check_not_coplanar(cr, n_idx, k_idx, what)
     try:
-        init = _plane_family(cr, model, "gls") if plane else _line3d(cr, model)
+        init = (_plane_family(cr, model, "gls", covariance=False) if plane
+                else _line3d(cr, model))
     except GeometryError as exc:  # name the method the user asked for
         raise GeometryError(str(exc).replace("method 'gls'", f"method '{method}'")
                             .replace("method 'line3d'", f"method '{method}'")) from None
@@ -793,7 +797,8 @@ def _ml(cr: Crossings, model: str, plane: bool):
                                    + 0.5 * th_[:, 6:9] * tau_**2,
                                    th_[:, 3:6] + th_[:, 6:9] * tau_, th_[:, 6:9]], axis=-1)
 
-        cov9 = cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of)
+        cov9 = (cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of) if covariance
+                else np.full_like(cov9, np.nan))
     return _finish(method, model, pos, vel, th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t1, n_iter=it,
                    extra=dict(converged=converged, residual_s=st["r"]))
@@ -856,12 +861,12 @@ def _polish(q, st, todo, evaluate, used):
 
 
 _IMPL = {
-    "paper": lambda cr, model: _plane_family(cr, model, "paper"),
-    "wls": lambda cr, model: _plane_family(cr, model, "wls"),
-    "gls": lambda cr, model: _plane_family(cr, model, "gls"),
-    "mlplane": lambda cr, model: _ml(cr, model, plane=True),
+    "paper": lambda cr, model, cov=True: _plane_family(cr, model, "paper", cov),
+    "wls": lambda cr, model, cov=True: _plane_family(cr, model, "wls", cov),
+    "gls": lambda cr, model, cov=True: _plane_family(cr, model, "gls", cov),
+    "mlplane": lambda cr, model, cov=True: _ml(cr, model, plane=True, covariance=cov),
     "line3d": _line3d,
-    "ml3d": lambda cr, model: _ml(cr, model, plane=False),
+    "ml3d": lambda cr, model, cov=True: _ml(cr, model, plane=False, covariance=cov),
 }
 
 METHODS = {
@@ -879,16 +884,20 @@ DIM = {"paper": 2, "wls": 2, "gls": 2, "mlplane": 2, "line3d": 3, "ml3d": 3}
 
 
 def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
-             alpha: float = MODEL_ALPHA) -> Estimate:
-    """Estimate the motion with a named method and model ('ca', 'cv' or 'auto')."""
+             alpha: float = MODEL_ALPHA, covariance: bool = True) -> Estimate:
+    """Estimate the motion with a named method and model ('ca', 'cv' or 'auto').
+
+    covariance=False skips the station errors' part of the covariance of the plane's methods
+    (central differences through the frame, 6 solves per station: most of their time) and
+    leaves `cov` NaN; for Monte Carlo runs that score the estimates only."""
     if method not in _IMPL:
         raise ValueError(f"unknown method '{method}'; known: {', '.join(METHODS)}")
     if model not in MODELS:
         raise ValueError(f"unknown model '{model}'; known: {', '.join(MODELS)}")
     if model != "auto":
-        return _IMPL[method](cr, model)
-    ca = _IMPL[method](cr, "ca")
-    cv = _IMPL[method](cr, "cv")
+        return _IMPL[method](cr, model, covariance)
+    ca = _IMPL[method](cr, "ca", covariance)
+    cv = _IMPL[method](cr, "cv", covariance)
     dp = _n_par("ca", DIM[method]) - _n_par("cv", DIM[method])
     crit = stats.chi2.ppf(1.0 - alpha, dp)
     keep_cv = (cv.chi2 - ca.chi2) < crit

@@ -115,7 +115,7 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha=0.01):
         if m == "paper" and model in ("ca", "cv"):
             out[m] = (_paper_fast(cr, model), np.full(n, model == "cv"))
             continue
-        e = estimate(cr, m, model, alpha)
+        e = estimate(cr, m, model, alpha, covariance=False)
         out[m] = (e.theta, e.model == "cv")
     return out
 
@@ -202,7 +202,7 @@ def signal_chunk(payload):
                     p["rx_sigma_m"], p["tx_sigma_m"], p["tx_vel_mps"], tx_id, rx_id)
         for m in p["methods"]:
             try:
-                e = estimate(cr, m, p["model"], p["alpha"])
+                e = estimate(cr, m, p["model"], p["alpha"], covariance=False)
             except GeometryError:
                 continue
             # the estimated trajectory at the true first crossing (the estimate's own
