@@ -2075,19 +2075,23 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
                 finals.append(e)
         rbs = [_fit_at(t, x, real, c_t, c_a, c_x, W, deg, beta=c_b, t0_tol=0.01,
                        dec_tol=None) for _, c_t, c_a, c_b, c_x in finals]
+        def better(r, rb):
+            """r preferred to rb: the lower cost, a K = 2 fit only by more than chi2_sel."""
+            if r[1].K == rb[1].K:
+                return r[0] < rb[0]
+            r2_, r1_ = (r, rb) if r[1].K == 2 else (rb, r)
+            dof = r2_[5].size - (r2_[1].n_par if real else r2_[1].n_par / 2)
+            u2 = r2_[0] / max(dof, 1) / (1 if real else 2)
+            two = u2 > 0 and (r1_[0] - r2_[0]) / u2 > chi2_sel
+            return (r is r2_) == two
+
         rb = rbs[0]
         for r in rbs[1:]:
-            if r[1].K == rb[1].K:
-                better = r[0] < rb[0]
-            else:  # K = 2 by more than chi2_sel
-                r2_, r1_ = (r, rb) if r[1].K == 2 else (rb, r)
-                dof = r2_[5].size - (r2_[1].n_par if real else r2_[1].n_par / 2)
-                u2 = r2_[0] / max(dof, 1) / (1 if real else 2)
-                two = u2 > 0 and (r1_[0] - r2_[0]) / u2 > chi2_sel
-                better = (r is r2_) == two
-            if better:
+            if better(r, rb):
                 rb = r
-        r_s = ra if ra[0] <= rb[0] else rb
+        # the constant-speed start against the continuations: the same rule (a raw cost
+        # comparison here once let a K = 2 fit win on any drop)
+        r_s = rb if better(rb, ra) else ra
         if BETA_PROFILE_U:
             # (d) the fits ended at different minima along beta (more than 1 u apart,
             # u = 1 / (alpha W^3)): the likelihood's lattice of side minima along beta is
