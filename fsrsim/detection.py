@@ -641,7 +641,10 @@ class TFMap:
 
     t_s (n_seg,) window centres (s); f_hz (n_bin,) bin frequencies (Hz); power (n_seg, n_bin)
     cell power over the mean of the used cells; used (n_bin,) bool, the bins that enter the
-    statistic (M = n_seg x used.sum() cells)."""
+    statistic (M = n_seg x used.sum() cells for complex input). For amplitude-only input
+    column 0 holds each window's squared DC residual, one real degree of freedom, while the
+    test pairs two windows' residuals into one exponential cell, so there M is smaller and
+    the map's largest cell need not be the test's `statistic`."""
 
     t_s: np.ndarray
     f_hz: np.ndarray
@@ -670,7 +673,9 @@ class Detection:
     n_terms: K of the fitted signature; half_lengths_s: (K,) xi_i / alpha = l_i / v (s);
     gains: (K,) complex c_i; alpha_per_s: a v (1/s). noise_var: measured complex sigma^2.
     cn0_dbhz: |P|^2 / (sigma^2 T_int) from the fit. v2_over_d_mps2: mu lambda = v^2 / d.
-    converged: the refinement converged (else the matched-filter estimate is reported).
+    converged: the refinement converged. False either when the fit failed (the
+    matched-filter estimate is reported and sigma_s is NaN) or when only the final polish
+    with the exact Fresnel integrals stopped short (the fit's estimate and sigma reported).
     chi2_dof: residual chi-square per degree of freedom of the fit against the record-wide
     noise level (about 1 when the model fits). tf_map: the detection map when asked for.
     beta_per_s2: the chirp-rate slope of x = alpha tau + beta tau^2 (0 with
