@@ -72,8 +72,11 @@ def check_spec(spec: SimSpec):
     sig = signals.get(spec.signal)
     if spec.fidelity not in FIDELITIES:
         raise ValueError(f"fidelity {spec.fidelity!r}: expected one of {', '.join(FIDELITIES)}")
-    if not spec.duration_s > 0:
+    if not (spec.duration_s > 0 and math.isfinite(spec.duration_s)):
         raise ValueError(f"duration_s {spec.duration_s!r}: expected a positive duration")
+    if spec.duration_s / spec.t_int_s > 1e9:
+        raise ValueError(f"duration_s {spec.duration_s!r}: more than 1e9 intervals of "
+                         f"{spec.t_int_s!r} s")
     Tc = sig.code_period_s
     K = spec.t_int_s / Tc
     if abs(K - round(K)) > 1e-9 * K or round(K) < 1:

@@ -44,6 +44,12 @@ def _seeded_scenario(args):
     return dataclasses.replace(sc, seed=args.seed)
 
 
+def _check_seed(args):
+    """--seed, when given, is a root seed >= 0 (exit 2 otherwise)."""
+    if getattr(args, "seed", None) is not None and args.seed < 0:
+        raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
+
+
 def _emit(args, obj, human):
     if args.json:
         print(json.dumps(obj))
@@ -62,9 +68,11 @@ def cmd_montecarlo(args):
     from . import montecarlo as mcstage
     from . import plots
 
+    _check_seed(args)
     sc, raw = _scenario(args)
     fig = args.figure or args.output.with_suffix(".png")
-    _check_outputs(args, [args.output, fig])
+    _check_outputs(args, [args.output, fig], [args.scenario])
+    plots.check_figure_path(fig)
     if args.checkpoint is not None:
         ck = args.checkpoint.resolve()
         for p in (args.output, fig):
@@ -93,11 +101,13 @@ def cmd_montecarlo(args):
     out = runner(sc, raw, trials, seed, sweep, args.method, args.model, args.workers,
                  progress=not args.quiet, backend=backend, scheduler=args.scheduler,
                  checkpoint=args.checkpoint, **kw)
-    mcstage.write(args.output, out, sc, args.overwrite, store_trials=not args.no_trials)
+    title = f"{sc.name}: " + (f"sweep of {sweep[0]}" if sweep else "one scenario")
+    # the figure is drawn first and named with the HDF5: neither is left without the other
+    with plots.staged_figure(plots.sweep_figure if sweep else plots.point_figure, out, fig,
+                             title):
+        mcstage.write(args.output, out, sc, args.overwrite, store_trials=not args.no_trials)
     if "checkpoint" in out:
         out["checkpoint"].remove()  # the output is whole: the chunks are no longer needed
-    title = f"{sc.name}: " + (f"sweep of {sweep[0]}" if sweep else "one scenario")
-    plots.save_atomic(plots.sweep_figure if sweep else plots.point_figure, out, fig, title)
     s = out["summary"]
     s["output"] = str(args.output)
     s["figure"] = str(fig)
@@ -166,8 +176,9 @@ def cmd_crossings(args):
     """Detections from the geometry (true crossing times), optionally perturbed."""
     from fsrsim import montecarlo as mc
 
+    _check_seed(args)
     sc, _ = _scenario(args)
-    _check_outputs(args, [args.output])
+    _check_outputs(args, [args.output], [args.scenario])
     net, tgt, err = sc.network(), sc.target(), sc.error_model()
     tr = mc.truth(net, tgt, sc.duration_s)
     seed = sc.seed if args.seed is None else args.seed
@@ -204,6 +215,9 @@ def cmd_estimate(args):
     from . import estimate as eststage
 
     _check_outputs(args, [args.output], [args.detections])
+    if not 0 < args.alpha < 1:
+        raise cfgmod.ConfigError(f"--alpha: expected a probability between 0 and 1, found "
+                                 f"{args.alpha}")
     d = h5io.read_detections(args.detections)
     est = eststage.from_detections(d, args.method, args.model, args.alpha)
     s = eststage.summary(d, est)
@@ -227,6 +241,12 @@ def cmd_estimate(args):
 def cmd_paper(args):
     from . import paper
 
+    _check_seed(args)
+    if args.trials < 1:
+        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {args.trials}")
+    if args.workers < 0:
+        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
+                                 f"{args.workers}")
     sc, raw = _scenario(args)
     res = paper.reproduce(sc, raw, args.out, args.trials, sc.seed if args.seed is None
                           else args.seed, args.workers, args.overwrite, not args.quiet,
@@ -306,7 +326,8 @@ def _prn_list(text, sig):
 def cmd_ingest(args):
     from . import ingest
 
-    _check_outputs(args, [args.output], args.files)
+    _check_outputs(args, [args.output],
+                   list(args.files) + ([args.stations] if args.stations else []))
     sig = _check_rx_args(args)
     prns = _prn_list(args.prn, sig)
     if not (math.isfinite(args.carrier_smoothing_s) and args.carrier_smoothing_s >= 0):
@@ -371,6 +392,7 @@ def cmd_plot(args):
     if not path.is_file():
         raise h5io.InputError(f"{path}: no such file")
     _check_outputs(args, [args.output], [path])
+    plots.check_figure_path(args.output)
     c = h5io.read_correlations(path)
     if args.kind == "tfmap":
         from . import detect as detstage
@@ -522,11 +544,12 @@ def cmd_crlb(args):
                                  f"{args.cn0!r}")
     fig = args.figure or args.output.with_suffix(".png")
     _check_outputs(args, [args.output, fig], [args.scenario])
+    plots.check_figure_path(fig)
     out = crlbstage.run(sc, cn0, args.trials, sc.seed, args.pair, args.p_fa,
                         args.amplitude_only, progress=not args.quiet,
                         constant_speed=args.constant_speed)
-    crlbstage.write(args.output, sc, out, args.overwrite)
-    plots.save_atomic(crlbstage.figure, out, fig, "")
+    with plots.staged_figure(crlbstage.figure, out, fig, ""):
+        crlbstage.write(args.output, sc, out, args.overwrite)
     obj = {k: v for k, v in out.items() if k not in ("errors_s", "sigmas_s")}
     obj.update(output=str(args.output), figure=str(fig))
     human = [f"{obj['pair']['tx']}-{obj['pair']['rx']}: window {obj['window_s'][0]:.3f}-"

@@ -268,7 +268,7 @@ class Scenario:
             truth_field=truth_field)
         try:
             simulate.check_spec(spec)
-        except ValueError as exc:
+        except (ValueError, OverflowError) as exc:
             raise ConfigError(f"{self.source}: {exc}") from None
         v, a = np.array(self.target_vel_mps), np.array(self.target_acc_mps2)
         # the smallest speed over [0, duration]: |v + a t| at t* = -v.a / |a|^2, clipped
@@ -597,6 +597,8 @@ def load(path, overrides=()) -> Scenario:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the scenario file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: is not a text (TOML) scenario file") from None
     return loads(text, str(path), overrides)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsrsim.estimators import estimate, single
+from fsrsim.estimators import GeometryError, estimate, single
 from fsrsim.geometry import target_state
 
 
@@ -15,7 +15,11 @@ def from_detections(d, method, model, alpha=0.01):
     sig = np.where(d["detected"], d["crossing_time_sigma_s"], 0.0)
     cr = single(d["tx_pos_m"], d["rx_pos_m"], t, sig, d["rx_pos_sigma_m"], d["tx_pos_sigma_m"],
                 d["tx_vel_mps"], d["tx_id"], d["rx_id"])
-    return estimate(cr, method, model, alpha)
+    try:
+        return estimate(cr, method, model, alpha)
+    except np.linalg.LinAlgError as exc:  # e.g. stations all at one point, times of 1e300
+        raise GeometryError(f"method '{method}': the detections' geometry or times leave the "
+                            f"fit numerically degenerate ({exc})") from None
 
 
 def summary(d, est):

@@ -14,6 +14,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import platform
 import sys
@@ -187,6 +188,8 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
     if name not in f:
         raise SchemaError(f"{f.filename}: missing dataset {name}")
     ds = f[name]
+    if not isinstance(ds, h5py.Dataset):
+        raise SchemaError(f"{f.filename}: {name} is a group, expected a dataset")
     if units is not None:
         u = ds.attrs.get("units")
         u = u.decode() if isinstance(u, bytes) else u
@@ -201,6 +204,9 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
     if dtype_kind == "str":
         data = np.array([x.decode() if isinstance(x, bytes) else str(x)
                          for x in np.atleast_1d(data)])
+    elif np.asarray(data).dtype.kind not in "biufc":
+        raise SchemaError(f"{f.filename}:{name} has dtype {np.asarray(data).dtype}, expected "
+                          "numbers")
     return data
 
 
@@ -329,7 +335,7 @@ def read_detections(path):
         det = d["detected"]
         t = d["crossing_time_s"]
         s = d["crossing_time_sigma_s"]
-        bad = det & ~(np.isfinite(t) & np.isfinite(s) & (s >= 0))
+        bad = det & ~(np.isfinite(t) & (t >= 0) & np.isfinite(s) & (s >= 0))
         if np.any(bad):
             n, k = np.argwhere(bad)[0]
             raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
@@ -392,10 +398,14 @@ def write_estimate(path, det, est, summary, overwrite=False, parent_path=None):
 def read_estimate(path):
     f = open_checked(path, "fsrsim/estimate")
     with f:
-        return dict(theta=need(f, "estimate/theta", None, (9,)),
-                    covariance=need(f, "estimate/covariance", None, (9, 9)),
-                    method=f["estimate"].attrs["method"],
-                    t_ref_s=float(f["estimate"].attrs["t_ref_s"]))
+        theta = need(f, "estimate/theta", None, (9,))
+        cov = need(f, "estimate/covariance", None, (9, 9))
+        attrs = f["estimate"].attrs
+        for k in ("method", "t_ref_s"):
+            if k not in attrs:
+                raise SchemaError(f"{path}:/estimate lacks its attribute {k}")
+        return dict(theta=theta, covariance=cov, method=attrs["method"],
+                    t_ref_s=float(attrs["t_ref_s"]))
 
 
 def write_correlations(path, c, overwrite=False, stage="simulate", scenario=None, truth=None):
@@ -498,4 +508,15 @@ def read_correlations(path):
                          "pairs")
     if not np.all(np.isfinite(d["rx_pos_m"])):
         raise InputError(f"{path}:/geometry/rx_pos_m has NaN or infinite values")
+    for k, unit in (("t_int_s", "s"), ("wavelength_m", "m")):
+        if k in d["attrs"]:
+            v = d["attrs"][k]
+            try:
+                v = float(v.decode() if isinstance(v, bytes) else v)
+            except (TypeError, ValueError):
+                v = math.nan
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{path}:/correlations attribute {k} is {d['attrs'][k]!r}, "
+                                 f"expected a positive number ({unit})")
+            d["attrs"][k] = v
     return d

@@ -52,6 +52,8 @@ def read_stations(path, n_files):
     except OSError as exc:
         raise cfgmod.ConfigError(f"{path}: cannot read the stations file ({exc.strerror})") \
             from None
+    except UnicodeDecodeError:
+        raise cfgmod.ConfigError(f"{path}: is not a text (TOML) stations file") from None
     except tomllib.TOMLDecodeError as exc:
         raise cfgmod.ConfigError(f"{path}: malformed TOML: {exc}") from None
     for t in raw:

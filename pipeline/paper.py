@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import h5io
+from . import folders, h5io
 from . import montecarlo as mcstage
 from . import plots
 from .config import ConfigError, with_overrides_raw
@@ -46,28 +46,29 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
     for n in names:
         if n not in SWEEPS:
             raise ConfigError(f"--only: unknown sweep {n!r}; known: {', '.join(SWEEPS)}")
-    for p in [out_dir / (n + ext) for n in names for ext in (".h5", ".png")] + [
-            out_dir / "summary.json", out_dir / "paper_comparison.md"]:
-        if p.exists() and not overwrite:
-            raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
-                                    "--overwrite")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [n + ext for n in names for ext in (".h5", ".png")] + [
+        "summary.json", "paper_comparison.md"]
+    folders.refuse_existing(out_dir, files, overwrite)
+    for f in files:
+        if (out_dir / f).is_dir():
+            raise h5io.OutputExists(f"{out_dir / f}: exists and is a folder")
     res = dict(trials=trials, seed=seed, scenario=str(sc.source), sweeps={})
-    for n in names:
-        key, values, zeros = SWEEPS[n]
-        ov = list(sc.overrides) + [(ZERO[z], "0.0") for z in zeros]
-        base = with_overrides_raw(raw, sc.source, sc.text, ov)
-        out = mcstage.run(base, raw, trials, seed, (key, values), "all", "ca", workers,
-                          progress)
-        mcstage.write(out_dir / f"{n}.h5", out, base, overwrite, store_trials=False)
-        plots.save_atomic(plots.sweep_figure, out, out_dir / f"{n}.png",
-                          f"{sc.name}: {n} ({key})")
-        res["sweeps"][n] = out["summary"]
-    for name, text in (("summary.json", json.dumps(res, indent=1)),
-                       ("paper_comparison.md", markdown_table(res) + "\n" + sweep_tables(res))):
-        tmp = out_dir / (name + ".partial")
-        tmp.write_text(text)
-        tmp.replace(out_dir / name)
+    # every sweep into a staging folder, moved in when all are complete (a failure mid-way
+    # leaves the folder as it was)
+    with folders.staged_folder(out_dir, files, what="the paper's figures") as stage:
+        for n in names:
+            key, values, zeros = SWEEPS[n]
+            ov = list(sc.overrides) + [(ZERO[z], "0.0") for z in zeros]
+            base = with_overrides_raw(raw, sc.source, sc.text, ov)
+            out = mcstage.run(base, raw, trials, seed, (key, values), "all", "ca", workers,
+                              progress)
+            mcstage.write(stage / f"{n}.h5", out, base, True, store_trials=False)
+            plots.save_atomic(plots.sweep_figure, out, stage / f"{n}.png",
+                              f"{sc.name}: {n} ({key})")
+            res["sweeps"][n] = out["summary"]
+        (stage / "summary.json").write_text(json.dumps(res, indent=1))
+        (stage / "paper_comparison.md").write_text(markdown_table(res) + "\n"
+                                                   + sweep_tables(res))
     return res
 
 

@@ -19,20 +19,92 @@ AXES = {
 }
 
 
-def save_atomic(fn, out, path, title):
-    """Draw with fn into NAME.partial.png and rename it to path when complete."""
+FIGURE_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg", "tif", "tiff", "eps", "ps", "webp")
+
+
+def check_figure_path(path):
+    """Refuse (InputError, exit 2) a figure path whose format matplotlib cannot write or whose
+    folder cannot be written, before any work is done."""
     import os
     from pathlib import Path
+
+    from .h5io import InputError
+
+    path = Path(path)
+    ext = path.suffix.lower().lstrip(".")
+    if ext not in FIGURE_FORMATS:
+        raise InputError(f"{path}: a figure needs one of the suffixes "
+                         f"{', '.join('.' + e for e in FIGURE_FORMATS)}")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a figure file")
+    folder = path.resolve().parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: cannot write in {folder}")
+    return path
+
+
+def _draw(fn, out, path, title):
+    """Draw with fn into NAME.partial.EXT beside path (its folder made); returns that."""
+    from pathlib import Path
+
+    from .h5io import InputError
 
     path = Path(path)
     tmp = path.with_name(path.stem + ".partial" + (path.suffix or ".png"))
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         fn(out, tmp, title)
+    except OSError as exc:
+        if tmp.exists():
+            tmp.unlink()
+        raise InputError(f"{path}: the figure could not be written ({exc})") from None
+    except BaseException:
+        if tmp.exists():
+            tmp.unlink()
+        raise
+    return tmp
+
+
+def save_atomic(fn, out, path, title):
+    """Draw with fn into NAME.partial.EXT and rename it to path when complete."""
+    import os
+
+    tmp = _draw(fn, out, path, title)
+    try:
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+class staged_figure:
+    """Draw the figure now (into NAME.partial.EXT) and give it its name only when the
+    with-block (the stage's HDF5 output) completes: a failure of either leaves neither.
+
+        with plots.staged_figure(fn, out, fig, title):
+            write_the_hdf5()
+    """
+
+    def __init__(self, fn, out, path, title):
+        self.path = path
+        self.tmp = _draw(fn, out, path, title)
+
+    def __enter__(self):
+        return self.path
+
+    def __exit__(self, exc_type, exc, tb):
+        import os
+
+        try:
+            if exc_type is None:
+                os.replace(self.tmp, self.path)
+        finally:
+            if self.tmp.exists():
+                self.tmp.unlink()
+        return False
 
 
 def _plt():

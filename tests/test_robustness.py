@@ -128,3 +128,143 @@ def test_killed_mid_write_leaves_no_file(tmp_path):
             assert out.read_bytes() == b"keep"
         else:
             assert not out.exists()
+
+
+# ---------------------------------------------------------------- session 6 review's cases
+
+
+def _edit_copy(src, dst, fn):
+    dst.write_bytes(src.read_bytes())
+    with h5py.File(dst, "r+") as f:
+        fn(f)
+    return dst
+
+
+def _group_prompt(f):
+    d = f["correlations/prompt"][()]
+    del f["correlations/prompt"]
+    f.create_group("correlations/prompt").create_dataset("x", data=d)
+
+
+def _string_prompt(f):
+    shape = f["correlations/prompt"].shape
+    units = f["correlations/prompt"].attrs.get("units")
+    del f["correlations/prompt"]
+    f["correlations/prompt"] = np.full(shape, b"abc")
+    if units is not None:
+        f["correlations/prompt"].attrs["units"] = units
+
+
+@pytest.mark.parametrize("edit, rc, words", [
+    (_group_prompt, 3, "is a group"),
+    (_string_prompt, 3, "expected numbers"),
+    (lambda f: f["correlations"].attrs.__setitem__("t_int_s", "abc"), 2, "t_int_s"),
+    (lambda f: f["correlations"].attrs.__setitem__("wavelength_m", -0.19), 2, "wavelength_m"),
+])
+def test_odd_correlations_content_named(edit, rc, words, corr_file, tmp_path, capsys):
+    """A group where a dataset belongs, a string-typed prompt, an attribute that is not a
+    positive number: exit 3 (schema) or 2 (content) naming it, not a TypeError (exit 1);
+    no output."""
+    p = _edit_copy(corr_file, tmp_path / "e.h5", edit)
+    out = tmp_path / "d.h5"
+    assert cli.main(["detect", str(p), "-o", str(out)]) == rc
+    assert words in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_negative_detected_time_refused(det_file, tmp_path, capsys):
+    """FORMAT.md: a detected pair with a negative time is refused (exit 2)."""
+    def neg(f):
+        t = f["detections/crossing_time_s"][()]
+        t[0, 0] = -1.0
+        f["detections/crossing_time_s"][...] = t
+    p = _edit_copy(det_file, tmp_path / "e.h5", neg)
+    assert cli.main(["estimate", str(p), "-o", str(tmp_path / "x.h5")]) == 2
+    assert "negative" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["montecarlo", "{sc}", "--trials", "4", "-o", "{sc}", "--overwrite", "--quiet"],
+    ["crossings", "{sc}", "-o", "{sc}", "--overwrite"],
+])
+def test_output_that_is_the_scenario_is_refused(argv, tmp_path, capsys):
+    """An output named as the input scenario is refused before any work (exit 2), even with
+    --overwrite, and the scenario is left as it was."""
+    sc = tmp_path / "s.toml"
+    sc.write_bytes(T3.read_bytes())
+    assert cli.main([a.format(sc=sc) for a in argv]) == 2
+    assert "is the input file" in capsys.readouterr().err
+    assert sc.read_bytes() == T3.read_bytes()
+
+
+def test_figure_that_cannot_be_written_leaves_no_output(tmp_path, capsys):
+    """A figure with an unknown format or in a folder that cannot be written is refused
+    before any work (exit 2); a figure in a folder not there yet is made, as the HDF5's is,
+    and the two outputs appear together."""
+    out = tmp_path / "m.h5"
+    base = ["montecarlo", str(T3), "--trials", "4", "-o", str(out), "--quiet"]
+    assert cli.main(base + ["--figure", str(tmp_path / "m.toml")]) == 2
+    assert "suffixes" in capsys.readouterr().err
+    assert not out.exists()
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if not os.access(ro, os.W_OK):  # (root writes anywhere: nothing to test then)
+            assert cli.main(base + ["--figure", str(ro / "m.png")]) == 2
+            assert "cannot write" in capsys.readouterr().err
+            assert not out.exists()
+    finally:
+        ro.chmod(0o700)
+    fig = tmp_path / "new" / "m.png"
+    assert cli.main(base + ["--figure", str(fig)]) == 0
+    assert out.exists() and fig.exists()
+    assert not list(tmp_path.rglob("*.partial*"))
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["montecarlo", str(T3), "--trials", "4", "--seed", "-1", "-o", "{o}"], "--seed"),
+    (["crossings", str(T3), "--perturb", "--seed", "-1", "-o", "{o}"], "--seed"),
+    (["paper-figures", str(T3), "--trials", "0", "--out", "{o}"], "--trials"),
+    (["paper-figures", str(T3), "--workers", "-1", "--out", "{o}"], "--workers"),
+    (["simulate", str(T3), "--set", "scenario.duration_s=1e308", "-o", "{o}"],
+     "duration"),
+])
+def test_bad_options_exit_2_naming_them(argv, words, tmp_path, capsys):
+    o = tmp_path / "out"
+    assert cli.main([a.format(o=o) for a in argv]) == 2
+    assert words in capsys.readouterr().err
+    assert not o.exists()
+
+
+def test_estimate_alpha_and_a_binary_scenario(det_file, corr_file, tmp_path, capsys):
+    assert cli.main(["estimate", str(det_file), "-o", str(tmp_path / "x.h5"), "--model",
+                     "auto", "--alpha", "7"]) == 2
+    assert "--alpha" in capsys.readouterr().err
+    assert cli.main(["simulate", str(corr_file), "-o", str(tmp_path / "s.h5")]) == 2
+    assert "not a text" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_paper_figures_failing_mid_way_leaves_the_folder_as_it_was(tmp_path, capsys,
+                                                                   monkeypatch):
+    """The sweeps are staged: a failure in the second leaves nothing of the first."""
+    from pipeline import montecarlo as mcstage
+
+    real_run = mcstage.run
+    calls = []
+
+    def failing(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise h5io.InputError("injected failure")
+        return real_run(*a, **k)
+
+    monkeypatch.setattr(mcstage, "run", failing)
+    out = tmp_path / "pf"
+    rc = cli.main(["paper-figures", str(T3), "--trials", "4", "--out", str(out), "--quiet",
+                   "--only", "fig3_crossing_time,fig4_height"])
+    assert rc == 2 and "injected" in capsys.readouterr().err
+    assert not out.exists() or not list(out.iterdir())
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
