@@ -338,6 +338,11 @@ def cmd_ingest(args):
                       prns=prns)
     ingest.write(args.output, c, args.overwrite)
     n = int(np.sum(c["valid"]))
+    if not c["tx_id"]:
+        print(f"fsr ingest: warning: no satellite above the acquisition threshold in "
+              f"{', '.join(map(str, args.files))}; if the recording has signal, check "
+              f"--format ({args.format}) and --sample-rate-hz ({args.sample_rate_hz:g})",
+              file=sys.stderr)
     _emit(args, dict(output=str(args.output), channels=n, satellites=list(c["tx_id"])),
           f"{n} channels ({', '.join(c['tx_id'])}) over {len(c['rx_id'])} receivers, "
           f"{c['t_s'].size} intervals: written {args.output}")

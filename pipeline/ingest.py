@@ -4,9 +4,9 @@ Per recording: acquisition of every PRN of the signal, then tracking of each one
 (``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
 replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
 of each (satellite, receiver) pair is normalised by its mean magnitude (direct amplitude
-1); C/N0 from the tracking's NWPR estimator (on the prompt with BeiDou's NH20 wiped off)
-when it has a whole 500 ms window after pull-in, bit sync and PLL settling (about 1 s of
-recording), else from the
+1); C/N0 from the tracking's estimator (`tracking.cn0_quadrature`, on the prompt with
+BeiDou's NH20 wiped off) when it has a whole window (`LoopConfig.cn0_window_ms`, 1 s)
+after pull-in, bit sync and PLL settling (about 1.6 s of recording), else from the coarse
 acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
 about 2 dB by the grid's Doppler and code-phase quantisation).
 
@@ -111,9 +111,12 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
         for a0 in found:
             # refine the Doppler to 50 Hz before tracking: the 500 Hz grid leaves up to
             # 250 Hz, the edge of the 1 ms FLL's range
+            # (its grid holds the coarse cell itself, so its peak is never the weaker; the
+            # metrics of the two grids do not compare: a strong signal's own side lobes
+            # raise the narrow grid's mean, and comparing them threw the refinement away
+            # from about 60 dB-Hz, 180 Hz off on the bundled synthetic file)
             a = search(head, fs_hz, signal, a0.prn, doppler_max_hz=300.0,
                        doppler_step_hz=50.0, doppler_center_hz=a0.doppler_hz, p_fa=p_fa)
-            a = a if a.metric >= a0.metric else a0
             code = codes.bipolar(signal, a.prn).astype(np.float64)
             code3 = synth.code_table(code)
 
@@ -129,8 +132,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                                bit_period=2 if geo else 20, block_s=n_per / fs_hz,
                                secondary=sig.secondary_code(a0.prn))
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
-            cn0 = (float(np.mean(nwpr)) if nwpr.size else
-                   10 * np.log10(max(a.metric - 1.0, 1e-3) / sig.code_period_s))
+            cn0 = (float(np.mean(nwpr)) if nwpr.size else  # the coarse grid's metric
+                   10 * np.log10(max(a0.metric - 1.0, 1e-3) / sig.code_period_s))
             chans[sat_id(signal, a.prn)] = (r, cn0)
         per_rx.append((chans, n_blocks))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})

@@ -44,7 +44,8 @@ class Samples:
         iq = np.array(self._raw[2 * i0:2 * max(i0, i1)], np.float32)  # I, Q interleaved
         if self._raw.dtype.kind == "f" and not np.all(np.isfinite(iq)):
             bad = i0 + int(np.flatnonzero(~np.isfinite(iq.reshape(-1, 2)).all(axis=1))[0])
-            raise ConfigError(f"{self._path}: sample {bad} is not finite (NaN or inf)")
+            raise ConfigError(f"{self._path}: sample {bad} is not finite (NaN or inf); "
+                              "is --format the recording's?")
         return iq.view(np.complex64)  # (one copy: I and Q are a complex64's two halves)
 
 

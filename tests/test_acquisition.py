@@ -177,8 +177,10 @@ def test_ingest_of_a_recording_with_no_signal(tmp_path, capsys):
     out = tmp_path / "c.h5"
     rc = cli.main(["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4.092e6",
                    "--stations", str(st), "-o", str(out), "--json"])
-    s = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    s = json.loads(cap.out)
     assert rc == 0 and s["channels"] == 0 and out.exists()
+    assert "--format" in cap.err and "--sample-rate-hz" in cap.err  # the warning's hint
     assert cli.main(["inspect", str(out)]) == 0
 
 
@@ -305,3 +307,25 @@ def test_cross_correlation_images_of_a_strong_satellite_are_dropped():
             assert (r.metric - 2 * leak > r.threshold) == (r.prn in (19, 7)), r
     # the same Gold code aligned with itself: rho^2 = 1
     assert cross_correlation("gps-l1ca", fs, s[0], s[0]) == pytest.approx(1.0, abs=1e-12)
+
+
+@needs_rec
+def test_ingest_refines_the_doppler_of_a_strong_signal(tmp_path, capsys):
+    """The bundled synthetic file (PRN 1 at 1680 Hz, no noise, 2 ms): the prompt's phase
+    must not turn between its two intervals (truth: constant phase). The coarse 500 Hz
+    grid finds 1500 Hz; the 50 Hz refinement 1700 Hz. When the refinement was compared with
+    the coarse cell by their metrics (of different grids), it was thrown away, and the
+    prompt turned 1.06 rad per ms (169 Hz); at 1700 Hz it turns 2 pi 20 Hz 1 ms = 0.13."""
+    import h5py
+
+    st = tmp_path / "stations.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    out = tmp_path / "c.h5"
+    rc = cli.main(["ingest", str(REC / "GPS_L1_CA_ID_1_Fs_4Msps_2ms.dat"), "--signal",
+                   "gps-l1ca", "--sample-rate-hz", "4e6", "--stations", str(st), "--prn", "1",
+                   "-o", str(out)])
+    capsys.readouterr()
+    assert rc == 0
+    with h5py.File(out) as f:
+        P = f["correlations/prompt"][0, 0]
+    assert abs(np.angle(P[1] / P[0])) < 0.2
