@@ -35,11 +35,14 @@ def staged_folder(folder, names, stale=(), shown=None, what="the outputs"):
     run's files this one does not make) are removed from folder; when it raises, folder is
     left as it was. The staging folder is removed either way."""
     folder = Path(folder)
+    made = [p for p in [folder.parent, *folder.parent.parents] if not p.exists()]
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{folder.name}.partial-", dir=folder.parent))
     except OSError as exc:
+        _remove_empty(made)
         raise h5io.InputError(f"{shown or folder}: cannot write {what} here ({exc})") from None
+    done = False
     try:
         yield stage
         folder.mkdir(parents=True, exist_ok=True)
@@ -51,5 +54,17 @@ def staged_folder(folder, names, stale=(), shown=None, what="the outputs"):
         for n in stale:
             if n not in names:
                 (folder / n).unlink(missing_ok=True)
+        done = True
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+        if not done:  # the parent folders this run made, left as they were
+            _remove_empty(made)
+
+
+def _remove_empty(folders):
+    """Remove these folders (deepest first) where they are empty."""
+    for p in folders:
+        try:
+            p.rmdir()
+        except OSError:
+            pass

@@ -268,3 +268,12 @@ def test_paper_figures_failing_mid_way_leaves_the_folder_as_it_was(tmp_path, cap
     assert rc == 2 and "injected" in capsys.readouterr().err
     assert not out.exists() or not list(out.iterdir())
     assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+
+def test_failed_replay_leaves_no_parent_folders(det_file, tmp_path, capsys):
+    """A replay that fails (here: a detections file where correlations belong, exit 3)
+    leaves neither its output folder nor the parent folders it had to make."""
+    out = tmp_path / "x" / "y" / "R"
+    assert cli.main(["replay", str(det_file), "--out", str(out)]) == 3
+    capsys.readouterr()
+    assert not (tmp_path / "x").exists()
