@@ -165,6 +165,8 @@ def _mc_table(s):
                     else "") for q in d["pairs"]))
     for m, why in s["refused"].items():
         lines.append(f"not applicable: {m}: {why}")
+    for note in s.get("notes", []):
+        lines.append(f"note: {note}")
     lines.append(f"written: {s['output']}, {s['figure']}")
     return "\n".join(lines)
 

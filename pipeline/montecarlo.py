@@ -236,10 +236,19 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                chunk=np.concatenate([np.full(n, c) for c, n in enumerate(sizes)]),
                methods={}, crlb={})
     crlb_model = "cv" if model == "cv" else "ca"
+    notes = []
     for constraint in ("plane", "3d"):
         std = np.full((n_pt, 9), np.nan)
         for pi, p in enumerate(points):
             sc, tr = p["sc"], p["tr"]
+            if crlb_model == "cv" and np.any(np.asarray(sc.target_acc_mps2, float) != 0):
+                # the constant-velocity model is misspecified for this truth: its bound
+                # would be that of another (unaccelerated) trajectory; none is reported
+                if constraint == "plane":
+                    notes.append(f"point {pi}: model cv on a truth accelerating at "
+                                 f"{np.linalg.norm(sc.target_acc_mps2):g} m/s^2; no bound "
+                                 "(the estimates are biased)")
+                continue
             try:
                 r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, sc.target_pos_m,
                                 sc.target_vel_mps, sc.target_acc_mps2, 0.0, tr.crossing_time_s,
@@ -285,7 +294,7 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
     summary = dict(trials=trials, seed=seed, sweep=None if sweep is None else sweep[0],
                    primary_method=primary, model=model,
                    points=_points(out, primary), refused=refused,
-                   methods={m: _points(out, m) for m in out["methods"]},
+                   methods={m: _points(out, m) for m in out["methods"]}, notes=notes,
                    crlb={c: [dict(value=_v(out, i), std_pos_m=_l(out["crlb"][c][i, 0:3]),
                                   std_vel_mps=_l(out["crlb"][c][i, 3:6]),
                                   std_acc_mps2=_l(out["crlb"][c][i, 6:9]))

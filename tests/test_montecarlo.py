@@ -65,3 +65,20 @@ def test_paper_statements_section4():
     p = np.sqrt(np.sum(out["methods"]["paper"]["rmse"][:, 0:3] ** 2, axis=1))
     assert np.all(np.diff(p) < 0)
     assert (p[0] - p[2]) > 3 * (p[2] - p[4])  # most of the fall happens before 500 m
+
+
+def test_constant_velocity_model_on_an_accelerating_truth_reports_no_bound():
+    """Table 3's target accelerates at 50 m/s^2: the cv model is misspecified there, and the
+    bound of fsrsim.crlb's cv model would be that of an unaccelerated trajectory. None is
+    reported (no efficiency either), and the summary says why; with the acceleration set to
+    zero the cv bound is there."""
+    sc = load(SCENARIOS / "paper_table3.toml")
+    out = mcstage.run(sc, tomllib.loads(sc.text), 50, 3, None, "paper", "cv", 1,
+                      progress=False)
+    assert np.all(np.isnan(out["crlb"]["plane"][0]))
+    assert np.all(np.isnan(out["methods"]["paper"]["efficiency"][0]))
+    assert any("model cv on a truth accelerating" in n for n in out["summary"]["notes"])
+    sc0 = load(SCENARIOS / "paper_table3.toml", [("target.acceleration_mps2", "0.0")])
+    out0 = mcstage.run(sc0, tomllib.loads(sc0.text), 50, 3, None, "paper", "cv", 1,
+                       progress=False)
+    assert np.all(np.isfinite(out0["crlb"]["plane"][0][:6])) and not out0["summary"]["notes"]
