@@ -473,7 +473,10 @@ def _residual_chi2(r, C, w, Sigma):
     r^T pinv(S_r) r, S_r = (I - H) Sigma (I - H)^T, H = C (C^T W C)^-1 C^T W, of rank
     P - n_par. (r^T Sigma^-1 r is a chi-square only for the generalised fit, whose weights
     are Sigma^-1.)"""
-    P = C.shape[-2]
+    P, n = C.shape[-2], C.shape[-1]
+    rank = P - n
+    if rank <= 0:  # as many rows as unknowns: an exact solve, nothing to test
+        return np.zeros(r.shape[0])
     CW = C * w[..., None]
     H = C @ np.linalg.pinv(np.swapaxes(CW, -1, -2) @ C) @ np.swapaxes(CW, -1, -2)
     IH = np.eye(P) - H

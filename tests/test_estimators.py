@@ -372,3 +372,15 @@ def test_non_finite_station_is_named(table3, method):
     rx[1, 2] = np.nan
     with pytest.raises(GeometryError, match="receiver position not finite.*R2"):
         estimate(single(sc.tx_pos_m, rx, tc), method, "ca")
+
+
+@pytest.mark.parametrize("method", ["paper", "wls"])
+def test_exactly_determined_fit_has_no_chi_square(table3, method):
+    """Six crossings for six unknowns: an exact solve, chi-square 0 with 0 degrees of
+    freedom (the residuals' covariance is nil; its pseudo-inverse gave 1e5)."""
+    cr, _, _ = _truth_and_crossings(table3.tx_pos_m, _table3_coplanar(table3),
+                                    np.array(table3.target_pos_m),
+                                    np.array(table3.target_vel_mps),
+                                    np.array(table3.target_acc_mps2), table3.duration_s)
+    e = estimate(cr, method, "ca")
+    assert e.dof == 0 and e.chi2[0] == 0.0
