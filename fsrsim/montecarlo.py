@@ -21,7 +21,7 @@ import numpy as np
 
 from . import kernels
 from .estimators import Crossings, GeometryError, estimate, single
-from .geometry import PairGeometry, crossing_times_s, target_state
+from .geometry import PairGeometry, crossing_times_s, refine_crossing_times_s, target_state
 
 CHUNK_TRIALS = 4096
 
@@ -157,9 +157,10 @@ def summarise(theta, truth_theta):
 # ------------------------------------------------------------------ signal level
 
 
-def trial_seed(seed: int, chunk: int, j: int) -> int:
-    """The simulation seed of trial j of a chunk (noise and bits of every pair)."""
-    return int(np.random.SeedSequence(seed, spawn_key=(0x516, chunk, j)).generate_state(1)[0])
+def trial_seed(seed: int, trial: int) -> int:
+    """The simulation seed of a trial (noise and bits of every pair), keyed by its index in
+    the whole run, so that neither the chunk size nor the number of workers changes it."""
+    return int(np.random.SeedSequence(seed, spawn_key=(0x516, trial)).generate_state(1)[0])
 
 
 def signal_chunk(payload):
@@ -168,9 +169,11 @@ def signal_chunk(payload):
     on every pair, then the estimators on the detected crossings (with the stations
     perturbed by the [errors] of the scenario). payload: dict (see pipeline/montecarlo.py).
 
-    Returns {method: (theta (n, 9), the estimated trajectory at the true first crossing,
-    NaN where the estimator refused; model-cv flags (n,))} and 'detections': (time_s,
-    sigma_s (n, n_tx, n_rx) NaN where not detected)."""
+    Returns {method: (theta (n, 9), the estimated trajectory where it crosses the baseline of
+    the true first crossing (its stations as the estimator had them), NaN where the
+    estimator refused; model-cv flags (n,))} and 'detections': (time_s, sigma_s (n, n_tx,
+    n_rx) NaN where not detected). Trials are keyed by their index in the run (payload
+    i0 + j), not by the chunk."""
     from . import detection, simulate
 
     p = payload
@@ -181,8 +184,10 @@ def signal_chunk(payload):
     out = {m: (np.full((n, 9), np.nan), np.zeros(n, bool)) for m in p["methods"]}
     times = np.full((n, n_tx, n_rx), np.nan)
     sigmas = np.full((n, n_tx, n_rx), np.nan)
+    i0 = int(p.get("i0", 0))
+    nf, kf = p["first_pair"]
     for j in range(n):
-        s = trial_seed(p["seed"], p["chunk"], j)
+        s = trial_seed(p["seed"], i0 + j)
         prompt, _ = simulate.correlator_realisation(Sm, spec, tx_id, rx_id, seed=s)
         for a in range(n_tx):
             for b in range(n_rx):
@@ -194,7 +199,7 @@ def signal_chunk(payload):
                     times[j, a, b] = d.time_s
                     sigmas[j, a, b] = d.sigma_s
         rng = np.random.default_rng(np.random.SeedSequence(p["seed"],
-                                                           spawn_key=(0x57A, p["chunk"], j)))
+                                                           spawn_key=(0x57A, i0 + j)))
         rx = p["rx_pos_m"] + p["rx_sigma_m"] * rng.standard_normal(p["rx_pos_m"].shape)
         tx = p["tx_pos_m"] + p["tx_sigma_m"] * rng.standard_normal(p["tx_pos_m"].shape)
         ok = np.isfinite(times[j])
@@ -205,10 +210,18 @@ def signal_chunk(payload):
                 e = estimate(cr, m, p["model"], p["alpha"], covariance=False)
             except GeometryError:
                 continue
-            # the estimated trajectory at the true first crossing (the estimate's own
-            # reference is the first *detected* crossing, which may be another baseline's)
-            P, V = target_state(e.pos_m[0], e.vel_mps[0], e.acc_mps2[0],
-                                p["t_first_s"] - e.t_ref_s[0])
+            # the estimated trajectory where it crosses the true first pair's baseline (the
+            # estimand of the crossing level and of the bound; the estimate's own reference
+            # is the first *detected* crossing, which may be another baseline's)
+            guess = np.full((1, n_tx, n_rx), np.nan)
+            guess[0, nf, kf] = p["t_first_s"]
+            geom = PairGeometry(tx[None], np.broadcast_to(p["tx_vel_mps"], tx.shape)[None],
+                                rx[None])
+            t_c = refine_crossing_times_s(geom, e.pos_m, e.vel_mps, e.acc_mps2, e.t_ref_s,
+                                          guess)[0, nf, kf]
+            if not np.isfinite(t_c):
+                continue
+            P, V = target_state(e.pos_m[0], e.vel_mps[0], e.acc_mps2[0], t_c - e.t_ref_s[0])
             out[m][0][j] = np.concatenate([P, V, e.acc_mps2[0]])
             out[m][1][j] = e.model[0] == "cv"
     out["detections"] = (times, sigmas)

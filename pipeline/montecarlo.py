@@ -141,7 +141,8 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     """Signal-level Monte Carlo: every trial simulates the correlator outputs (correlator
     fidelity: the noiseless signal computed once per point, a new noise and bit realisation
     per trial), detects every pair and estimates (``fsrsim.montecarlo.signal_chunk``).
-    Chunks of ``[montecarlo] signal_chunk_trials`` trials, keyed (seed, chunk, trial)."""
+    Chunks of ``[montecarlo] signal_chunk_trials`` trials, each trial keyed (seed, its index
+    in the run): the result does not depend on the chunk size or the workers."""
     from fsrsim import detection, signals
     from fsrsim import scene as scenemod
     from fsrsim import simulate as simmod
@@ -170,19 +171,24 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                        rx_sigma_m=float(err.receiver_pos_m),
                        tx_sigma_m=float(err.transmitter_pos_m), methods=sorted(ok),
                        model=model, alpha=base.estimate["alpha"], seed=seed,
-                       t_first_s=tr.t_first_s)
+                       t_first_s=tr.t_first_s,
+                       first_pair=tuple(int(i) for i in np.unravel_index(
+                           np.nanargmin(np.where(np.isfinite(tr.crossing_time_s),
+                                                 tr.crossing_time_s, np.inf)),
+                           tr.crossing_time_s.shape)))
         pt.update(payload=payload, crossings=scene_crossings)
     tasks = []
     for pi, pt in enumerate(points):
         for ci, n in enumerate(sizes):
-            tasks.append(((pi, ci), dict(pt["payload"], chunk=ci, n=n)))
+            tasks.append(((pi, ci), dict(pt["payload"], chunk=ci, n=n, i0=sum(sizes[:ci]))))
     ck = None
     if checkpoint is not None:
         key = executor.run_key(dict(level="signal", points=[executor.scenario_key(p["sc"])
                                                              for p in points],
                                     trials=trials, seed=seed, sizes=sizes, model=model,
                                     methods=[sorted(p["ok"]) for p in points], p_fa=p_fa,
-                                    constant_speed=constant_speed,
+                                    constant_speed=constant_speed, seeding="trial",
+                                    scoring="first-baseline crossing",
                                     sweep=None if sweep is None else sweep[0]))
         ck = executor.Checkpoint(checkpoint, key, _sig_encode, _sig_decode)
     results = executor.run_tasks(_signal_worker, tasks, backend, workers, scheduler, ck,
@@ -284,6 +290,13 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
         bound = out["crlb"]["plane" if DIM[m] == 2 else "3d"]
         with np.errstate(divide="ignore", invalid="ignore"):
             eff = bound**2 / mse
+        if m == "line3d":
+            # its model (the target meets every baseline: 2 equations a crossing) holds more
+            # than the exact one the 3-D bound is of, so it can "beat" it by any factor
+            # (network_4x4: 3000 x); no efficiency
+            eff = np.full_like(eff, np.nan)
+            notes.append("line3d: no efficiency (it assumes the target meets every "
+                         "baseline, which the 3-D bound does not)")
         solved = np.isfinite(th[..., 0])
         cv_frac = np.sum(cv & solved, axis=1) / np.maximum(np.sum(solved, axis=1), 1)
         out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=bias_m,

@@ -158,16 +158,27 @@ def test_crlb_command(tmp_path, capsys):
 
 
 def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3):
+    """The same trials for 1 or 2 workers and for any chunk size (each trial is keyed by its
+    index in the run; keyed by (chunk, index in chunk) before, trials 2 and 3 changed with
+    the chunk size)."""
     args = ["montecarlo", a320_t3, "--level", "signal", "--trials", "4", "--method", "gls",
-            "--set", "montecarlo.signal_chunk_trials=2", "--quiet", "--json"]
-    rc, o1, err = run(capsys, *args, "--workers", "1", "-o", tmp_path / "a.h5")
+            "--quiet", "--json"]
+    rc, o1, err = run(capsys, *args, "--set", "montecarlo.signal_chunk_trials=2",
+                      "--workers", "1", "-o", tmp_path / "a.h5")
     assert rc == 0, err
-    rc, o2, err = run(capsys, *args, "--workers", "2", "-o", tmp_path / "b.h5")
+    rc, o2, err = run(capsys, *args, "--set", "montecarlo.signal_chunk_trials=2",
+                      "--workers", "2", "-o", tmp_path / "b.h5")
     assert rc == 0, err
-    with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "b.h5") as fb:
-        np.testing.assert_array_equal(fa["methods/gls/theta"][()], fb["methods/gls/theta"][()])
-        np.testing.assert_array_equal(fa["signal/detected_time_s"][()],
-                                      fb["signal/detected_time_s"][()])
+    rc, o3, err = run(capsys, *args, "--set", "montecarlo.signal_chunk_trials=4",
+                      "--workers", "1", "-o", tmp_path / "c.h5")
+    assert rc == 0, err
+    with h5py.File(tmp_path / "a.h5") as fa:
+        for other in ("b.h5", "c.h5"):
+            with h5py.File(tmp_path / other) as fb:
+                np.testing.assert_array_equal(fa["methods/gls/theta"][()],
+                                              fb["methods/gls/theta"][()])
+                np.testing.assert_array_equal(fa["signal/detected_time_s"][()],
+                                              fb["signal/detected_time_s"][()])
         assert fa["signal/pd"][()].min() == 1.0
     s = json.loads(o1)
     assert s["level"] == "signal" and s["methods"]["gls"][0]["success_fraction"] == 1.0
