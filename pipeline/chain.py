@@ -46,16 +46,24 @@ def staging(folder, with_correlations=True):
 
 
 def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite,
-                        amplitude_only=None, progress=False, constant_speed=False):
+                        amplitude_only=None, progress=False, constant_speed=False,
+                        final_folder=None):
     """Detect the correlations file into folder/detections.h5, estimate into
     folder/estimate.h5; returns (correlations dict, detections dict, estimate summary or
-    None with the reason, per-pair detections)."""
+    None with the reason, per-pair detections). final_folder: where folder's files will
+    live (folder being a staging folder): the provenance names the parents there."""
     folder = Path(folder)
+
+    def shown(p):
+        p = Path(p)
+        return (Path(final_folder) / p.name if final_folder is not None
+                and p.resolve().parent == folder.resolve() else p)
     c = h5io.read_correlations(corr_path)
     det, res = detstage.detect_all(c, p_fa, amplitude_only, progress=progress,
                                    constant_speed=constant_speed)
     det_path = folder / "detections.h5"
-    detstage.write(det_path, c, det, res, p_fa, overwrite, constant_speed=constant_speed)
+    detstage.write(det_path, c, det, res, p_fa, overwrite, constant_speed=constant_speed,
+                   parent_shown=shown(corr_path))
     used = det["detected"]
     bad = [f"{c['tx_id'][n]}" for n in range(len(c["tx_id"]))
            if used[n].any() and not np.all(np.isfinite(c["tx_pos_m"][n]))]
@@ -69,7 +77,8 @@ def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite
     except GeometryError as exc:
         return c, d, det, None, str(exc)
     s = eststage.summary(d, est)
-    h5io.write_estimate(folder / "estimate.h5", d, est, s, overwrite, parent_path=det_path)
+    h5io.write_estimate(folder / "estimate.h5", d, est, s, overwrite, parent_path=det_path,
+                        parent_shown=shown(det_path))
     return c, d, det, s, None
 
 

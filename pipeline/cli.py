@@ -198,8 +198,9 @@ def cmd_crossings(args):
     truth = dict(crossing_time_s=tr.crossing_time_s, target_pos_m=tgt.pos_m,
                  target_vel_mps=tgt.vel_mps, target_acc_mps2=tgt.acc_mps2,
                  tx_pos_m=sc.tx_pos_m, rx_pos_m=sc.rx_pos_m)
-    h5io.write_detections(args.output, d, sc, args.overwrite, method="geometry"
-                          + ("+gaussian" if args.perturb else ""), truth=truth, seed=seed)
+    h5io.write_detections(args.output, d, sc, args.overwrite, stage="crossings",
+                          method="geometry" + ("+gaussian" if args.perturb else ""),
+                          truth=truth, seed=seed)
     obj = dict(output=str(args.output), channels=int(n_tx * n_rx),
                crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
                                time_s=None if not det[n, k] else float(t[n, k]),
@@ -479,7 +480,8 @@ def _chain_common(args, folder, corr, with_corr):
     c, d, det, s, why = chain.detect_and_estimate(corr, folder, method, model, 0.01,
                                                   args.p_fa, args.overwrite,
                                                   progress=not args.quiet,
-                                                  constant_speed=args.constant_speed)
+                                                  constant_speed=args.constant_speed,
+                                                  final_folder=args.out)
     obj = chain.summary(c, d, det, s, why)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")

@@ -127,10 +127,10 @@ def summary(c, det):
 
 
 def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
-          constant_speed=False):
+          constant_speed=False, parent_shown=None):
     h5io.write_detections(path, det, None, overwrite, source=c.get("source", "correlations"),
                           method="fsrsim.detection (TF ridge + Fresnel fit)",
-                          truth=truth_of(c), parent_path=c["path"],
+                          truth=truth_of(c), parent_path=c["path"], parent_shown=parent_shown,
                           extra=dict(p_fa=p_fa, maps=keep_maps,
                                      model="constant speed" if constant_speed
                                      else "along-track acceleration fitted"),

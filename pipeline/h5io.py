@@ -127,11 +127,12 @@ def write_header(f, schema, stage, source="simulation", scenario=None, seed=None
     for k, v in (extra or {}).items():
         prov.attrs[k] = v
     if parent is not None:
-        path, pf = parent
+        path, pf = parent[:2]
+        shown = parent[2] if len(parent) > 2 and parent[2] is not None else path
         g = prov.create_group(f"parents/{pf.attrs.get('stage', 'parent')}")
         if "provenance" in pf:  # a third party's file may carry none
             pf.copy(pf["provenance"], g, name="provenance")
-        g.attrs["path"] = str(path)
+        g.attrs["path"] = str(shown)  # where it lives once the run is complete
         g.attrs["sha256"] = _sha256(path)
         g.attrs["schema"] = pf.attrs["schema"]
         g.attrs["schema_version"] = pf.attrs["schema_version"]
@@ -215,7 +216,7 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
 
 def write_detections(path, det, scenario=None, overwrite=False, source="simulation",
                      method="geometry", truth=None, seed=None, parent_path=None, extra=None,
-                     more=None, maps=None):
+                     more=None, maps=None, parent_shown=None, stage="detect"):
     """det: dict with tx_id, rx_id, tx_pos_m, tx_vel_mps, rx_pos_m, rx_pos_sigma_m,
     tx_pos_sigma_m, crossing_time_s, crossing_time_sigma_s, detected; truth optional dict;
     parent_path: the correlations file detected (its provenance is copied); more: extra
@@ -226,8 +227,9 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
     with contextlib.ExitStack() as stack:
         pf = stack.enter_context(h5py.File(parent_path, "r")) if parent_path else None
         f = stack.enter_context(atomic_h5(path, overwrite))
-        write_header(f, "fsrsim/detections", "detect", source, scenario, seed,
-                     parent=(parent_path, pf) if pf is not None else None, extra=extra)
+        write_header(f, "fsrsim/detections", stage, source, scenario, seed,
+                     parent=(parent_path, pf, parent_shown) if pf is not None else None,
+                     extra=extra)
         _write_geometry(f, det)
         g = f.create_group("detections")
         g.attrs["method"] = method
@@ -360,14 +362,16 @@ PARAM_NAMES = ("pos_x_m", "pos_y_m", "pos_z_m", "vel_x_mps", "vel_y_mps", "vel_z
 PARAM_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "m/s^2", "m/s^2", "m/s^2")
 
 
-def write_estimate(path, det, est, summary, overwrite=False, parent_path=None):
-    """est: fsrsim.estimators.Estimate (B = 1); summary: the JSON dict of the command."""
+def write_estimate(path, det, est, summary, overwrite=False, parent_path=None,
+                   parent_shown=None):
+    """est: fsrsim.estimators.Estimate (B = 1); summary: the JSON dict of the command;
+    parent_shown: the parent's path as recorded (its final one, when it is being staged)."""
     with contextlib.ExitStack() as stack:
         pf = stack.enter_context(h5py.File(parent_path, "r")) if parent_path else None
         with atomic_h5(path, overwrite) as f:
             write_header(f, "fsrsim/estimate", "estimate",
                          pf.attrs.get("source", "simulation") if pf else "simulation",
-                         parent=(parent_path, pf) if pf else None)
+                         parent=(parent_path, pf, parent_shown) if pf else None)
             _write_geometry(f, det)
             g = f.create_group("estimate")
             g.attrs["method"] = est.method

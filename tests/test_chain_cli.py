@@ -98,6 +98,11 @@ def test_run_and_replay_identical(tmp_path, capsys, a320_t3):
                  "report.png"):
         assert (out / name).exists()
     assert (out / "report.png").read_bytes()[:4] == b"\x89PNG"
+    # the provenance names each parent where it lives, not the staging folder it was in
+    with h5py.File(out / "estimate.h5") as f:
+        assert f["provenance/parents/detect"].attrs["path"] == str(out / "detections.h5")
+    with h5py.File(out / "detections.h5") as f:
+        assert f["provenance/parents/simulate"].attrs["path"] == str(out / "correlations.h5")
     rp = tmp_path / "replay"
     rc, o2, err = run(capsys, "replay", out / "correlations.h5", "--out", rp, "--json",
                       "--quiet", "--method", "gls")

@@ -35,7 +35,7 @@ def test_crossings_then_estimate(tmp_path, capsys):
     assert rc == 0 and json.loads(out)["attrs"]["schema"] == "fsrsim/estimate"
     with h5py.File(est) as f:
         assert f["estimate/theta"].attrs["units"] == "see param_units"
-        assert "provenance/parents/detect/provenance/config_toml" in f
+        assert "provenance/parents/crossings/provenance/config_toml" in f  # its stage
 
 
 def test_perturbed_estimate_within_its_uncertainty(tmp_path, capsys):
