@@ -299,6 +299,10 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                          "baseline, which the 3-D bound does not)")
         solved = np.isfinite(th[..., 0])
         cv_frac = np.sum(cv & solved, axis=1) / np.maximum(np.sum(solved, axis=1), 1)
+        for pi in np.flatnonzero(~np.any(solved, axis=1)):
+            if m in points[pi]["ok"]:
+                notes.append(f"point {pi}: {m} solved no trial (too few detected crossings; "
+                             "see the detector's pd per pair)")
         out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=bias_m,
                                  efficiency=eff, cv_fraction=cv_frac,
                                  success_fraction=np.mean(np.isfinite(th[..., 0]), axis=1))

@@ -302,3 +302,15 @@ def test_crlb_is_not_made_of_the_code_phase_staircase(tmp_path, capsys):
         b.append(json.loads(out)["points"][0]["crlb_s"])
     assert b[1] == pytest.approx(b[0], rel=0.1)
     assert 0.2e-3 < b[0] < 0.4e-3
+
+
+def test_signal_level_with_nothing_solved_says_so(tmp_path, capsys):
+    """paper_table3.toml's 40 x 5 m plate at 0.41 s into the record: too few crossings are
+    detected for any estimate. The run succeeds (the detector's statistics are its result)
+    and the summary's notes say that the method solved no trial."""
+    rc, o, err = run(capsys, "montecarlo", T3, "--level", "signal", "--trials", "2",
+                     "--method", "paper", "--quiet", "--json", "-o", tmp_path / "m.h5")
+    assert rc == 0, err
+    s = json.loads(o)
+    assert s["methods"]["paper"][0]["success_fraction"] == 0.0
+    assert any("paper solved no trial" in n for n in s["notes"])
