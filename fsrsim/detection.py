@@ -1607,6 +1607,14 @@ PAIR_SCAN_FAINT = (0.2, 20, 1)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
 PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
+# a ridge followed over at least 4 cells starts a hypothesis of its own, and since session
+# 6 one of 3 cells too when its z is at least RIDGE_SHORT_Z (the whole-range bank is tried
+# as well while it has fewer than 4): at 3 cells the B3I A320 at 2 km, 35 dB-Hz had its
+# ridge's chirp rate within 0.4 % (z 4.6) and was left to the whole-range bank, which ended
+# at mu +21 %, 33 CRLB off; the plate's 3-cell ridges at 45 dB-Hz (z about 3) gain nothing
+# from it and cost 17 % more time
+RIDGE_MIN_CELLS = 4
+RIDGE_SHORT_Z = 4.0
 # `Detection.ambiguity_index` (sigma_fisher_s mu (t2 - t1)) above which the likelihood's
 # threshold region begins and sigma_fisher_s understates the error (2 to 4 x beyond it, 1.2
 # to 1.5 x below; measured over the slow suite's 2626 detections, docs/detection.md "The
@@ -2257,7 +2265,8 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     # to 3.6 (xi 2.5) or x 1.3 to 1.4 (xi 0.94) in 12 of its 18 outliers at 45 dB-Hz (L1),
     # each 5 to 25 noise variances less likely than the fit from the truth.
     hyps = []
-    if z_r >= ridge_weak_z and n_r >= 4:
+    if z_r >= ridge_weak_z and (n_r >= RIDGE_MIN_CELLS
+                                or (n_r == RIDGE_MIN_CELLS - 1 and z_r >= RIDGE_SHORT_Z)):
         alpha_r = math.sqrt(2.0 * mu_r)
         # the ridge may follow one edge's chirp, l / v (below 0.2 s) off the centre
         search = min(2 * T_w + XI_GRID[-1] / alpha_r, 2 * T_w + 0.2)
