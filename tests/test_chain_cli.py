@@ -154,7 +154,15 @@ def test_crlb_command(tmp_path, capsys):
     assert p["pd"] == 1.0
     with h5py.File(o) as f:
         assert f.attrs["schema"] == "fsrsim/crlb" and f["crlb/error_s"].shape == (1, 6)
+        e50 = f["crlb/error_s"][0]
     assert (tmp_path / "crlb.png").exists()
+    # a point's trials are keyed by its C/N0, not by its place in --cn0
+    o2 = tmp_path / "crlb2.h5"
+    rc, _, err = run(capsys, "crlb", BENCH, "--cn0", "45,50", "--trials", "6", "-o", o2,
+                     "--quiet")
+    assert rc == 0, err
+    with h5py.File(o2) as f:
+        np.testing.assert_array_equal(f["crlb/error_s"][1], e50)
     for bad, words in ((["--cn0", "x"], "--cn0"), (["--cn0", "500"], "--cn0"),
                        (["--cn0", "40", "--trials", "0"], "--trials"),
                        (["--cn0", "40", "--pair", "T9,R1"], "--pair")):
