@@ -336,7 +336,8 @@ def report_figure(arg, path, title=""):
         ax.plot(P[:, 0] / 1e3, P[:, 1] / 1e3, "C0--", lw=1.2, label=f"estimate ({est['method']})")
         cov = np.array(est["cov"])[:2, :2]
         w, V = np.linalg.eigh(cov)
-        if np.all(w > 0):
+        w = np.maximum(w, 0.0)  # a rank-1 E/N covariance (a vertical plane): a segment
+        if np.all(np.isfinite(w)) and np.any(w > 0):
             a = np.linspace(0, 2 * np.pi, 100)
             e = (V @ (np.sqrt(w)[:, None] * np.stack([np.cos(a), np.sin(a)])))
             p0 = np.array(est["pos_m"])
