@@ -394,14 +394,14 @@ def _plane_to_3d(X, s, n_par):
     return pos, vel, acc, M
 
 
-def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=True):
+def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, split=False):
     """Covariance (B, P, P) of the rows' residuals r = C X - F from the stated errors.
 
     r_i = (y_t - y_r)(X(tau) - x_t) + (x_r - x_t)(Y(tau) - y_t); station errors enter
     through their in-plane coordinates, time errors through tau (and the time origin).
-    stations=False: the time errors' part alone. (This is the weighting's model: the frame,
-    which moves with the measured stations, is held fixed; the reported covariance takes it
-    in, `_station_jacobian_cov`.)
+    split: return (the time errors' part alone, the whole). (The whole is the weighting's
+    model: the frame, which moves with the measured stations, is held fixed; the reported
+    covariance takes it in, `_station_jacobian_cov`.)
     """
     B, P = s["tau"].shape
     Xf = np.zeros((B, 6))
@@ -415,15 +415,14 @@ def _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=True):
     rate = (yt - yr) * Vx + (xr - xt) * Vy
     Jt = _time_error_jac(rate, s["iref"])  # (B, P, P)
     sig_t = cr.sigma_s[n_idx, k_idx]
-    Sigma = np.einsum("bij,j,bkj->bik", Jt, sig_t**2, Jt)
-    if not stations:
-        return Sigma
+    Sigma_t = np.einsum("bij,j,bkj->bik", Jt, sig_t**2, Jt)
     # station errors: d r / d (x_t, y_t, x_r, y_r)
     d_xt, d_yt = -(Yt - yr), Xt - xr
     d_xr, d_yr = Yt - yt, -(Xt - xt)
     zero = np.zeros_like(d_xr)
-    return Sigma + _station_cov_3d(cr, n_idx, k_idx, np.stack([d_xr, d_yr, zero], axis=-1),
-                                   np.stack([d_xt, d_yt, zero], axis=-1))
+    Sigma = Sigma_t + _station_cov_3d(cr, n_idx, k_idx, np.stack([d_xr, d_yr, zero], axis=-1),
+                                      np.stack([d_xt, d_yt, zero], axis=-1))
+    return (Sigma_t, Sigma) if split else Sigma
 
 
 def _n_par(model, dim):
@@ -501,8 +500,7 @@ def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = 
     # part alone; the covariance's station part follows the whole chain (frame included)
     if weighting == "paper":
         w = np.ones(C.shape[:2])
-        Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-        Sigma_t = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)
+        Sigma_t, Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, split=True)
         covX = _sandwich(C, covLS, w, Sigma_t)
 
         def solve(C_, F_):
@@ -512,8 +510,7 @@ def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = 
             Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
             w = 1.0 / _floor_var(np.diagonal(Sigma, axis1=-2, axis2=-1))
             X, covW = _lstsq(C * np.sqrt(w)[..., None], F * np.sqrt(w))
-        Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par)
-        Sigma_t = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)
+        Sigma_t, Sigma = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, split=True)
         covX = _sandwich(C, covW, w, Sigma_t)
         sw = np.sqrt(w)
 
@@ -525,8 +522,8 @@ def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = 
             X, covG, _ = _gls(C, F, Sigma)
         L = _whitener(Sigma)
         Cw = np.linalg.solve(L, C)
-        St = np.linalg.solve(L, np.swapaxes(np.linalg.solve(
-            L, _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, stations=False)), -1, -2))
+        Sigma_t = _plane_row_cov(cr, s, X, n_idx, k_idx, n_par, split=True)[0]
+        St = np.linalg.solve(L, np.swapaxes(np.linalg.solve(L, Sigma_t), -1, -2))
         G = covG @ np.swapaxes(Cw, -1, -2)
         covX = G @ St @ np.swapaxes(G, -1, -2)
 
@@ -578,7 +575,7 @@ def _station_cov_3d(cr, n_idx, k_idx, d_rx, d_tx):
     return Sigma
 
 
-def _line3d(cr: Crossings, model: str, covariance: bool = True):
+def _line3d(cr: Crossings, model: str):
     n_par = _n_par(model, 3)
     what = f"method 'line3d' ({model})"
     used, n_idx, k_idx = check_geometry(cr, (n_par + 1) // 2, what)
@@ -868,7 +865,7 @@ _IMPL = {
     "wls": lambda cr, model, cov=True: _plane_family(cr, model, "wls", cov),
     "gls": lambda cr, model, cov=True: _plane_family(cr, model, "gls", cov),
     "mlplane": lambda cr, model, cov=True: _ml(cr, model, plane=True, covariance=cov),
-    "line3d": _line3d,
+    "line3d": lambda cr, model, cov=True: _line3d(cr, model),  # (its covariance is cheap)
     "ml3d": lambda cr, model, cov=True: _ml(cr, model, plane=False, covariance=cov),
 }
 

@@ -205,18 +205,18 @@ def signal_chunk(payload):
         ok = np.isfinite(times[j])
         cr = single(tx, rx, np.where(ok, times[j], np.nan), np.where(ok, sigmas[j], 1.0),
                     p["rx_sigma_m"], p["tx_sigma_m"], p["tx_vel_mps"], tx_id, rx_id)
+        # the estimates are scored where they cross the true first pair's baseline (the
+        # estimand of the crossing level and of the bound; an estimate's own reference is
+        # the first *detected* crossing, which may be another baseline's)
+        geom = PairGeometry(tx[None], np.broadcast_to(p["tx_vel_mps"], tx.shape)[None],
+                            rx[None])
+        guess = np.full((1, n_tx, n_rx), np.nan)
+        guess[0, nf, kf] = p["t_first_s"]
         for m in p["methods"]:
             try:
                 e = estimate(cr, m, p["model"], p["alpha"], covariance=False)
             except GeometryError:
                 continue
-            # the estimated trajectory where it crosses the true first pair's baseline (the
-            # estimand of the crossing level and of the bound; the estimate's own reference
-            # is the first *detected* crossing, which may be another baseline's)
-            guess = np.full((1, n_tx, n_rx), np.nan)
-            guess[0, nf, kf] = p["t_first_s"]
-            geom = PairGeometry(tx[None], np.broadcast_to(p["tx_vel_mps"], tx.shape)[None],
-                                rx[None])
             t_c = refine_crossing_times_s(geom, e.pos_m, e.vel_mps, e.acc_mps2, e.t_ref_s,
                                           guess)[0, nf, kf]
             if not np.isfinite(t_c):

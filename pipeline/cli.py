@@ -36,18 +36,24 @@ def _seeded_scenario(args):
     """The scenario with --set overrides and --seed (when given) as its root seed."""
     import dataclasses
 
+    _check_seed(args)
     sc, _ = _scenario(args)
-    if args.seed is None:
-        return sc
-    if args.seed < 0:
-        raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
-    return dataclasses.replace(sc, seed=args.seed)
+    return sc if args.seed is None else dataclasses.replace(sc, seed=args.seed)
 
 
 def _check_seed(args):
     """--seed, when given, is a root seed >= 0 (exit 2 otherwise)."""
     if getattr(args, "seed", None) is not None and args.seed < 0:
         raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
+
+
+def _check_trials_workers(trials, workers):
+    """--trials >= 1 and --workers >= 0 (0: all cores), exit 2 otherwise."""
+    if trials < 1:
+        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {trials}")
+    if workers < 0:
+        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
+                                 f"{workers}")
 
 
 def _emit(args, obj, human):
@@ -82,11 +88,7 @@ def cmd_montecarlo(args):
     if args.level == "signal":
         _check_p_fa(args.p_fa)
     trials = sc.montecarlo["trials"] if args.trials is None else args.trials
-    if trials < 1:
-        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {trials}")
-    if args.workers < 0:
-        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
-                                 f"{args.workers}")
+    _check_trials_workers(trials, args.workers)
     seed = sc.seed if args.seed is None else args.seed
     sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
     if sweep is not None:
@@ -245,11 +247,7 @@ def cmd_paper(args):
     from . import paper
 
     _check_seed(args)
-    if args.trials < 1:
-        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {args.trials}")
-    if args.workers < 0:
-        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
-                                 f"{args.workers}")
+    _check_trials_workers(args.trials, args.workers)
     sc, raw = _scenario(args)
     res = paper.reproduce(sc, raw, args.out, args.trials, sc.seed if args.seed is None
                           else args.seed, args.workers, args.overwrite, not args.quiet,
