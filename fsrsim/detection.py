@@ -2119,6 +2119,18 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     return (cost, exact, th, conv2), tw, yw
 
 
+def _rice_corrected(sig2_c, mean_m2, direct_p2, n_iter=5):
+    """(complex noise variance, direct-path power) from a fit to |y| (amplitude-only): the
+    fit's 2 sigma_A^2 and p^2 are biased by the Rician statistics of |y| = |u + w|,
+    var|y| = sigma^2 / 2 (1 - sigma^2 / (8 |u|^2)) and (E|y|)^2 = |u|^2 + sigma^2 / 2 to
+    second order; mean_m2: the mean of the fitted model's square (|u|^2 + sigma^2 / 2)."""
+    s2 = sig2_c
+    for _ in range(n_iter):
+        u2 = max(mean_m2 - 0.5 * s2, 1e-12)
+        s2 = sig2_c / max(1.0 - s2 / (8.0 * u2), 0.5)
+    return s2, max(direct_p2 - 0.5 * s2, 1e-12)
+
+
 def _common_window_rss(t, x, real, cands, half_w, deg):
     """(residual sums of squares, number of samples) of each hypothesis's final fit on one
     common window (the candidates' mean t0 +- (half_w + half their spread), clipped to the
@@ -2367,12 +2379,15 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     det.alpha_per_s = float(alpha)
     det.chirp_rate_hzps = float(0.5 * alpha ** 2)
     det.v2_over_d_mps2 = det.chirp_rate_hzps * wavelength_m
+    noise_c, direct_p = sig2_c, float(np.mean(np.abs(Pd) ** 2))
+    if real:
+        noise_c, direct_p = _rice_corrected(sig2_c, float(np.mean(m ** 2)), direct_p)
     with np.errstate(divide="ignore"):
-        det.snr_db = (float(10 * np.log10(np.sum(np.abs(S_fit) ** 2) / sig2_c))
-                      if sig2_c > 0 else math.inf)
-        det.cn0_dbhz = (float(10 * np.log10(np.mean(np.abs(Pd) ** 2) / (sig2_c * t_int_s)))
-                        if sig2_c > 0 else math.inf)
-    det.noise_var = float(sig2_c)
+        det.snr_db = (float(10 * np.log10(np.sum(np.abs(S_fit) ** 2) / noise_c))
+                      if noise_c > 0 else math.inf)
+        det.cn0_dbhz = (float(10 * np.log10(direct_p / (noise_c * t_int_s)))
+                        if noise_c > 0 else math.inf)
+    det.noise_var = float(noise_c)
     det.fit_window_s = (float(tw[0]), float(tw[-1]))
     det.n_terms = int(fit.K)
     det.half_lengths_s = xi[order] / alpha

@@ -454,6 +454,24 @@ def test_amplitude_only_reaches_its_own_bound():
     _assert_efficient(err, sig_f, crlb_amp, n)
 
 
+def test_amplitude_only_cn0_is_rice_corrected():
+    """|y| = |u + w| is Rician: the fit's 2 var|y| underestimates sigma^2 and its p^2
+    overestimates |u|^2 by sigma^2 / 2 (second order). Truth: the simulated C/N0 (L1 A320 at
+    2 km, 40 dB-Hz, 10 records): the reported C/N0 within 0.12 dB of it on average (its
+    scatter is 0.11 dB a record: 3.4 standard errors), noise_var within 3 %. Without the
+    correction +0.28 dB and 0.98."""
+    rng = np.random.default_rng(7)
+    bias, nv = [], []
+    for _ in range(10):
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, 40.0, 5.0 + rng.uniform(-0.5, 0.5))
+        det = D.detect(t, np.abs(y), L1, T_INT, amplitude_only=True)
+        assert det.detected
+        bias.append(det.cn0_dbhz - 40.0)
+        nv.append(det.noise_var / sigma2(40.0))
+    assert abs(np.mean(bias)) < 0.12, np.mean(bias)
+    assert np.mean(nv) == pytest.approx(1.0, abs=0.03)
+
+
 def test_residual_direct_phase_is_absorbed():
     # a slowly varying direct phase (0.5 rad offset, 0.05 rad/s drift, 0.2 rad wander at
     # 0.05 Hz): the fit's direct-path polynomial takes it; the bound is the one with the
