@@ -667,7 +667,7 @@ def build_parser():
                    help="crossing: Gaussian crossing-time errors from [errors]; signal: every "
                    "trial simulates (correlator fidelity), detects and estimates")
     m.add_argument("--p-fa", type=float, default=1e-3, help="detector false-alarm "
-                   "probability per channel (--level signal)")
+                   "probability per channel (--level signal; default 1e-3)")
     m.add_argument("--constant-speed", action="store_true", help="(--level signal) the "
                    "constant-speed detector")
     m.add_argument("--backend", choices=("processes", "dask"), default="processes",
@@ -694,7 +694,8 @@ def build_parser():
     e = sub.add_parser("estimate", help="estimate the motion from a detections file")
     e.add_argument("detections", type=Path)
     common(e, scenario=False)
-    e.add_argument("--method", choices=list(METHODS), default="paper")
+    e.add_argument("--method", choices=list(METHODS), default="paper",
+                   help="estimator (default paper)")
     e.add_argument("--model", choices=MODELS, default="ca")
     e.add_argument("--alpha", type=float, default=0.01,
                    help="false-alarm level of the model-selection test (--model auto)")
@@ -703,7 +704,7 @@ def build_parser():
 
     f = sub.add_parser("paper-figures", help="the eight sweeps of the paper's section 4")
     common(f)
-    f.add_argument("--trials", type=int, default=2000)
+    f.add_argument("--trials", type=int, default=2000, help="trials per point (default 2000)")
     f.add_argument("--workers", type=int, default=0)
     f.add_argument("--out", type=Path, required=True, help="output folder")
     f.add_argument("--only", help="comma-separated sweep names (default: all eight)")
@@ -714,11 +715,13 @@ def build_parser():
     a.add_argument("file", type=Path)
     a.add_argument("--signal", required=True, help="gps-l1ca, bds-b1i or bds-b3i")
     a.add_argument("--sample-rate-hz", type=float, required=True)
-    a.add_argument("--format", default="gr_complex", help="gr_complex, int16 or int8")
+    a.add_argument("--format", default="gr_complex",
+                   help="gr_complex, int16 or int8 (default gr_complex)")
     a.add_argument("--prn", help="comma-separated PRNs (default: all)")
     a.add_argument("--doppler-max-hz", type=float, default=10e3)
     a.add_argument("--p-fa", type=float, default=1e-3,
-                   help="false-alarm probability of one PRN's whole search grid")
+                   help="false-alarm probability of one PRN's whole search grid "
+                   "(default 1e-3)")
     a.add_argument("--max-periods", type=int, default=10,
                    help="code periods read (non-coherent sum of 1 ms blocks)")
     a.add_argument("--json", action="store_true")
@@ -728,7 +731,8 @@ def build_parser():
     n.add_argument("files", type=Path, nargs="+")
     n.add_argument("--signal", required=True)
     n.add_argument("--sample-rate-hz", type=float, required=True)
-    n.add_argument("--format", default="gr_complex")
+    n.add_argument("--format", default="gr_complex",
+                   help="gr_complex, int16 or int8 (default gr_complex)")
     n.add_argument("--stations", type=Path, required=True, help="stations TOML")
     n.add_argument("--doppler-max-hz", type=float, default=10e3)
     n.add_argument("--prn", default=None, help="comma-separated PRNs to search (default: "
@@ -758,7 +762,8 @@ def build_parser():
     common(rc)
     rc.add_argument("--out", type=Path, required=True, help="folder: RX.dat per receiver, "
                     "stations.toml, truth.json")
-    rc.add_argument("--format", choices=tuple(FORMATS), default="int16")
+    rc.add_argument("--format", choices=tuple(FORMATS), default="int16",
+                    help="sample format (default int16)")
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
     rc.set_defaults(func=cmd_record)
 
@@ -808,7 +813,8 @@ def build_parser():
                        help="estimator (default: the scenario's [estimate] method; replay: "
                        "paper)")
         r.add_argument("--model", choices=MODELS, default=None)
-        r.add_argument("--p-fa", type=float, default=1e-3)
+        r.add_argument("--p-fa", type=float, default=1e-3,
+                       help="detector false-alarm probability per channel (default 1e-3)")
         r.add_argument("--constant-speed", action="store_true",
                        help="fit the constant-speed signature (default: the along-track "
                        "acceleration is fitted too)")
@@ -822,7 +828,8 @@ def build_parser():
     cb.add_argument("--cn0", required=True, help="C/N0 values (dB-Hz), comma-separated")
     cb.add_argument("--trials", type=int, default=200, help="trials per C/N0")
     cb.add_argument("--pair", metavar="TX,RX", help="the pair (default: the first crossed)")
-    cb.add_argument("--p-fa", type=float, default=1e-3)
+    cb.add_argument("--p-fa", type=float, default=1e-3,
+                    help="detector false-alarm probability per channel (default 1e-3)")
     cb.add_argument("--amplitude-only", action="store_true")
     cb.add_argument("--constant-speed", action="store_true", help="the constant-speed "
                     "detector, against the bound with the speed's change known (zero)")
