@@ -184,11 +184,11 @@ def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
     for r in sorted((r for r in res if r.detected), key=lambda r: -r.metric):
         for f, k, m in ((r.doppler_hz, r.code_phase_samples, r.metric),) + r.alternatives:
             c = dataclasses.replace(r, doppler_hz=f, code_phase_samples=k, metric=m)
-            rc = _replica(signal, fs_hz, c) if found else None
+            rc = _replica(signal, fs_hz, c)
             leak = sum(_rho2(ra, rc) * (a.metric - 1) for a, ra in zip(found, kept))
             if m - xcorr_margin * leak > r.threshold:
                 found.append(c)
-                kept.append(rc if rc is not None else _replica(signal, fs_hz, c))
+                kept.append(rc)
                 break
     found.sort(key=lambda r: -r.metric)
     return found, res

@@ -2291,7 +2291,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         if z_r < ridge_min_z or at_edge:  # a faint ridge: its chirp rate to some 30 %
             hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_PAIRS, search, t0_r,
                          ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
-    if z_r < ridge_min_z or n_r < 4:
+    if z_r < ridge_min_z or n_r < RIDGE_MIN_CELLS:
         # alpha steps of exp(0.4): the first scan of `_refine` covers exp(+-0.45)
         alphas = np.geomspace(math.sqrt(2 * mu_lo), math.sqrt(2 * mu_hi),
                               max(int(math.ceil(math.log(mu_hi / mu_lo) / 0.8)) + 1, 2))

@@ -105,7 +105,8 @@ def _versions():
 
 def write_header(f, schema, stage, source="simulation", scenario=None, seed=None,
                  parent=None, extra=None):
-    """Root attributes and /provenance (scenario text, resolved config, seed, versions)."""
+    """Root attributes and /provenance (scenario text, resolved config, seed, versions);
+    parent: (path, open h5py file, the path to record or None) of the file it was made from."""
     f.attrs["schema"] = schema
     f.attrs["schema_version"] = SCHEMAS[schema]
     f.attrs["producer"] = f"fsrsim {fsrsim.__version__}"
@@ -127,8 +128,8 @@ def write_header(f, schema, stage, source="simulation", scenario=None, seed=None
     for k, v in (extra or {}).items():
         prov.attrs[k] = v
     if parent is not None:
-        path, pf = parent[:2]
-        shown = parent[2] if len(parent) > 2 and parent[2] is not None else path
+        path, pf, shown = parent  # shown: the path recorded (None: path itself)
+        shown = path if shown is None else shown
         g = prov.create_group(f"parents/{pf.attrs.get('stage', 'parent')}")
         if "provenance" in pf:  # a third party's file may carry none
             pf.copy(pf["provenance"], g, name="provenance")

@@ -56,27 +56,19 @@ def _draw(fn, out, path, title):
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fn(out, tmp, title)
-    except OSError as exc:
+    except BaseException as exc:
         if tmp.exists():
             tmp.unlink()
-        raise InputError(f"{path}: the figure could not be written ({exc})") from None
-    except BaseException:
-        if tmp.exists():
-            tmp.unlink()
+        if isinstance(exc, OSError):
+            raise InputError(f"{path}: the figure could not be written ({exc})") from None
         raise
     return tmp
 
 
 def save_atomic(fn, out, path, title):
     """Draw with fn into NAME.partial.EXT and rename it to path when complete."""
-    import os
-
-    tmp = _draw(fn, out, path, title)
-    try:
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with staged_figure(fn, out, path, title):
+        pass
     return path
 
 
