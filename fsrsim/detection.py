@@ -1602,6 +1602,17 @@ def _xi_scan(t, x, real, t0, alpha, xis, W, deg, rel_range=0.45, rel_step=0.06):
 # `_pair_scan` before the model's fits for a faint ridge or none: (range R of log alpha,
 # steps a side, grid of half-lengths: 1 all of XI_PAIRS, 2 every other one)
 PAIR_SCAN_FAINT = (0.2, 20, 1)
+# ... and the same after the whole-range bank (no ridge, a faint one or a short one), whose
+# alpha grid has steps of exp(0.4): in the gross failures of the A320 at 2 km, 35 dB-Hz the
+# bank's best alpha was 1.5 to 2.5 x the truth (its one-term templates prefer a high
+# alpha), out of reach of exp(+-0.2). exp(+-0.6) in 60 steps a side: the same window as
+# PAIR_SCAN_FAINT, 3 x its alphas. Session 7, 400 trials, RMSE / CRLB: L1 A320 2 km
+# 35 dB-Hz 2.34 -> 2.18, B3I 2.07 -> 2.07, L1 plate 45 dB-Hz 2.35 -> 2.19, B3I plate
+# 1.98 -> 1.94, at 1.57 x the time of bench_detect.py's plate set (the A320 set, clear
+# ridges, 1.02 x). 30 steps a side (a window 1 / sqrt(2) as long) cost 1.09 x but lost on
+# the B3I plate (50 dB-Hz 1.40 -> 1.54 on 100 trials); two stages (every other
+# half-length first, over exp(+-0.6)) were worse everywhere.
+PAIR_SCAN_WHOLE = (0.6, 60, 1)
 # ... and for a clear ridge with the slope fitted, the scan with the acceleration as a third
 # axis: (R, alpha steps a side at most, grid, |acc / v| range (1/s), acc steps a side at most)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
@@ -1865,7 +1876,7 @@ def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
 
 
 def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_sel,
-            coarse_scan, search_s, slope=True):
+            coarse_scan, search_s, slope=True, pair_scan=None):
     """The fit: K = 1 (and K = 2) signatures over t0 +- W; returns the chosen fit.
 
     W = min(half_w, 0.45 fs / mu) (the beat at the window's edge below 0.9 Nyquist), at least
@@ -1876,6 +1887,8 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     factors) of coarse_scan (step None: half a cycle at the window's edge, 1 / (4 mu W^2),
     at most 25 per side) with templates of one term and a chirp (`_matched_filter`), which
     fit a one- or two-term signature at about the right alpha;
+    then the joint scan of alpha and the half-lengths (`_pair_scan`; pair_scan: its
+    (R, steps, grid), default PAIR_SCAN_FAINT; PAIR_SCAN_WHOLE after the whole-range bank);
     on block means (`_decimation`) over t0 +- W_b (W_b <= W, the beat at its edge <= 100 Hz):
     (2) Levenberg-Marquardt fits K = 1, and K = 2 from the best pair of XI_PAIRS (gains by
     linear least squares, at the start's and at the K = 1 solution's (t0, alpha)) refined by
@@ -1914,7 +1927,7 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     # (for a faint ridge or none, after the coarse scans: alpha to some 10 %; it starts the
     # model's fits)
     if coarse_scan:
-        R_ps, n_ps, xs_ps = PAIR_SCAN_FAINT
+        R_ps, n_ps, xs_ps = PAIR_SCAN_FAINT if pair_scan is None else pair_scan
         ps = _pair_scan(x, t, dt, real, t0_c, alpha_c, deg, R_ps, n_ps,
                         max(min(half_w, win(alpha_c, R_ps)), 0.4), xs_ps)
         alpha_c, xi_c = ps.alpha, ps.xi1
@@ -2287,21 +2300,23 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         # mu +11 % at z 13); both hypotheses are tried
         at_edge = min(t0_r - t[0], t[-1] - t0_r) < EDGE_S
         if z_r >= ridge_min_z:  # the ridge's chirp rate is within a few per cent
-            hyps.append((alpha_r * ALPHA_GRID, XI_GRID[::2], search, t0_r, ()))
+            hyps.append((alpha_r * ALPHA_GRID, XI_GRID[::2], search, t0_r, (), None))
         if z_r < ridge_min_z or at_edge:  # a faint ridge: its chirp rate to some 30 %
             hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_PAIRS, search, t0_r,
-                         ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
+                         ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,))),
+                         None))
     if z_r < ridge_min_z or n_r < RIDGE_MIN_CELLS:
         # alpha steps of exp(0.4): the first scan of `_refine` covers exp(+-0.45)
         alphas = np.geomspace(math.sqrt(2 * mu_lo), math.sqrt(2 * mu_hi),
                               max(int(math.ceil(math.log(mu_hi / mu_lo) / 0.8)) + 1, 2))
         hyps.append((alphas, XI_PAIRS, 2.0 * n_w * dt, t_centre,
-                     ((0.45, 0.03, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,)))))
+                     ((0.45, 0.03, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,))),
+                     PAIR_SCAN_WHOLE))
 
     # stage 4: refinement of each hypothesis; the highest likelihood on a common window
     cands = []
     t0_m, alpha_m = t_centre, math.sqrt(2.0 * mu_r)
-    for alphas, xis_mf, search, centre, coarse_scan in hyps:
+    for alphas, xis_mf, search, centre, coarse_scan, pair_scan in hyps:
         half_mf = min(fit_half_window_s, 1.0, 0.9 * 0.5 / dt / (0.5 * alphas[-1] ** 2))
         sets = [(a, xi) for a in alphas for xi in xis_mf if xi / a <= search + half_mf]
         # a wide bank (alpha steps of 10 % or more) on block means (`_alpha_scan`'s rule)
@@ -2314,7 +2329,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         try:
             res = _refine(t, x, dt, real, t0_m, alpha_m, xi_m, fit_half_window_s,
                           int(direct_degree), max_terms, model_select_chi2, coarse_scan,
-                          0.03, slope=bool(chirp_slope))
+                          0.03, slope=bool(chirp_slope), pair_scan=pair_scan)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             continue
         cands.append((res, t0_m, alpha_m))

@@ -430,6 +430,29 @@ def test_faint_plate_chirp_rate_is_not_an_alias_of_the_half_length_grid():
     assert off <= 3, f"{off} of 30 chirp rates off by more than 15 % in alpha"
 
 
+def test_whole_range_bank_reaches_the_chirp_rate_of_a_faint_a320():
+    # The A320 at 2 km, L1, 35 dB-Hz: five records (seed 2350, trials 116, 135, 157, 180
+    # and 313 of the 400 of docs/detection.md) whose ridge was faint or short, so that the
+    # whole-range bank started the fit. Its alpha (steps of exp(0.4)) landed at 1.5 to 2.5 x
+    # the truth, and the joint scan of alpha and the half-lengths over exp(+-0.2) could not
+    # reach the truth: all five ended at alpha x 1.35 to 2.3 (mu +0.8 to +3.7 x), 3 to 11
+    # CRLB off. Over exp(+-0.6) (`PAIR_SCAN_WHOLE`) four of the five end within 4 % of the
+    # true alpha. Truth: the chirp rate of the simulation; allowed: 1 of 5 off by more than
+    # 15 % in alpha (the previous scan: 5).
+    lam, d, cn0 = L1, 2e3, 35.0
+    rng = np.random.default_rng(2350)
+    alpha = math.sqrt(2.0 / (lam * d)) * V
+    wanted, off = {116, 135, 157, 180, 313}, 0
+    for k in range(max(wanted) + 1):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, D.A320_RECTS, lam, d, cn0, t0)
+        if k in wanted:
+            det = D.detect(t, y, lam, T_INT)
+            assert det.detected
+            off += abs(math.log(det.alpha_per_s / alpha)) > 0.15
+    assert off <= 1, f"{off} of 5 chirp rates off by more than 15 % in alpha"
+
+
 def test_noiseless_accelerating_crossing():
     # 50 m/s^2 along the track at 350 m/s (the paper's scenario), 7 km: x = alpha tau +
     # beta tau^2, beta = alpha acc / (2 v); the crossing is the centre's, t0
