@@ -1606,13 +1606,15 @@ PAIR_SCAN_FAINT = (0.2, 20, 1)
 # alpha grid has steps of exp(0.4): in the gross failures of the A320 at 2 km, 35 dB-Hz the
 # bank's best alpha was 1.5 to 2.5 x the truth (its one-term templates prefer a high
 # alpha), out of reach of exp(+-0.2). exp(+-0.6) in 60 steps a side: the same window as
-# PAIR_SCAN_FAINT, 3 x its alphas. Session 7, 400 trials, RMSE / CRLB: L1 A320 2 km
-# 35 dB-Hz 2.34 -> 2.18, B3I 2.07 -> 2.07, L1 plate 45 dB-Hz 2.35 -> 2.19, B3I plate
-# 1.98 -> 1.94, at 1.57 x the time of bench_detect.py's plate set (the A320 set, clear
-# ridges, 1.02 x). 30 steps a side (a window 1 / sqrt(2) as long) cost 1.09 x but lost on
-# the B3I plate (50 dB-Hz 1.40 -> 1.54 on 100 trials); two stages (every other
-# half-length first, over exp(+-0.6)) were worse everywhere.
+# PAIR_SCAN_FAINT, 3 x its alphas, in bands of PAIR_SCAN_BAND in log alpha, each on block
+# means for its own highest beat. Session 7, 400 trials, RMSE / CRLB: L1 A320 2 km
+# 35 dB-Hz 2.34 -> 2.23, B3I 2.07 -> 2.08, L1 plate 45 dB-Hz 2.35 -> 2.25, B3I plate
+# 1.98 -> 1.92, at 1.27 x the time of bench_detect.py's plate set (A320 set, clear ridges,
+# 0.97 x). Without the bands 1.57 x (2.22 / 2.07 / 2.19 / 1.94); 30 steps a side (a window
+# 1 / sqrt(2) as long) 1.09 x but the B3I plate at 50 dB-Hz 1.40 -> 1.54 on 100 trials;
+# two stages (every other half-length first, over exp(+-0.6)) worse everywhere.
 PAIR_SCAN_WHOLE = (0.6, 60, 1)
+PAIR_SCAN_BAND = 0.4  # `_pair_scan`'s bands of log alpha, each on its own block means
 # ... and for a clear ridge with the slope fitted, the scan with the acceleration as a third
 # axis: (R, alpha steps a side at most, grid, |acc / v| range (1/s), acc steps a side at most)
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
@@ -1681,27 +1683,51 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
         W = min(W, max((n_g / (g_max * alpha ** 2)) ** (1.0 / 3.0), 0.4))
         n_a = int(min(max(math.ceil(4.0 * mu * R * W ** 2 / q), 1), n_side))
         n_b = int(min(max(math.ceil(g_max * alpha ** 2 * W ** 3 / q), 1), n_g))
-    D = _decimation(alpha * math.exp(R) * (1.0 + g_max * W), W, XI_GRID[-1] / alpha, dt)
-    xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
-    sel = _window(tb, t0, W)
     ra = alpha * np.exp(np.linspace(-R, R, 2 * n_a + 1))
     gs = np.linspace(-g_max, g_max, 2 * n_b + 1) if n_b else np.zeros(1)
+    xg, pidx = _XI_SCAN[xs]
+    # a wide range in bands of log alpha at most PAIR_SCAN_BAND wide, each on block means
+    # for its own highest beat; what compares across bands is the drop of the sum of squares
+    # from the direct path's alone, times D (the signature's part of the cost of block means
+    # of D samples times D is the samples', to the model's smoothing; the noise's part is
+    # not, and cancels in the drop)
+    n_band = max(int(math.ceil(2.0 * R / PAIR_SCAN_BAND - 1e-9)), 1)
+    band = np.minimum((np.arange(ra.size) * n_band) // ra.size, n_band - 1)
+    rss1, rss2, Ds, Ns, R0s, blocks = [], [], [], [], [], {}
+    for b in range(n_band):
+        rb = ra[band == b]
+        D = _decimation(rb[-1] * (1.0 + g_max * W), W, XI_GRID[-1] / alpha, dt)
+        if D not in blocks:
+            xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
+            sel = _window(tb, t0, W)
+            tw, yw = tb[sel], xb[sel]
+            V = ((tw - t0) / W)[:, None] ** np.arange(deg + 1)[None, :]
+            if not real:
+                V = V.astype(complex)
+            r0 = yw - V @ np.linalg.lstsq(V, yw, rcond=None)[0]
+            blocks[D] = (tw, yw, float(np.sum(np.abs(r0) ** 2)))
+        tw, yw, rss0 = blocks[D]
+        alphas_b = np.repeat(rb, gs.size)
+        betas_b = 0.5 * alphas_b * np.tile(gs, rb.size)
+        step = max(int(2.0e5 // (xg.size * tw.size)), 1)  # chunks that stay in cache
+        for i in range(0, alphas_b.size, step):
+            r1, r2 = _pair_rss(tw, yw, t0, W, alphas_b[i:i + step], xg, pidx, deg, real,
+                               betas_b[i:i + step])
+            rss1.append((r1 - rss0) * D)
+            rss2.append((r2 - rss0) * D)
+        Ds += [D] * alphas_b.size
+        Ns += [tw.size] * alphas_b.size
+        R0s += [rss0] * alphas_b.size
     alphas = np.repeat(ra, gs.size)
     betas = 0.5 * alphas * np.tile(gs, ra.size)
-    xg, pidx = _XI_SCAN[xs]
-    tw, yw = tb[sel], xb[sel]
-    step = max(int(2.0e5 // (xg.size * tw.size)), 1)  # chunks that stay in cache
-    parts = [_pair_rss(tw, yw, t0, W, alphas[i:i + step], xg, pidx, deg, real,
-                       betas[i:i + step])
-             for i in range(0, alphas.size, step)]
-    rss1 = np.concatenate([p[0] for p in parts])
-    rss2 = np.concatenate([p[1] for p in parts])
+    rss1, rss2 = np.concatenate(rss1), np.concatenate(rss2)
     a, k = np.unravel_index(int(np.argmin(rss2)), rss2.shape)
     k1 = int(np.argmin(rss1[a]))
     a1, j1 = np.unravel_index(int(np.argmin(rss1)), rss1.shape)
     n_par = (deg + 1) * (1 if real else 2) + 8  # direct path, two gains, alpha, xi, beta
-    unit = rss2[a, k] / max(tw.size * (1 if real else 2) - n_par, 1)  # one real component
-    drop = float((rss1[a1, j1] - rss2[a, k]) / unit) if unit > 0 else math.inf
+    # one real component's variance, in block means of the chosen band
+    unit = (rss2[a, k] / Ds[a] + R0s[a]) / max(Ns[a] * (1 if real else 2) - n_par, 1)
+    drop = float((rss1[a1, j1] - rss2[a, k]) / (unit * Ds[a])) if unit > 0 else math.inf
     return _PairScan(float(alphas[a]), xg[k1:k1 + 1], xg[list(pidx[k])], float(betas[a]),
                      float(alphas[a1]), float(betas[a1]), xg[j1:j1 + 1], drop, float(W))
 
