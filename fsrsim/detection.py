@@ -1701,11 +1701,12 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
             xb, tb = _block_mean(x, t, D) if D > 1 else (x, t)
             sel = _window(tb, t0, W)
             tw, yw = tb[sel], xb[sel]
-            V = ((tw - t0) / W)[:, None] ** np.arange(deg + 1)[None, :]
-            if not real:
-                V = V.astype(complex)
-            r0 = yw - V @ np.linalg.lstsq(V, yw, rcond=None)[0]
-            blocks[D] = (tw, yw, float(np.sum(np.abs(r0) ** 2)))
+            rss0 = 0.0  # one band: nothing to compare across, the drop's reference not needed
+            if n_band > 1:
+                V = ((tw - t0) / W)[:, None] ** np.arange(deg + 1)[None, :]
+                r0 = yw - V @ np.linalg.lstsq(V.astype(yw.dtype), yw, rcond=None)[0]
+                rss0 = float(np.sum(np.abs(r0) ** 2))
+            blocks[D] = (tw, yw, rss0)
         tw, yw, rss0 = blocks[D]
         alphas_b = np.repeat(rb, gs.size)
         betas_b = 0.5 * alphas_b * np.tile(gs, rb.size)
