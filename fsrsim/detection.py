@@ -1609,8 +1609,8 @@ PAIR_SCAN_FAINT = (0.2, 20, 1)
 # PAIR_SCAN_FAINT, 3 x its alphas, in bands of PAIR_SCAN_BAND in log alpha, each on block
 # means for its own highest beat. Session 7, 400 trials, RMSE / CRLB: L1 A320 2 km
 # 35 dB-Hz 2.34 -> 2.23, B3I 2.07 -> 2.08, L1 plate 45 dB-Hz 2.35 -> 2.25, B3I plate
-# 1.98 -> 1.92, at 1.27 x the time of bench_detect.py's plate set (A320 set, clear ridges,
-# 0.97 x). Without the bands 1.57 x (2.22 / 2.07 / 2.19 / 1.94); 30 steps a side (a window
+# 1.98 -> 1.92, at 1.27 to 1.30 x the time of bench_detect.py's plate set (A320 set, clear
+# ridges, 0.97 to 1.00 x). Without the bands 1.57 x (2.22 / 2.07 / 2.19 / 1.94); 30 steps a side (a window
 # 1 / sqrt(2) as long) 1.09 x but the B3I plate at 50 dB-Hz 1.40 -> 1.54 on 100 trials;
 # two stages (every other half-length first, over exp(+-0.6)) worse everywhere.
 PAIR_SCAN_WHOLE = (0.6, 60, 1)
