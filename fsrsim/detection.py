@@ -1610,9 +1610,9 @@ PAIR_SCAN_FAINT = (0.2, 20, 1)
 # means for its own highest beat. Session 7, 400 trials, RMSE / CRLB: L1 A320 2 km
 # 35 dB-Hz 2.34 -> 2.23, B3I 2.07 -> 2.08, L1 plate 45 dB-Hz 2.35 -> 2.25, B3I plate
 # 1.98 -> 1.92, at 1.27 to 1.30 x the time of bench_detect.py's plate set (A320 set, clear
-# ridges, 0.97 to 1.00 x). Without the bands 1.57 x (2.22 / 2.07 / 2.19 / 1.94); 30 steps a side (a window
-# 1 / sqrt(2) as long) 1.09 x but the B3I plate at 50 dB-Hz 1.40 -> 1.54 on 100 trials;
-# two stages (every other half-length first, over exp(+-0.6)) worse everywhere.
+# ridges, 0.97 to 1.00 x). Without the bands 1.57 x (2.22 / 2.07 / 2.19 / 1.94); 30 steps a
+# side (a window 1 / sqrt(2) as long) 1.09 x but the B3I plate at 50 dB-Hz 1.40 -> 1.54 on
+# 100 trials; two stages (every other half-length first, over exp(+-0.6)) worse everywhere.
 PAIR_SCAN_WHOLE = (0.6, 60, 1)
 PAIR_SCAN_BAND = 0.4  # `_pair_scan`'s bands of log alpha, each on its own block means
 # ... and for a clear ridge with the slope fitted, the scan with the acceleration as a third
@@ -1693,7 +1693,7 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
     # not, and cancels in the drop)
     n_band = max(int(math.ceil(2.0 * R / PAIR_SCAN_BAND - 1e-9)), 1)
     band = np.minimum((np.arange(ra.size) * n_band) // ra.size, n_band - 1)
-    rss1, rss2, Ds, Ns, R0s, blocks = [], [], [], [], [], {}
+    rss1, rss2, Ds, blocks = [], [], [], {}
     for b in range(n_band):
         rb = ra[band == b]
         D = _decimation(rb[-1] * (1.0 + g_max * W), W, XI_GRID[-1] / alpha, dt)
@@ -1717,8 +1717,6 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
             rss1.append((r1 - rss0) * D)
             rss2.append((r2 - rss0) * D)
         Ds += [D] * alphas_b.size
-        Ns += [tw.size] * alphas_b.size
-        R0s += [rss0] * alphas_b.size
     alphas = np.repeat(ra, gs.size)
     betas = 0.5 * alphas * np.tile(gs, ra.size)
     rss1, rss2 = np.concatenate(rss1), np.concatenate(rss2)
@@ -1727,7 +1725,8 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
     a1, j1 = np.unravel_index(int(np.argmin(rss1)), rss1.shape)
     n_par = (deg + 1) * (1 if real else 2) + 8  # direct path, two gains, alpha, xi, beta
     # one real component's variance, in block means of the chosen band
-    unit = (rss2[a, k] / Ds[a] + R0s[a]) / max(Ns[a] * (1 if real else 2) - n_par, 1)
+    tw_a, _, rss0_a = blocks[Ds[a]]
+    unit = (rss2[a, k] / Ds[a] + rss0_a) / max(tw_a.size * (1 if real else 2) - n_par, 1)
     drop = float((rss1[a1, j1] - rss2[a, k]) / (unit * Ds[a])) if unit > 0 else math.inf
     return _PairScan(float(alphas[a]), xg[k1:k1 + 1], xg[list(pidx[k])], float(betas[a]),
                      float(alphas[a1]), float(betas[a1]), xg[j1:j1 + 1], drop, float(W))
