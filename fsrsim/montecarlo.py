@@ -154,6 +154,33 @@ def summarise(theta, truth_theta):
     return dict(rmse=np.sqrt(mse), bias=np.mean(err, axis=0), mse=mse)
 
 
+def detection_stats(error_s, sigma_s, axis=0):
+    """The detector's statistics over trials along ``axis``.
+
+    error_s: detected - true (s), NaN where not detected; sigma_s: the reported 1-sigma (s),
+    same shape, NaN where not detected or where a detection came without one (its fit
+    failed). Returns a dict of arrays (the axis removed): pd (detected fraction), n_detected,
+    bias_s and rmse_s over the detected trials (NaN where none), mean_sigma_s over the
+    detected trials that have a sigma (NaN where none), and sigma_missing, the number of
+    detected trials without a sigma (so that a mean over the others is not mistaken for one
+    over all)."""
+    e = np.asarray(error_s, float)
+    s = np.asarray(sigma_s, float)
+    if e.shape != s.shape:
+        raise ValueError(f"error_s {e.shape} and sigma_s {s.shape} differ in shape")
+    det = np.isfinite(e)
+    has = det & np.isfinite(s)
+    n_det = np.sum(det, axis=axis)
+    n_sig = np.sum(has, axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bias = np.where(n_det > 0, np.sum(np.where(det, e, 0.0), axis=axis) / n_det, np.nan)
+        rmse = np.where(n_det > 0, np.sqrt(np.sum(np.where(det, e * e, 0.0), axis=axis)
+                                           / n_det), np.nan)
+        msig = np.where(n_sig > 0, np.sum(np.where(has, s, 0.0), axis=axis) / n_sig, np.nan)
+    return dict(pd=n_det / e.shape[axis], n_detected=n_det, bias_s=bias, rmse_s=rmse,
+                mean_sigma_s=msig, sigma_missing=n_det - n_sig)
+
+
 # ------------------------------------------------------------------ signal level
 
 

@@ -163,7 +163,7 @@ def _mc_table(s):
             lines.append(f"{_fmt(d['value'], 10)} detector: " + "; ".join(
                 f"{q['tx']}-{q['rx']} pd {q['pd']:.2f}" + (
                     f" bias {q['bias_s'] * 1e3:.3g} ms rmse {q['rmse_s'] * 1e3:.3g} ms "
-                    f"(sigma {q['mean_sigma_s'] * 1e3:.3g})" if q["rmse_s"] is not None
+                    f"(sigma {_sigma_ms(q)})" if q["rmse_s"] is not None
                     else "") for q in d["pairs"]))
     for m, why in s["refused"].items():
         lines.append(f"not applicable: {m}: {why}")
@@ -532,6 +532,14 @@ def cmd_replay(args):
         return _chain_common(args, stage, args.correlations, False)
 
 
+def _sigma_ms(q):
+    """The mean reported sigma (ms) of a detection summary, with the detections that came
+    without one counted."""
+    m = "n/a" if q.get("mean_sigma_s") is None else f"{q['mean_sigma_s'] * 1e3:.3g}"
+    k = q.get("sigma_missing", 0)
+    return m + (f"; {k} without" if k else "")
+
+
 def cmd_crlb(args):
     from . import crlb as crlbstage
     from . import plots
@@ -567,8 +575,9 @@ def cmd_crlb(args):
         rs = "-" if r is None else f"{r * 1e3:.4f}"
         bs = "-" if b is None else f"{b * 1e3:.4f}"
         ratio = "-" if r is None else f"{r / c:.2f}"
+        miss = p.get("sigma_missing", 0)
         human.append(f"{p['cn0_dbhz']:6.1f} {c * 1e3:9.4f} {rs:>9} {bs:>9} {p['pd']:5.2f} "
-                     f"{ratio:>9}")
+                     f"{ratio:>9}" + (f"  ({miss} detected without a sigma)" if miss else ""))
     human.append(f"written: {args.output}, {fig}")
     _emit(args, obj, "\n".join(human))
     return 0

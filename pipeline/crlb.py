@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from fsrsim import detection, scene as scenemod, signals, simulate as simmod
+from fsrsim import detection, montecarlo as mc, scene as scenemod, signals
+from fsrsim import simulate as simmod
 
 from . import h5io
 from .executor import progress_bar
@@ -106,13 +107,12 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                 errs[i, j] = d.time_s - t0
                 sig[i, j] = d.sigma_s
             bar.update()
-        e = errs[i][np.isfinite(errs[i])]
+        st = mc.detection_stats(errs[i], sig[i])
         rows.append(dict(cn0_dbhz=float(cn0), crlb_s=float(bound),
-                         rmse_s=float(np.sqrt(np.mean(e**2))) if e.size else None,
-                         bias_s=float(np.mean(e)) if e.size else None,
-                         pd=float(e.size / trials),
-                         mean_sigma_s=float(np.nanmean(sig[i])) if e.size else None,
-                         detected=int(e.size)))
+                         rmse_s=_num(st["rmse_s"]), bias_s=_num(st["bias_s"]),
+                         pd=float(st["pd"]), mean_sigma_s=_num(st["mean_sigma_s"]),
+                         detected=int(st["n_detected"]),
+                         sigma_missing=int(st["sigma_missing"])))
     bar.close()
     return dict(points=rows, pair=dict(tx=sc.tx_id[n], rx=sc.rx_id[k]), trials=trials,
                 bound_nuisance=[] if constant_speed else ["along-track acceleration"],
@@ -121,6 +121,12 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                 fresnel_distance_m=float(cr.fresnel_distance_m[n, k]),
                 miss_distance_m=float(cr.miss_distance_m[n, k]), signal=spec.signal,
                 errors_s=errs, sigmas_s=sig)
+
+
+def _num(x):
+    """A finite float, or None (JSON null) for NaN."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def write(path, sc, out, overwrite=False):
@@ -145,8 +151,10 @@ def write(path, sc, out, overwrite=False):
         h5io.put(g, "bias_s", col("bias_s"), "s", "mean error of the detected trials",
                  ["point"])
         h5io.put(g, "pd", col("pd"), "1", "detection probability", ["point"])
-        h5io.put(g, "mean_sigma_s", col("mean_sigma_s"), "s", "mean reported 1-sigma",
-                 ["point"])
+        h5io.put(g, "mean_sigma_s", col("mean_sigma_s"), "s", "mean reported 1-sigma over "
+                 "the detected trials that have one", ["point"])
+        h5io.put(g, "sigma_missing", col("sigma_missing").astype(np.int64), "1",
+                 "detected trials without a reported 1-sigma (a failed fit)", ["point"])
         h5io.put(g, "error_s", out["errors_s"], "s", "detected - true of every trial (NaN: "
                  "not detected)", ["point", "trial"])
         h5io.put(g, "sigma_s", out["sigmas_s"], "s", "the detector's 1-sigma of every trial",

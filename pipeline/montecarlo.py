@@ -202,13 +202,11 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                                       for c in range(len(sizes))]) for pi in range(n_pt)])
     tc = np.stack([p["crossings"].crossing_time_s for p in points])
     e = det_t - tc[:, None]
-    with np.errstate(invalid="ignore"):
-        pd = np.mean(np.isfinite(det_t), axis=1)
-        good = np.isfinite(e)
-        cnt = np.maximum(np.sum(good, axis=1), 1)
-        bias = np.where(np.any(good, axis=1), np.nansum(e, axis=1) / cnt, np.nan)
-        rmse = np.where(np.any(good, axis=1), np.sqrt(np.nansum(e**2, axis=1) / cnt), np.nan)
-        msig = np.where(np.any(good, axis=1), np.nansum(det_s, axis=1) / cnt, np.nan)
+    # the mean sigma over the detections that have one (a failed fit's NaN sigma was once
+    # summed as 0 over all detections: biased low), with the count of those without
+    st = mc.detection_stats(e, np.where(np.isfinite(e), det_s, np.nan), axis=1)
+    pd, bias, rmse, msig = st["pd"], st["bias_s"], st["rmse_s"], st["mean_sigma_s"]
+    nmiss = st["sigma_missing"]
     # the motion bound with the detector's own timing errors (RMS against the truth; a pair
     # never detected contributes nothing: 1 s)
     for pi, p in enumerate(points):
@@ -217,14 +215,16 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     out = _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base,
                     nan_ok=True)
     out["signal"] = dict(detected_time_s=det_t, detected_sigma_s=det_s, true_time_s=tc,
-                         pd=pd, bias_s=bias, rmse_s=rmse, mean_sigma_s=msig, p_fa=p_fa)
+                         pd=pd, bias_s=bias, rmse_s=rmse, mean_sigma_s=msig,
+                         sigma_missing=nmiss, p_fa=p_fa)
     out["summary"]["level"] = "signal"
     out["summary"]["detection"] = [
         dict(value=_v(out, i), pairs=[dict(tx=base.tx_id[a], rx=base.rx_id[b],
                                             pd=float(pd[i, a, b]),
                                             bias_s=_l([bias[i, a, b]])[0],
                                             rmse_s=_l([rmse[i, a, b]])[0],
-                                            mean_sigma_s=_l([msig[i, a, b]])[0])
+                                            mean_sigma_s=_l([msig[i, a, b]])[0],
+                                            sigma_missing=int(nmiss[i, a, b]))
                                        for a in range(n_tx) for b in range(n_rx)])
         for i in range(n_pt)]
     if ck is not None:
@@ -405,7 +405,10 @@ def write(path, out, base: Scenario, overwrite=False, store_trials=True):
                     ("pd", "1", "detection probability", ["point", "tx", "rx"]),
                     ("bias_s", "s", "mean detected - true", ["point", "tx", "rx"]),
                     ("rmse_s", "s", "RMS detected - true", ["point", "tx", "rx"]),
-                    ("mean_sigma_s", "s", "mean reported 1-sigma", ["point", "tx", "rx"])):
+                    ("mean_sigma_s", "s", "mean reported 1-sigma over the detections "
+                     "that have one", ["point", "tx", "rx"]),
+                    ("sigma_missing", "1", "detections without a reported 1-sigma (a "
+                     "failed fit)", ["point", "tx", "rx"])):
                 h5io.put(sg, name, s[name], units, desc, dims, compress=name.startswith(
                     "detected"))
         h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")

@@ -146,7 +146,7 @@ def test_crlb_command(tmp_path, capsys):
     assert rc == 0, err
     s = json.loads(out)
     (p,) = s["points"]
-    assert set(p) >= {"cn0_dbhz", "crlb_s", "rmse_s", "bias_s", "pd"}
+    assert set(p) >= {"cn0_dbhz", "crlb_s", "rmse_s", "bias_s", "pd", "sigma_missing"}
     # the bound scales as 10^(-C/N0 / 20); PHYSICS.md section 2.2 gives 0.354 ms for the
     # A320-like planform at 10 km and 45 dB-Hz over +-3 s (t0 alone); here 7 km, 50 dB-Hz,
     # +-2 s with the direct-path nuisance: the same order
@@ -155,6 +155,11 @@ def test_crlb_command(tmp_path, capsys):
     with h5py.File(o) as f:
         assert f.attrs["schema"] == "fsrsim/crlb" and f["crlb/error_s"].shape == (1, 6)
         e50 = f["crlb/error_s"][0]
+        s50 = f["crlb/sigma_s"][0]
+        # the mean sigma is over the detected trials that have one, the others counted
+        has = np.isfinite(e50) & np.isfinite(s50)
+        assert f["crlb/sigma_missing"][0] == int(np.sum(np.isfinite(e50))) - int(has.sum())
+        np.testing.assert_allclose(f["crlb/mean_sigma_s"][0], s50[has].mean(), rtol=1e-12)
     assert (tmp_path / "crlb.png").exists()
     # a point's trials are keyed by its C/N0, not by its place in --cn0
     o2 = tmp_path / "crlb2.h5"
@@ -193,8 +198,14 @@ def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3)
                 np.testing.assert_array_equal(fa["signal/detected_time_s"][()],
                                               fb["signal/detected_time_s"][()])
         assert fa["signal/pd"][()].min() == 1.0
+        det_t = fa["signal/detected_time_s"][()]
+        det_s = fa["signal/detected_sigma_s"][()]
+        has = np.isfinite(det_t) & np.isfinite(det_s)
+        np.testing.assert_array_equal(fa["signal/sigma_missing"][()],
+                                      np.sum(np.isfinite(det_t), 1) - np.sum(has, 1))
     s = json.loads(o1)
     assert s["level"] == "signal" and s["methods"]["gls"][0]["success_fraction"] == 1.0
+    assert all("sigma_missing" in q for d in s["detection"] for q in d["pairs"])
 
 
 def test_format_md_correlations_writer_replays(tmp_path, capsys, monkeypatch):

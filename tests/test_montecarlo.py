@@ -3,6 +3,7 @@
 import tomllib
 
 import numpy as np
+import pytest
 
 from pipeline import montecarlo as mcstage
 from pipeline.config import load
@@ -82,3 +83,23 @@ def test_constant_velocity_model_on_an_accelerating_truth_reports_no_bound():
     out0 = mcstage.run(sc0, tomllib.loads(sc0.text), 50, 3, None, "paper", "cv", 1,
                        progress=False)
     assert np.all(np.isfinite(out0["crlb"]["plane"][0][:6])) and not out0["summary"]["notes"]
+
+
+def test_detection_stats_count_the_detections_without_a_sigma():
+    # closed form on hand-made trials: 5 trials, 4 detected, one of those without a sigma
+    # (a failed fit). The mean sigma is over the 3 that have one (the old signal-level sum
+    # treated the NaN as 0 over all 4: 0.75 x too low here) and the count is reported.
+    from fsrsim.montecarlo import detection_stats
+    e = np.array([[1e-3, -2e-3, np.nan, 3e-3, 0.0]])
+    s = np.array([[1e-3, 2e-3, np.nan, np.nan, 3e-3]])
+    st = detection_stats(e, s, axis=1)
+    assert st["pd"][0] == 0.8 and st["n_detected"][0] == 4
+    np.testing.assert_allclose(st["bias_s"][0], 2e-3 / 4, rtol=1e-12)
+    np.testing.assert_allclose(st["rmse_s"][0], np.sqrt(14e-6 / 4), rtol=1e-12)
+    np.testing.assert_allclose(st["mean_sigma_s"][0], 2e-3, rtol=1e-12)
+    assert st["sigma_missing"][0] == 1
+    none = detection_stats(np.full(3, np.nan), np.full(3, np.nan))
+    assert none["pd"] == 0.0 and np.isnan(none["rmse_s"]) and np.isnan(none["mean_sigma_s"])
+    assert none["sigma_missing"] == 0
+    with pytest.raises(ValueError, match="shape"):
+        detection_stats(np.zeros(3), np.zeros(4))
