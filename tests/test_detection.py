@@ -650,13 +650,18 @@ def test_amplitude_only_thorough(sig, d):
             _assert_efficient(err, sig_f, crlb, err.size)
 
 
-def _oracle_tool():
+def _bench_tool(name):
     import importlib.util
+    import sys
     from pathlib import Path
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "detect_oracle.py"
-    spec = importlib.util.spec_from_file_location("detect_oracle", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))  # exact_model_ml imports detect_oracle
+    try:
+        spec = importlib.util.spec_from_file_location(name, bench / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(bench))
     return mod
 
 
@@ -674,7 +679,7 @@ def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
     # The reported sigma takes the side minima in (session 5): RMSE / RMS(sigma_s) within
     # 0.7 to 1.5 (measured 1.12 to 1.33; with the local sigma alone 1.87 to 2.20) and at
     # least 80 % of the errors within 2 sigma_s (measured 0.84 to 0.91)
-    r = _oracle_tool().evaluate(sig, name, d_km, cn0, trials=100)
+    r = _bench_tool("detect_oracle").evaluate(sig, name, d_km, cn0, trials=100)
     rmse = {k: float(np.sqrt(np.mean(r[k] ** 2))) for k in ("det", "truth", "oracle")}
     calib = rmse["det"] / float(np.sqrt(np.mean(r["sigma"] ** 2)))
     cover = float(np.mean(np.abs(r["det"]) <= 2 * r["sigma"]))
@@ -685,6 +690,45 @@ def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
     assert rmse["truth"] <= 1.3
     assert rmse["det"] <= 1.35 * rmse["oracle"]
     assert 0.7 <= calib <= 1.5 and cover >= 0.8
+
+
+def test_exact_model_ml_tool_field_and_derivatives():
+    # benchmarks/exact_model_ml.py's closed-form field is `planform_field` and its
+    # derivatives along t0 and acc are the central differences' (to 1e-6 relative)
+    ml = _bench_tool("exact_model_ml")
+    t = np.arange(3000, 7000) * T_INT
+    for rects, d, acc in ((D.A320_RECTS, 2e3, 0.0), (D.PLATE_40X5_RECTS, 7e3, 3.0)):
+        S, d0, da = ml.field(t, 5.0, rects, L1, d, V, acc)
+        np.testing.assert_allclose(S, D.planform_field(t, 5.0, rects, L1, d, V, 0.0, acc),
+                                   rtol=0, atol=1e-12)
+        h0, ha = 1e-6, 1e-4
+        n0 = (ml.field(t, 5.0 + h0, rects, L1, d, V, acc)[0]
+              - ml.field(t, 5.0 - h0, rects, L1, d, V, acc)[0]) / (2 * h0)
+        na = (ml.field(t, 5.0, rects, L1, d, V, acc + ha)[0]
+              - ml.field(t, 5.0, rects, L1, d, V, acc - ha)[0]) / (2 * ha)
+        assert np.max(np.abs(d0 - n0)) <= 1e-6 * np.max(np.abs(d0))
+        assert np.max(np.abs(da - na)) <= 1e-6 * np.max(np.abs(da))
+
+
+@pytest.mark.slow
+def test_ml_of_the_bounds_own_model_misses_the_criterion_at_the_l1_plate():
+    # where the criterion is unmet (the L1 plate at 7 km, 45 dB-Hz, pd 1.00): the
+    # maximum-likelihood estimator of the bound's own model (planform, speed, distance,
+    # gain and direct path known; t0 and the acceleration unknown; global search), on the
+    # slow test's records, misses 1.5 CRLB by itself: measured 1.75 (90 % bootstrap 1.61 to
+    # 1.90) on 200 trials, asserted: the interval's lower end above 1.5. Its local fit from
+    # the truth is efficient (measured 1.00; asserted <= 1.2, 3.5 standard errors of 200
+    # trials above 1): the bound is right locally, the threshold is the likelihood's.
+    # And its search is wide enough: no trial's most likely point at the walk's end.
+    ml = _bench_tool("exact_model_ml")
+    r = ml.evaluate("gps-l1ca", "plate", 7.0, 45.0, trials=200)
+    rm, lo, hi = ml.O.rmse_interval(r["ml"], np.random.default_rng(1))
+    local = float(np.sqrt(np.mean(r["local"] ** 2)))
+    print(f"\nexact-model ML, L1 plate 7 km 45 dB-Hz: RMSE/CRLB {rm:.2f} (90 % {lo:.2f} .. "
+          f"{hi:.2f}), local from the truth {local:.2f}, at the walk's edge {r['edge']}")
+    assert lo > 1.5
+    assert local <= 1.2
+    assert r["edge"] == 0
 
 
 @pytest.mark.slow
