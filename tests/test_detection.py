@@ -710,6 +710,33 @@ def test_exact_model_ml_tool_field_and_derivatives():
         assert np.max(np.abs(da - na)) <= 1e-6 * np.max(np.abs(da))
 
 
+def test_exact_model_mmse_tool_grid_likelihood():
+    # benchmarks/exact_model_mmse.py's log-likelihood over (acc, t0) from one FFT
+    # cross-correlation a step of acc, upsampled: against (2 Re <y - 1, S> - |S|^2) / sigma^2
+    # computed directly on the window, to 0.05 (nats; measured 0.02 off the sample grid
+    # where the upsampling interpolates, 1e-9 on it); its maximum at the truth's grid point
+    mm = _bench_tool("exact_model_mmse")
+    rects, d, cn0 = D.PLATE_40X5_RECTS, 7e3, 45.0
+    s2 = sigma2(cn0)
+    t = np.arange(10000) * T_INT
+    rng = np.random.default_rng(3)
+    y = 1 + D.planform_field(t, 5.0123, rects, L1, d, V, 0.0, 1.5)
+    y = y + np.sqrt(s2 / 2) * (rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+    accs = np.array([-2.0, 0.0, 1.5])
+    tg, L = mm.loglik_grid(t, y, rects, L1, d, V, accs, s2, 16)
+    assert tg[0] >= mm.T0_PRIOR[0] and tg[-1] <= mm.T0_PRIOR[1]
+    sel = (t >= mm.WIN[0] - 1e-9) & (t <= mm.WIN[1] + 1e-9)
+    tw, r = t[sel], y[sel] - 1
+    for i, a in enumerate(accs):
+        for j in list(np.linspace(0, tg.size - 1, 9).astype(int)) + [int(np.argmin(
+                np.abs(tg - 5.0123)))]:
+            S = D.planform_field(tw, tg[j], rects, L1, d, V, 0.0, a)
+            ell = (2 * np.vdot(S, r).real - np.vdot(S, S).real) / s2
+            assert abs(L[i, j] - ell) <= 0.05, (a, tg[j], L[i, j], ell)
+    i, j = np.unravel_index(np.argmax(L), L.shape)
+    assert accs[i] == 1.5 and abs(tg[j] - 5.0123) < 5e-3
+
+
 @pytest.mark.slow
 def test_ml_of_the_bounds_own_model_misses_the_criterion_at_the_l1_plate():
     # where the criterion is unmet (the L1 plate at 7 km, 45 dB-Hz, pd 1.00): the
