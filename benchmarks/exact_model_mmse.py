@@ -75,8 +75,7 @@ def loglik_grid(t, y, rects, lam, d, v, accs, s2, up=16):
     margin = 32
     k0 = int(math.floor((T0_PRIOR[0] - tw[0]) / dt)) - margin
     n_lag = int(math.ceil((T0_PRIOR[1] - T0_PRIOR[0]) / dt)) + 2 * margin
-    # template sampled at tw - (tw[0] + k0 dt) - j dt for j covering every lag
-    rel = (np.arange(-(k0 + n_lag), n - k0 + 1) * dt)  # relative times t - t0 needed
+    rel = np.arange(-(k0 + n_lag), n - k0 + 1) * dt  # every t - t0 the lags need
     nf = 1 << int(math.ceil(math.log2(n + rel.size)))
     R = np.fft.fft(r, nf)
     box = np.fft.fft(np.ones(n), nf)
@@ -85,14 +84,12 @@ def loglik_grid(t, y, rects, lam, d, v, accs, s2, up=16):
     L = np.empty((len(accs), int(keep.sum())))
     for i, acc in enumerate(accs):
         S = D.planform_field(rel, 0.0, rects, lam, d, v, 0.0, acc)
-        # <r, S(. - t0)> for t0 = tw[0] + k dt: sum_m r_m conj(S(tw_m - tw[0] - k dt))
-        # = sum_m r_m conj(S_rel[m - k + off]) with rel[off] = 0 ... via correlation
-        off = k0 + n_lag  # index of relative time 0 in rel
-        Sf = np.fft.fft(np.conj(S[::-1]), nf)  # reversed conj template
-        full = np.fft.ifft(R * Sf)
+        # <r, S(. - t0)> at t0 = tw[0] + k dt is sum_m r_m conj(S_rel[m - k + off]), off the
+        # index of relative time 0 in rel: a linear convolution of r with the reversed
+        # conjugated template, whose lag k sits at index rel.size - 1 - off + k
+        off = k0 + n_lag
+        full = np.fft.ifft(R * np.fft.fft(np.conj(S[::-1]), nf))
         Ef = np.fft.ifft(box * np.fft.fft((np.abs(S) ** 2)[::-1], nf)).real
-        # index of lag k in the linear correlation: m + (rel.size - 1 - (m - k + off))
-        # = rel.size - 1 - off + k
         base = rel.size - 1 - off
         c = full[base + k0: base + k0 + n_lag]
         e = Ef[base + k0: base + k0 + n_lag]
@@ -157,10 +154,10 @@ def main(argv=None):
     r = evaluate(a.signal, a.target, a.d_km, a.cn0, a.trials, a.seed, a.v, a.accel_range_u,
                  a.acc_steps_per_u, a.upsample, not a.no_detector)
     br = np.random.default_rng(1)
-    print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, seed {a.seed}: "
-          f"{a.trials} trials, t0 ~ U(+-0.25 s), acc ~ U(+-{r['A']:.2f} m/s^2) (+-"
-          f"{a.accel_range_u:g} u, u {r['u']:.3f} m/s^2); CRLB on [3, 7] s {np.mean(r['crlb']) * 1e3:.3f} "
-          f"ms mean ({r['ms']:.0f} ms of CPU a trial)")
+    print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, seed "
+          f"{a.seed}: {a.trials} trials, t0 ~ U(+-0.25 s), acc ~ U(+-{r['A']:.2f} m/s^2) (+-"
+          f"{a.accel_range_u:g} u, u {r['u']:.3f} m/s^2); CRLB on [3, 7] s "
+          f"{np.mean(r['crlb']) * 1e3:.3f} ms mean ({r['ms']:.0f} ms of CPU a trial)")
     mid = np.abs(r["acc"]) <= 0.5 * a.accel_range_u
     for name in ("mmse", "map", "det"):
         e = r[name]
