@@ -17,8 +17,10 @@ The search, per trial, on t0 +- 2 s about the true t0 (the bound's window):
   fitted at each step from the last (the likelihood's valley of t0 against acc);
 * a scan of t0 over +-15 CRLB in steps of CRLB / 2 at the local acc (side lobes in t0);
 * a Gauss-Newton polish of the most likely point met.
-"edge" counts the trials whose most likely point lies at the walk's last step (then N is
-too small for a global search).
+"edge" counts the trials whose most likely point lies at the walk's last step: there the
+likelihood still rises along the valley (at the L1 plate, 45 dB-Hz, 2 of 200 trials at
+both +-25 and +-40 u), so their ML point is further out; a lower estimate of the RMSE sets
+their errors to 0.
 
     python benchmarks/exact_model_ml.py --signal gps-l1ca --target plate --d-km 7 --cn0 45
 """
@@ -92,8 +94,10 @@ def fit_both(t, y, model, t0, acc, it=12):
 def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, seed=None,
              v=200.0, accel=0.0, n_walk=25, W=2.0):
     """Per-trial errors (units of the bound) of the exact-model ML and of the local fit from
-    the truth, the cost of the ML point below the local one (complex noise variances), the
-    trials at the walk's edge, the bound and the CPU time a trial."""
+    the truth, the cost of the ML point below the local one (complex noise variances), which
+    trials ended at the walk's edge (their likelihood still rising there: the ML point lies
+    further along the valley, where t0 is further off), the bound and the CPU time a
+    trial."""
     d = d_km * 1e3
     seed = int(cn0 * 10 + d) if seed is None else seed
     rects, _ = O.TARGETS[target]
@@ -107,7 +111,7 @@ def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, s
         return field(tt, t0, rects, lam, d, v, acc)
 
     rng = np.random.default_rng(seed)
-    e_ml, e_loc, gain, edge = [], [], [], 0
+    e_ml, e_loc, gain, edge = [], [], [], []
     c0 = time.process_time()
     for _ in range(trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
@@ -126,14 +130,15 @@ def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, s
             tk, ck = fit_t0(tw, yw, model, tl + off, al, it=4)
             if ck < best[0]:
                 best = (ck, tk, al, 0)
-        edge += int(best[3] == 2 * n_walk)
+        edge.append(best[3] == 2 * n_walk)
         tb, ab, cb = fit_both(tw, yw, model, best[1], best[2])
         if not cb <= best[0]:
             tb, cb = best[1], best[0]
         e_ml.append((tb - t0) / crlb)
         e_loc.append((tl - t0) / crlb)
         gain.append((cl - cb) / s2)
-    return dict(ml=np.array(e_ml), local=np.array(e_loc), gain=np.array(gain), edge=edge,
+    return dict(ml=np.array(e_ml), local=np.array(e_loc), gain=np.array(gain),
+                edge=np.array(edge, bool),
                 crlb_s=crlb, seed=seed, ms=1e3 * (time.process_time() - c0) / max(trials, 1))
 
 
@@ -159,8 +164,12 @@ def main(argv=None):
         rm, lo, hi = O.rmse_interval(e, br)
         print(f"  {name:18s} RMSE/CRLB {rm:.2f} (90 % {lo:.2f} .. {hi:.2f}), bias/CRLB "
               f"{np.mean(e):+.2f}, beyond 3 CRLB {int(np.sum(np.abs(e) > 3))}")
+    e0 = np.where(r["edge"], 0.0, r["ml"])
+    rm, lo, hi = O.rmse_interval(e0, br)
     print(f"  ML point more likely than the local one by > 1 noise variance in "
-          f"{int(np.sum(r['gain'] > 1))} trials; at the walk's edge: {r['edge']}")
+          f"{int(np.sum(r['gain'] > 1))} trials; at the walk's edge: {int(r['edge'].sum())} "
+          f"(RMSE/CRLB with their errors set to 0, a lower estimate: {rm:.2f}, 90 % "
+          f"{lo:.2f} .. {hi:.2f})")
 
 
 if __name__ == "__main__":

@@ -742,20 +742,24 @@ def test_ml_of_the_bounds_own_model_misses_the_criterion_at_the_l1_plate():
     # where the criterion is unmet (the L1 plate at 7 km, 45 dB-Hz, pd 1.00): the
     # maximum-likelihood estimator of the bound's own model (planform, speed, distance,
     # gain and direct path known; t0 and the acceleration unknown; global search), on the
-    # slow test's records, misses 1.5 CRLB by itself: measured 1.75 (90 % bootstrap 1.61 to
-    # 1.90) on 200 trials, asserted: the interval's lower end above 1.5. Its local fit from
+    # slow test's records, misses 1.5 CRLB by itself: measured 1.74 (90 % bootstrap 1.60 to
+    # 1.89) on 200 trials, asserted: the interval's lower end above 1.5. Its local fit from
     # the truth is efficient (measured 1.00; asserted <= 1.2, 3.5 standard errors of 200
     # trials above 1): the bound is right locally, the threshold is the likelihood's.
-    # And its search is wide enough: no trial's most likely point at the walk's end.
+    # Trials whose most likely point is at the walk's end (2 of 200 measured, at +-25 and
+    # +-40 u alike: the likelihood still rising along the valley) count with error 0, a
+    # lower estimate of what a wider search gives (measured 1.74 with them and without).
     ml = _bench_tool("exact_model_ml")
     r = ml.evaluate("gps-l1ca", "plate", 7.0, 45.0, trials=200)
-    rm, lo, hi = ml.O.rmse_interval(r["ml"], np.random.default_rng(1))
+    e = np.where(r["edge"], 0.0, r["ml"])
+    rm, lo, hi = ml.O.rmse_interval(e, np.random.default_rng(1))
     local = float(np.sqrt(np.mean(r["local"] ** 2)))
     print(f"\nexact-model ML, L1 plate 7 km 45 dB-Hz: RMSE/CRLB {rm:.2f} (90 % {lo:.2f} .. "
-          f"{hi:.2f}), local from the truth {local:.2f}, at the walk's edge {r['edge']}")
+          f"{hi:.2f}; edge trials as 0), local from the truth {local:.2f}, at the walk's "
+          f"edge {int(r['edge'].sum())}")
     assert lo > 1.5
     assert local <= 1.2
-    assert r["edge"] == 0
+    assert r["edge"].sum() <= 6  # 3 %: a search wide enough for all but a few
 
 
 @pytest.mark.slow
