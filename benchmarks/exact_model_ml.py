@@ -4,7 +4,7 @@ The criterion's bound (`crossing_time_crlb` on t0 +- 2 s, the along-track accele
 nuisance) is the Fisher information of a model in which everything but the crossing time
 t0 and the acceleration is known: the planform, the speed, the Fresnel distance, the
 scattered path's gain and the direct path (u = 1 + S(t; t0, acc), `planform_field`). This
-tool is the maximum-likelihood estimator of that very model, with a global search, on the
+tool is the maximum-likelihood estimator of that very model, with a wide search, on the
 slow test's records (`benchmarks/detect_oracle.py`, `record`: the same seed gives the same
 trials). No estimator that knows less (the detector knows neither the planform nor the
 speed) is expected to do better than this one in the threshold region: where its RMSE is

@@ -7,8 +7,10 @@ averaged over a prior. This tool draws the unknowns from a stated prior and comp
 the same trials,
 
 * the posterior mean of t0 (the MMSE estimator: no estimator has a smaller mean squared
-  error averaged over this prior, so where its RMSE is above 1.5 x the bound, no estimator
-  meets the criterion over the prior's accelerations);
+  error averaged over this prior; the RMSE reported is that of err / CRLB per trial, and
+  the bound varies by some 6 % over the prior, so for that figure it is optimal only
+  approximately). Its result depends on the prior's width in acc (--accel-range-u):
+  a narrower prior is knowledge the bound, which has acc free, does not have;
 * the posterior's maximum (maximum likelihood over the prior's box, on the grid);
 * the detector (`fsrsim.detection.detect`, defaults, blind: it knows neither the planform
   nor the speed).

@@ -203,6 +203,10 @@ def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3)
         has = np.isfinite(det_t) & np.isfinite(det_s)
         np.testing.assert_array_equal(fa["signal/sigma_missing"][()],
                                       np.sum(np.isfinite(det_t), 1) - np.sum(has, 1))
+        # the mean sigma over the detections that have one (not a sum over all of them)
+        with np.errstate(invalid="ignore"):
+            want = np.sum(np.where(has, det_s, 0.0), 1) / np.sum(has, 1)
+        np.testing.assert_allclose(fa["signal/mean_sigma_s"][()], want, rtol=1e-12)
     s = json.loads(o1)
     assert s["level"] == "signal" and s["methods"]["gls"][0]["success_fraction"] == 1.0
     assert all("sigma_missing" in q for d in s["detection"] for q in d["pairs"])

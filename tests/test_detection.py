@@ -655,13 +655,14 @@ def _bench_tool(name):
     import sys
     from pathlib import Path
     bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    saved = list(sys.path)  # the tools put the repository and benchmarks/ on the path
     sys.path.insert(0, str(bench))  # exact_model_ml imports detect_oracle
     try:
         spec = importlib.util.spec_from_file_location(name, bench / f"{name}.py")
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)
     finally:
-        sys.path.remove(str(bench))
+        sys.path[:] = saved
     return mod
 
 
@@ -742,8 +743,9 @@ def test_ml_of_the_bounds_own_model_misses_the_criterion_at_the_l1_plate():
     # where the criterion is unmet (the L1 plate at 7 km, 45 dB-Hz, pd 1.00): the
     # maximum-likelihood estimator of the bound's own model (planform, speed, distance,
     # gain and direct path known; t0 and the acceleration unknown; global search), on the
-    # slow test's records, misses 1.5 CRLB by itself: measured 1.74 (90 % bootstrap 1.60 to
-    # 1.89) on 200 trials, asserted: the interval's lower end above 1.5. Its local fit from
+    # slow test's records, misses 1.5 CRLB by itself: measured 1.74 (90 % bootstrap 1.59 to
+    # 1.88, the edge trials below counted as 0) on 200 trials, asserted: the interval's
+    # lower end above 1.5. Its local fit from
     # the truth is efficient (measured 1.00; asserted <= 1.2, 3.5 standard errors of 200
     # trials above 1): the bound is right locally, the threshold is the likelihood's.
     # Trials whose most likely point is at the walk's end (2 of 200 measured, at +-25 and
