@@ -27,7 +27,8 @@ at each acc, t0 at every shift of the prior in steps of dt / --upsample (default
 template S(t; 0, acc) shifted by t0 is the signal at t0, so the log-likelihood
 (2 Re <y - 1, S> - |S|^2) / sigma^2 over all t0 is one FFT cross-correlation on the sample
 grid, band-limited (the signature's Doppler stays below the 500 Hz Nyquist on the window)
-and upsampled by zero-padding; |S|^2 over the window the same way.
+and upsampled (scipy.signal.resample, the Fourier method); |S|^2 over the window the same
+way.
 
     python benchmarks/exact_model_mmse.py --signal gps-l1ca --target plate --d-km 7 --cn0 45
 """
@@ -42,6 +43,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from scipy.signal import resample  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -53,17 +55,6 @@ import detect_oracle as O  # noqa: E402
 T_INT = 1e-3
 WIN = (3.0, 7.0)
 T0_PRIOR = (4.75, 5.25)
-
-
-def _upsample(x, m):
-    """Band-limited upsampling of a sequence by m (FFT zero-padding)."""
-    n = x.size
-    X = np.fft.fft(x)
-    Z = np.zeros(n * m, complex)
-    h = n // 2
-    Z[:h] = X[:h]
-    Z[-(n - h):] = X[h:]
-    return np.fft.ifft(Z) * m
 
 
 def loglik_grid(t, y, rects, lam, d, v, accs, s2, up=16):
@@ -95,8 +86,8 @@ def loglik_grid(t, y, rects, lam, d, v, accs, s2, up=16):
         base = rel.size - 1 - off
         c = full[base + k0: base + k0 + n_lag]
         e = Ef[base + k0: base + k0 + n_lag]
-        cu = _upsample(c, up)
-        eu = _upsample(e + 0j, up).real
+        cu = resample(c, c.size * up)  # band-limited (Fourier) upsampling
+        eu = resample(e, e.size * up)
         L[i] = ((2.0 * cu.real - eu) / s2)[keep]
     return t0s[keep], L
 
