@@ -204,10 +204,9 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     e = det_t - tc[:, None]
     # the mean sigma over the detections that have one (a failed fit's NaN sigma was once
     # summed as 0 over all detections: biased low), with the count of those without
-    st = mc.detection_stats(e, np.where(np.isfinite(e), det_s, np.nan), axis=1)
-    bias, rmse, msig = st["bias_s"], st["rmse_s"], st["mean_sigma_s"]
+    st = mc.detection_stats(e, det_s, axis=1)
+    bias, rmse, msig, nmiss = st["bias_s"], st["rmse_s"], st["mean_sigma_s"], st["sigma_missing"]
     pd = np.mean(np.isfinite(det_t), axis=1)  # a pair that is not crossed: its false alarms
-    nmiss = st["sigma_missing"]
     # the motion bound with the detector's own timing errors (RMS against the truth; a pair
     # never detected contributes nothing: 1 s)
     for pi, p in enumerate(points):
