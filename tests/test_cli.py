@@ -244,3 +244,13 @@ def test_correlations_reader_validates(tmp_path, capsys):
     make(t, np.ones((1, 1, 99), np.complex64))
     with pytest.raises(h5io.SchemaError, match="shape"):
         h5io.read_correlations(path)
+
+
+def test_mean_sigma_text_counts_the_detections_without_one():
+    # the Monte Carlo tables' sigma column: the mean over the detections that have a sigma,
+    # "n/a" when none has, and the count of those without
+    _sigma_ms = cli._sigma_ms
+    assert _sigma_ms(dict(mean_sigma_s=1.234e-3, sigma_missing=0)) == "1.23"
+    assert _sigma_ms(dict(mean_sigma_s=1.234e-3, sigma_missing=2)) == "1.23; 2 without"
+    assert _sigma_ms(dict(mean_sigma_s=None, sigma_missing=3)) == "n/a; 3 without"
+    assert _sigma_ms(dict(mean_sigma_s=2e-3)) == "2"  # a summary written before the count
