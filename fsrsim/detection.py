@@ -1693,6 +1693,9 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
     # not, and cancels in the drop)
     n_band = max(int(math.ceil(2.0 * R / PAIR_SCAN_BAND - 1e-9)), 1)
     band = np.minimum((np.arange(ra.size) * n_band) // ra.size, n_band - 1)
+    alphas = np.repeat(ra, gs.size)
+    betas = 0.5 * alphas * np.tile(gs, ra.size)
+    band_row = np.repeat(band, gs.size)  # bands are contiguous: rows stay in order
     rss1, rss2, Ds, blocks = [], [], [], {}
     for b in range(n_band):
         rb = ra[band == b]
@@ -1708,8 +1711,7 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
                 rss0 = float(np.sum(np.abs(r0) ** 2))
             blocks[D] = (tw, yw, rss0)
         tw, yw, rss0 = blocks[D]
-        alphas_b = np.repeat(rb, gs.size)
-        betas_b = 0.5 * alphas_b * np.tile(gs, rb.size)
+        alphas_b, betas_b = alphas[band_row == b], betas[band_row == b]
         step = max(int(2.0e5 // (xg.size * tw.size)), 1)  # chunks that stay in cache
         for i in range(0, alphas_b.size, step):
             r1, r2 = _pair_rss(tw, yw, t0, W, alphas_b[i:i + step], xg, pidx, deg, real,
@@ -1717,8 +1719,6 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
             rss1.append((r1 - rss0) * D)
             rss2.append((r2 - rss0) * D)
         Ds += [D] * alphas_b.size
-    alphas = np.repeat(ra, gs.size)
-    betas = 0.5 * alphas * np.tile(gs, ra.size)
     rss1, rss2 = np.concatenate(rss1), np.concatenate(rss2)
     a, k = np.unravel_index(int(np.argmin(rss2)), rss2.shape)
     k1 = int(np.argmin(rss1[a]))

@@ -109,8 +109,9 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
             bar.update()
         st = mc.detection_stats(errs[i], sig[i])
         rows.append(dict(cn0_dbhz=float(cn0), crlb_s=float(bound),
-                         rmse_s=_num(st["rmse_s"]), bias_s=_num(st["bias_s"]),
-                         pd=float(st["pd"]), mean_sigma_s=_num(st["mean_sigma_s"]),
+                         rmse_s=h5io.json_float(st["rmse_s"]),
+                         bias_s=h5io.json_float(st["bias_s"]), pd=float(st["pd"]),
+                         mean_sigma_s=h5io.json_float(st["mean_sigma_s"]),
                          detected=int(st["n_detected"]),
                          sigma_missing=int(st["sigma_missing"])))
     bar.close()
@@ -121,12 +122,6 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                 fresnel_distance_m=float(cr.fresnel_distance_m[n, k]),
                 miss_distance_m=float(cr.miss_distance_m[n, k]), signal=spec.signal,
                 errors_s=errs, sigmas_s=sig)
-
-
-def _num(x):
-    """A finite float, or None (JSON null) for NaN."""
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def write(path, sc, out, overwrite=False):

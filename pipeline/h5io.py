@@ -49,6 +49,12 @@ class OutputExists(FileExistsError):
 # --------------------------------------------------------------------------- writing
 
 
+def json_float(x):
+    """A finite number as float, NaN / inf as None (JSON null) for the summaries."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
 @contextlib.contextmanager
 def atomic_h5(path, overwrite=False):
     """Open ``path + '.partial'`` for writing; rename to ``path`` only on success."""

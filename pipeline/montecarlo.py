@@ -7,8 +7,6 @@ for any number of workers. Chunks are spread over ``--workers`` processes.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from fsrsim import montecarlo as mc
@@ -322,12 +320,11 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
 
 
 def _l(x):
-    return [None if not math.isfinite(v) else float(v) for v in x]
+    return [h5io.json_float(v) for v in x]
 
 
 def _v(out, i):
-    v = out["values"][i]
-    return None if not math.isfinite(v) else float(v)
+    return h5io.json_float(out["values"][i])
 
 
 def _points(out, m):
