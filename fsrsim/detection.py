@@ -1214,6 +1214,9 @@ def _gram(A, r=None):
 # f_chip / (4 f_carrier), set by `detect` for the duration of a call (a ContextVar: safe with
 # threads), 0 = no taper.
 _TAPER_KAPPA = contextvars.ContextVar("fsrsim_detection_taper_kappa", default=0.0)
+# the stated limit on |acc / v| (1/s) of `detect`'s max_accel_mps2 (inf: none): the slope's
+# fits, walks and scans keep |beta| <= alpha g_max / 2
+_ACCEL_RATIO = contextvars.ContextVar("fsrsim_detection_accel_ratio", default=math.inf)
 
 
 def code_taper(x, kappa):
@@ -1247,6 +1250,7 @@ class _Fit:
         self.n_dir = (deg + 1) * (1 if real else 2)
         self.n_par = 2 + 3 * K + self.n_dir + int(self.slope)
         self.kappa = float(_TAPER_KAPPA.get())
+        self.g_max = float(_ACCEL_RATIO.get()) if self.slope else math.inf
 
     def split(self, th):
         K = self.K
@@ -1256,6 +1260,11 @@ class _Fit:
     def beta(self, th):
         """The chirp-rate slope beta (1/s^2) of x = alpha tau + beta tau^2 (0 without it)."""
         return float(th[-1]) if self.slope else 0.0
+
+    def beta_bound(self, th):
+        """The largest |beta| the stated acceleration limit allows at th's alpha (inf: no
+        limit, or no slope)."""
+        return 0.5 * self.g_max * abs(float(th[1])) if self.slope else math.inf
 
     def eval(self, th, jac=True):
         """(m, J, S, direct): the model (N,), its Jacobian (N, n_par) real-valued columns
@@ -1400,6 +1409,10 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
     by less than dec_tol noise variances, cost / N: for the intermediate fits, whose
     solution only starts the next stage), or when no step lowers the cost (a minimum to
     working precision)."""
+    bounded = math.isfinite(fit.beta_bound(th))
+    if bounded:  # a start beyond the stated acceleration limit: onto it
+        th = th.copy()
+        th[-1] = float(np.clip(th[-1], -fit.beta_bound(th), fit.beta_bound(th)))
     r, cost, A, g = fit.linearise(th, y)
     yy = float(np.vdot(y, y).real)
     lam = 1e-4
@@ -1412,10 +1425,27 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
         while lam < 1e10:
             try:
                 step = np.linalg.solve(A + lam * np.diag(dg), g)
+                if bounded and abs(th[-1] + step[-1]) > fit.beta_bound(th + step):
+                    # the limit active: beta = s alpha g_max / 2 (s its side), the
+                    # Gauss-Newton step on that surface (beta tied to alpha: th = th_0 +
+                    # T p + e_beta d0, d0 the distance to it at the current alpha)
+                    sc = math.copysign(0.5 * fit.g_max, th[-1] + step[-1])
+                    d0 = sc * th[1] - th[-1]
+                    T = np.eye(th.size)[:, :-1]
+                    T[-1, 1] = sc
+                    Ar = T.T @ A @ T
+                    dr = np.diag(Ar).copy()
+                    dr[dr <= 0] = 1.0
+                    step = T @ np.linalg.solve(Ar + lam * np.diag(dr),
+                                               T.T @ (g - A[:, -1] * d0))
+                    step[-1] += d0
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             th_n = th + step
+            if bounded:  # on the limit at the new alpha (the step held it at the old one's)
+                b_n = fit.beta_bound(th_n)
+                th_n[-1] = min(max(th_n[-1], -b_n), b_n)
             if th_n[1] <= 0:  # alpha must stay positive
                 lam *= 10
                 continue
@@ -1677,6 +1707,7 @@ def _pair_scan(x, t, dt, real, t0, alpha, deg, R, n_side, W_max, xs=1, g_max=0.0
     term, both at their own grid points.
     Returns a `_PairScan`."""
     mu = 0.5 * alpha ** 2
+    g_max = min(g_max, float(_ACCEL_RATIO.get()))  # the stated acceleration limit
     W = min(max(math.sqrt(n_side / (4.0 * mu * R)), 0.4), W_max)
     n_a, n_b = n_side, 0
     if g_max > 0.0:
@@ -1818,6 +1849,8 @@ def _beta_walk(fit, yw, th, cost, n_u=None, step=None, stop=None):
         for k in range(int(n_u / step)):
             th_k = th_k.copy()
             th_k[-1] += sgn * step * u
+            if abs(th_k[-1]) > fit.beta_bound(th_k):
+                break  # beyond the stated acceleration limit
             _, c_k, A, g = fit.linearise(th_k, yw)
             dg = np.diag(A)[:-1].copy()
             dg[dg <= 0] = 1.0
@@ -2203,7 +2236,7 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
            distance_range_m=(1e3, 3e4), fit_half_window_s=2.0, direct_degree=2,
            max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=2.5,
            estimate=True, return_map=False, chirp_slope=True,
-           code_chip_ratio=None) -> Detection:
+           code_chip_ratio=None, max_accel_mps2=None) -> Detection:
     """Detect a baseline crossing in one channel's prompt and estimate its time.
 
     t_s: (n,) float, s, uniform and increasing (spacing dt, normally T_int). prompt: (n,)
@@ -2239,7 +2272,17 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     """
     if code_chip_ratio is not None and not (0.0 <= float(code_chip_ratio) < 1.0):
         raise ValueError(f"code_chip_ratio must be in [0, 1), got {code_chip_ratio!r}")
+    g_max = math.inf
+    if max_accel_mps2 is not None:
+        if not (math.isfinite(float(max_accel_mps2)) and float(max_accel_mps2) >= 0.0):
+            raise ValueError(f"max_accel_mps2 must be a finite number >= 0, got "
+                             f"{max_accel_mps2!r}")
+        if not (len(speed_range_mps) == 2 and float(speed_range_mps[0]) > 0.0):
+            raise ValueError(f"max_accel_mps2 needs speed_range_mps with a lower speed > 0, "
+                             f"got {speed_range_mps!r}")
+        g_max = float(max_accel_mps2) / float(speed_range_mps[0])
     token = _TAPER_KAPPA.set(0.0 if code_chip_ratio is None else 0.25 * float(code_chip_ratio))
+    token_g = _ACCEL_RATIO.set(g_max)
     try:
         return _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only,
                        bit_period=bit_period, secondary=secondary, window_s=window_s,
@@ -2250,6 +2293,7 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
                        ridge_min_z=ridge_min_z, ridge_weak_z=ridge_weak_z,
                        estimate=estimate, return_map=return_map, chirp_slope=chirp_slope)
     finally:
+        _ACCEL_RATIO.reset(token_g)
         _TAPER_KAPPA.reset(token)
 
 

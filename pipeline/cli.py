@@ -436,19 +436,54 @@ def _check_p_fa(p_fa):
         raise cfgmod.ConfigError(f"--p-fa: expected a probability in (0, 0.5], found {p_fa}")
 
 
+def _check_prior(args):
+    """--max-accel and --min-speed: the stated prior on the target (`detect.prior_kw`)."""
+    a, v = args.max_accel, args.min_speed
+    if a is not None and not (math.isfinite(a) and a >= 0.0):
+        raise cfgmod.ConfigError(f"--max-accel: expected an acceleration >= 0 m/s^2, found "
+                                 f"{a}")
+    if v is not None and not (math.isfinite(v) and 0.0 < v < 350.0):
+        raise cfgmod.ConfigError(f"--min-speed: expected a speed above 0 and below the "
+                                 f"detector's upper end of 350 m/s, found {v}")
+    if args.constant_speed and a is not None:
+        raise cfgmod.ConfigError("--max-accel: the constant-speed model (--constant-speed) "
+                                 "fits no acceleration to limit")
+    return dict(max_accel_mps2=a, min_speed_mps=v)
+
+
+def _prior_text(prior):
+    parts = []
+    if prior["max_accel_mps2"] is not None:
+        parts.append(f"|acc| <= {prior['max_accel_mps2']:g} m/s^2")
+    if prior["min_speed_mps"] is not None:
+        parts.append(f"speed >= {prior['min_speed_mps']:g} m/s")
+    return f", stated prior {', '.join(parts)}" if parts else ""
+
+
+def _prior_arguments(p):
+    p.add_argument("--max-accel", type=float, default=None, metavar="M_S2",
+                   help="stated limit on the target's along-track acceleration (m/s^2): the "
+                   "fit keeps |acc / v| <= M_S2 / min speed (default: no limit)")
+    p.add_argument("--min-speed", type=float, default=None, metavar="M_S",
+                   help="stated lower limit on the target's speed (m/s; default 30): the "
+                   "chirp-rate search's lower end, and the speed of --max-accel's limit")
+
+
 def cmd_detect(args):
     from fsrsim.detection import AMBIGUITY_THRESHOLD
 
     from . import detect as detstage
 
     _check_p_fa(args.p_fa)
+    prior = _check_prior(args)
     _check_outputs(args, [args.output], [args.correlations])
     c = h5io.read_correlations(args.correlations)
     amp = True if args.amplitude_only else None
     det, res = detstage.detect_all(c, args.p_fa, amp, keep_maps=args.maps,
-                                   progress=not args.quiet, constant_speed=args.constant_speed)
+                                   progress=not args.quiet, constant_speed=args.constant_speed,
+                                   **prior)
     detstage.write(args.output, c, det, res, args.p_fa, args.overwrite, keep_maps=args.maps,
-                   constant_speed=args.constant_speed)
+                   constant_speed=args.constant_speed, **prior)
     obj = detstage.summary(c, det)
     obj["output"] = str(args.output)
     human = []
@@ -546,6 +581,7 @@ def cmd_crlb(args):
 
     sc = _seeded_scenario(args)
     _check_p_fa(args.p_fa)
+    prior = _check_prior(args)
     if args.trials < 1:
         raise cfgmod.ConfigError(f"--trials: expected a positive number, found {args.trials}")
     try:
@@ -562,13 +598,14 @@ def cmd_crlb(args):
     plots.check_figure_path(fig)
     out = crlbstage.run(sc, cn0, args.trials, sc.seed, args.pair, args.p_fa,
                         args.amplitude_only, progress=not args.quiet,
-                        constant_speed=args.constant_speed)
+                        constant_speed=args.constant_speed, **prior)
     with plots.staged_figure(crlbstage.figure, out, fig, ""):
         crlbstage.write(args.output, sc, out, args.overwrite)
     obj = {k: v for k, v in out.items() if k not in ("errors_s", "sigmas_s")}
     obj.update(output=str(args.output), figure=str(fig))
     human = [f"{obj['pair']['tx']}-{obj['pair']['rx']}: window {obj['window_s'][0]:.3f}-"
-             f"{obj['window_s'][1]:.3f} s, {args.trials} trials a point",
+             f"{obj['window_s'][1]:.3f} s, {args.trials} trials a point"
+             + _prior_text(prior),
              f"{'C/N0':>6} {'CRLB ms':>9} {'RMSE ms':>9} {'bias ms':>9} {'pd':>5} {'RMSE/CRLB':>9}"]
     for p in obj["points"]:
         r, b, c = p["rmse_s"], p["bias_s"], p["crlb_s"]
@@ -801,6 +838,7 @@ def build_parser():
     dt.add_argument("--constant-speed", action="store_true",
                     help="fit the constant-speed signature (default: the along-track "
                     "acceleration is fitted too)")
+    _prior_arguments(dt)
     dt.add_argument("--maps", action="store_true", help="store the time-frequency maps")
     dt.add_argument("--quiet", action="store_true")
     dt.add_argument("-o", "--output", type=Path, required=True, help="detections.h5")
@@ -842,6 +880,7 @@ def build_parser():
     cb.add_argument("--amplitude-only", action="store_true")
     cb.add_argument("--constant-speed", action="store_true", help="the constant-speed "
                     "detector, against the bound with the speed's change known (zero)")
+    _prior_arguments(cb)
     cb.add_argument("--quiet", action="store_true")
     cb.add_argument("-o", "--output", type=Path, required=True, help="crlb.h5")
     cb.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")

@@ -46,7 +46,12 @@ def pair_index(sc, spec_pair, crossings):
 
 
 def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
-        progress=True, constant_speed=False):
+        progress=True, constant_speed=False, max_accel_mps2=None, min_speed_mps=None):
+    """The detector (with the stated prior of ``detect.prior_kw``, if any) on `trials`
+    correlator-level realisations of one pair per C/N0, against the crossing-time bound."""
+    from .detect import prior_kw
+
+    prior = prior_kw(max_accel_mps2, min_speed_mps)
     spec = sc.sim_spec("correlator")
     scene = sc.scene()
     cr = scenemod.crossings(scene, 0.0, sc.duration_s)
@@ -102,7 +107,7 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                                  amplitude_only=amplitude_only,
                                  bit_period=None if amplitude_only else per,
                                  chirp_slope=not constant_speed,
-                                 code_chip_ratio=ratio)
+                                 code_chip_ratio=ratio, **prior)
             if d.detected and math.isfinite(d.time_s):
                 errs[i, j] = d.time_s - t0
                 sig[i, j] = d.sigma_s
@@ -118,6 +123,7 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
     return dict(points=rows, pair=dict(tx=sc.tx_id[n], rx=sc.rx_id[k]), trials=trials,
                 bound_nuisance=[] if constant_speed else ["along-track acceleration"],
                 seed=seed, p_fa=p_fa, amplitude_only=bool(amplitude_only),
+                max_accel_mps2=max_accel_mps2, min_speed_mps=min_speed_mps,
                 window_s=[float(win[0]), float(win[1])], true_time_s=t0, chirp_rate_hzps=mu,
                 fresnel_distance_m=float(cr.fresnel_distance_m[n, k]),
                 miss_distance_m=float(cr.miss_distance_m[n, k]), signal=spec.signal,
@@ -127,11 +133,15 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
 def write(path, sc, out, overwrite=False):
     import json
 
+    from .detect import prior_attrs
+
     with h5io.atomic_h5(path, overwrite) as f:
         h5io.write_header(f, "fsrsim/crlb", "crlb", "simulation", sc, out["seed"],
                           extra=dict(p_fa=out["p_fa"], pair=f"{out['pair']['tx']}-"
                                      f"{out['pair']['rx']}", window_s=out["window_s"],
-                                     amplitude_only=out["amplitude_only"]))
+                                     amplitude_only=out["amplitude_only"],
+                                     **prior_attrs(out.get("max_accel_mps2"),
+                                                   out.get("min_speed_mps"))))
         g = f.create_group("crlb")
         pts = out["points"]
 

@@ -19,13 +19,28 @@ from . import h5io
 from .executor import progress_bar
 
 
+def prior_kw(max_accel_mps2=None, min_speed_mps=None):
+    """``detection.detect``'s keywords for a stated prior on the target: |along-track
+    acceleration| <= max_accel_mps2 (m/s^2) and speed >= min_speed_mps (m/s; the
+    detector's own lower end, 30 m/s, when None). The acceleration limit is one on
+    |acc / v| <= max_accel_mps2 / min_speed (the blind fit measures acc / v, not acc)."""
+    kw = {}
+    if min_speed_mps is not None:
+        kw["speed_range_mps"] = (float(min_speed_mps), 350.0)
+    if max_accel_mps2 is not None:
+        kw["max_accel_mps2"] = float(max_accel_mps2)
+    return kw
+
+
 def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=False,
-               constant_speed=False):
+               constant_speed=False, max_accel_mps2=None, min_speed_mps=None):
     """Detections of every pair of a correlations dict (``h5io.read_correlations``).
 
     constant_speed: fit the constant-speed signature (no along-track acceleration; more
     precise when the target really does not accelerate, biased when it does).
+    max_accel_mps2, min_speed_mps: a stated prior on the target (`prior_kw`).
     Returns (det dict for ``h5io.write_detections``, {(n, k): Detection})."""
+    prior = prior_kw(max_accel_mps2, min_speed_mps)
     P = c["prompt"]
     n_tx, n_rx, n_t = P.shape
     t = np.asarray(c["t_s"], float)
@@ -62,7 +77,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                 d = detection.detect(t, y, lam, t_int, p_fa=p_fa, amplitude_only=amp,
                                      bit_period=per, return_map=keep_maps,
                                      chirp_slope=not constant_speed,
-                                     code_chip_ratio=ratio)
+                                     code_chip_ratio=ratio, **prior)
             except ValueError as exc:
                 raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
                                       f"{exc}") from None
@@ -85,6 +100,12 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                tx_vel_mps=c.get("tx_vel_mps", np.zeros((n_tx, 3))), rx_pos_m=c["rx_pos_m"],
                rx_pos_sigma_m=np.zeros(n_rx), tx_pos_sigma_m=np.zeros(n_tx), **out)
     return det, results
+
+
+def prior_attrs(max_accel_mps2=None, min_speed_mps=None):
+    """The stated prior as provenance attributes (NaN: none stated)."""
+    return dict(max_accel_mps2=math.nan if max_accel_mps2 is None else float(max_accel_mps2),
+                min_speed_mps=math.nan if min_speed_mps is None else float(min_speed_mps))
 
 
 def truth_of(c):
@@ -127,13 +148,14 @@ def summary(c, det):
 
 
 def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
-          constant_speed=False, parent_shown=None):
+          constant_speed=False, parent_shown=None, max_accel_mps2=None, min_speed_mps=None):
     h5io.write_detections(path, det, None, overwrite, source=c.get("source", "correlations"),
                           method="fsrsim.detection (TF ridge + Fresnel fit)",
                           truth=truth_of(c), parent_path=c["path"], parent_shown=parent_shown,
                           extra=dict(p_fa=p_fa, maps=keep_maps,
                                      model="constant speed" if constant_speed
-                                     else "along-track acceleration fitted"),
+                                     else "along-track acceleration fitted",
+                                     **prior_attrs(max_accel_mps2, min_speed_mps)),
                           more=dict(p_value=det["p_value"], statistic=det["statistic"],
                                     threshold=det["threshold"],
                                     ambiguity_index=det["ambiguity_index"],

@@ -71,6 +71,46 @@ def test_detect_json_and_file(tmp_path, capsys):
     assert rc == 0 and png.read_bytes()[:4] == b"\x89PNG", err
 
 
+def test_detect_with_a_stated_prior(tmp_path, capsys):
+    """--max-accel / --min-speed reach the detector and its file's provenance; bad values
+    exit 2 naming the option, before anything is written."""
+    c = tmp_path / "c.h5"
+    assert run(capsys, "simulate", BENCH, "-o", c, "--quiet")[0] == 0
+    d = tmp_path / "d.h5"
+    # the bench's target: 200 m/s level flight, inside an airliner's limit of 3 m/s^2
+    rc, out, err = run(capsys, "detect", c, "-o", d, "--json", "--quiet", "--max-accel", "3",
+                       "--min-speed", "150")
+    assert rc == 0, err
+    (r,) = json.loads(out)["crossings"]
+    assert r["detected"] and abs(r["time_s"] - 5.0) < 5 * r["sigma_s"]
+    with h5py.File(d) as f:
+        assert f["provenance"].attrs["max_accel_mps2"] == 3.0
+        assert f["provenance"].attrs["min_speed_mps"] == 150.0
+    rc, _, err = run(capsys, "detect", c, "-o", tmp_path / "d0.h5", "--quiet")
+    with h5py.File(tmp_path / "d0.h5") as f:
+        assert np.isnan(f["provenance"].attrs["max_accel_mps2"])
+    o = tmp_path / "crlb.h5"
+    rc, out, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "2", "-o", o,
+                       "--json", "--quiet", "--max-accel", "3", "--min-speed", "150")
+    assert rc == 0, err
+    s = json.loads(out)
+    assert s["max_accel_mps2"] == 3.0 and s["min_speed_mps"] == 150.0
+    assert s["points"][0]["pd"] == 1.0
+    with h5py.File(o) as f:
+        assert f["provenance"].attrs["max_accel_mps2"] == 3.0
+    for bad, words in ((["--max-accel", "-1"], "--max-accel"),
+                       (["--max-accel", "nan"], "--max-accel"),
+                       (["--min-speed", "0"], "--min-speed"),
+                       (["--min-speed", "400"], "--min-speed"),
+                       (["--max-accel", "3", "--constant-speed"], "--constant-speed")):
+        o = tmp_path / "bad.h5"
+        rc, _, err = run(capsys, "detect", c, "-o", o, "--quiet", *bad)
+        assert rc == 2 and words in err and not o.exists(), (bad, err)
+        rc, _, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "1", "-o", o,
+                         "--quiet", *bad)
+        assert rc == 2 and words in err and not o.exists(), (bad, err)
+
+
 def test_no_signature_is_not_detected(tmp_path, capsys):
     """A target far from the baseline: a channel of noise, "not detected", exit 0."""
     c = tmp_path / "c.h5"

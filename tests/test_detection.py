@@ -551,6 +551,86 @@ def test_bad_parameters_raise():
         D.detect(t, y, L1, 2e-3)
 
 
+def test_bad_acceleration_limit_raises():
+    rng = np.random.default_rng(0)
+    t, y = _noise_channel(rng, 45.0, False, False, False)
+    for bad in (-1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="max_accel_mps2"):
+            D.detect(t, y, L1, T_INT, max_accel_mps2=bad)
+    with pytest.raises(ValueError, match="speed_range_mps"):
+        D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(0.0, 350.0))
+
+
+def test_acceleration_limit_bounds_the_fit_and_is_optimal_on_it():
+    # A noiseless K = 1 signature with x = alpha tau + beta tau^2, beta = alpha g / 2, fitted
+    # with |acc / v| limited to half the truth's g: Levenberg-Marquardt ends on the limit
+    # (beta = alpha g_max / 2 to 1e-9) at the minimum of the cost on it, which scipy's
+    # least_squares finds independently on the model with beta tied to alpha there (t0 to
+    # 1e-4 of its 1-sigma at 45 dB-Hz, the cost to 1e-6). On t0 +- 0.5 s the truth is
+    # 0.26 u from the limit (u = 1 / (alpha W^3), the spacing of the likelihood's side
+    # minima along beta): one basin
+    from scipy.optimize import least_squares
+
+    t = np.arange(4500, 5501) * T_INT
+    t0, alpha, xi, g = 5.0, 14.5, 1.5, 0.04
+    fit = D._Fit(t, t0, 0.5, 1, 2, False, slope=True)
+    th_true = D._theta(alpha, [xi], [0.3 + 0.1j], [1.0, 0, 0, 0, 0, 0], 0.5 * alpha * g)
+    y = fit.eval(th_true, jac=False)[0]
+    start = th_true.copy()
+    start[0] += 2e-3
+    start[1] *= 1.002
+    start[-1] = 0.0
+    tok = D._ACCEL_RATIO.set(0.5 * g)
+    try:
+        f2 = D._Fit(t, t0, 0.5, 1, 2, False, slope=True)
+        th, cost, _ = D._lm(f2, y, start, max_iter=200, t0_tol=1e-6)
+    finally:
+        D._ACCEL_RATIO.reset(tok)
+    c = 0.25 * g
+    assert th[-1] == pytest.approx(c * th[1], rel=1e-9)
+
+    def res(p):
+        m = fit.eval(np.r_[p, c * p[1]], jac=False)[0]
+        return np.r_[(y - m).real, (y - m).imag]
+
+    ref = least_squares(res, start[:-1], x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    sigma_t0 = D.crossing_time_crlb(lambda tt, tc: D.signature(tt, tc, alpha, [xi],
+                                                               [0.3 + 0.1j]),
+                                    t - t0, 45.0, T_INT, window_s=0.5)
+    assert abs(th[0] - ref.x[0]) < 1e-4 * sigma_t0
+    assert cost == pytest.approx(2 * ref.cost, rel=1e-6)
+    assert cost > 1e-6 * float(np.vdot(y, y).real) / y.size  # the limit binds: no exact fit
+
+
+def test_acceleration_limit_inactive_gives_the_unlimited_detection():
+    # a clear A320 at 7 km, 45 dB-Hz, accelerating at 2 m/s^2 at 250 m/s (acc / v 0.008 /s)
+    # with the limit stated well above it (3 m/s^2 from 150 m/s: 0.02 /s): the limit never
+    # binds, so the time is the unlimited detection's (within 0.05 of its sigma: the
+    # limited search visits fewer acceleration steps) and the fit's acc / v is inside it
+    rng = np.random.default_rng(31)
+    for _ in range(3):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, t0, v=250.0, accel=2.0)
+        free = D.detect(t, y, L1, T_INT)
+        lim = D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(150.0, 350.0))
+        assert free.detected and lim.detected
+        assert abs(lim.accel_over_v_per_s) <= 0.02 * (1 + 1e-9)
+        assert abs(lim.time_s - free.time_s) <= 0.05 * free.sigma_fisher_s
+        assert abs(free.time_s - t0) < 4 * free.sigma_s
+
+
+def test_acceleration_limit_binds_on_a_target_beyond_it():
+    # the same A320 at 50 m/s^2 and 350 m/s (acc / v 0.143 /s) with the limit stated at
+    # 3 m/s^2 from 150 m/s (0.02 /s): the fit's acc / v is held on the limit, not beyond
+    rng = np.random.default_rng(32)
+    t0 = 5.0 + rng.uniform(-0.5, 0.5)
+    t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, t0, v=350.0, accel=50.0)
+    free = D.detect(t, y, L1, T_INT)
+    lim = D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(150.0, 350.0))
+    assert free.accel_over_v_per_s == pytest.approx(50.0 / 350.0, rel=0.05)
+    assert lim.accel_over_v_per_s == pytest.approx(0.02, rel=1e-6)
+
+
 # ---------------------------------------------------------------------------------------------
 # slow: the thorough Monte Carlo (numbers in docs/detection.md)
 
