@@ -82,10 +82,16 @@ def rmse_interval(e, rng, n_boot=2000):
 
 
 def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, seed=None,
-             v=200.0, accel=0.0, fit_w=FIT_W, amplitude_only=False, verbose=False):
+             v=200.0, accel=0.0, fit_w=FIT_W, amplitude_only=False, verbose=False,
+             max_accel=None, min_speed=None, accel_range=0.0):
     """One point: dict of per-detected-trial arrays, in units of the bound (det, truth,
     oracle, sigma), the cost differences (dcost, noise variances), pd, the bound crlb_s,
-    seed and the CPU time a trial (ms)."""
+    seed and the CPU time a trial (ms).
+
+    max_accel, min_speed: the detector's stated prior (`detect`'s max_accel_mps2 and the
+    lower end of speed_range_mps); the fit from the truth then keeps the same limit.
+    accel_range > 0: each trial's acceleration drawn from U(accel +- accel_range) (after its
+    t0; the default draws are the slow test's), its error in units of its own bound."""
     d = d_km * 1e3
     seed = int(cn0 * 10 + d) if seed is None else seed
     rects, half_m = TARGETS[target]
@@ -96,30 +102,46 @@ def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, s
     W, amp = fit_w, amplitude_only
     crlb = bound(rects, lam, d, cn0, v, accel, W, amp)
     s2 = 1.0 / (10 ** (cn0 / 10) * T_INT)
+    prior = {}
+    if min_speed is not None:
+        prior["speed_range_mps"] = (float(min_speed), 350.0)
+    if max_accel is not None:
+        prior["max_accel_mps2"] = float(max_accel)
+    g_max = (math.inf if max_accel is None
+             else float(max_accel) / prior.get("speed_range_mps", (30.0,))[0])
     rng = np.random.default_rng(seed)
     e_det, e_tru, e_orc, dcost, sig = [], [], [], [], []
     n_det = 0
     c0 = time.process_time()
     for k in range(trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
-        t, y = record(rng, rects, lam, d, cn0, t0, v, accel)
+        acc_k, crlb_k, beta_k = accel, crlb, beta
+        if accel_range > 0:
+            acc_k = accel + rng.uniform(-accel_range, accel_range)
+            crlb_k = bound(rects, lam, d, cn0, v, acc_k, W, amp)
+            beta_k = alpha * acc_k / (2.0 * v)
+        t, y = record(rng, rects, lam, d, cn0, t0, v, acc_k)
         if amp:
             y = np.abs(y)
-        det = D.detect(t, y, lam, T_INT, fit_half_window_s=W, amplitude_only=amp)
+        det = D.detect(t, y, lam, T_INT, fit_half_window_s=W, amplitude_only=amp, **prior)
         if not det.detected:
             continue
         n_det += 1
         win = (t0 - W, t0 + W)
-        rt = D._fit_at(t, y, amp, t0, alpha, xis, W, 2, beta=beta, window=win,
-                       max_iter=40, t0_tol=0.01)
-        rd = D._fit_at(t, y, amp, det.time_s, det.alpha_per_s,
-                       det.half_lengths_s * det.alpha_per_s, W, 2,
-                       beta=det.beta_per_s2, window=win, max_iter=40, t0_tol=0.01)
-        et = (rt[1].t_ref + rt[2][0] - t0) / crlb
-        ed = (det.time_s - t0) / crlb
+        tok = D._ACCEL_RATIO.set(g_max)  # the fits keep the detector's limit
+        try:
+            rt = D._fit_at(t, y, amp, t0, alpha, xis, W, 2, beta=beta_k, window=win,
+                           max_iter=40, t0_tol=0.01)
+            rd = D._fit_at(t, y, amp, det.time_s, det.alpha_per_s,
+                           det.half_lengths_s * det.alpha_per_s, W, 2,
+                           beta=det.beta_per_s2, window=win, max_iter=40, t0_tol=0.01)
+        finally:
+            D._ACCEL_RATIO.reset(tok)
+        et = (rt[1].t_ref + rt[2][0] - t0) / crlb_k
+        ed = (det.time_s - t0) / crlb_k
         dc = (rd[0] - rt[0]) / (s2 / 2 if amp else s2)  # one real component's variance
         e_det.append(ed)
-        sig.append(det.sigma_s / crlb)
+        sig.append(det.sigma_s / crlb_k)
         e_tru.append(et)
         e_orc.append(ed if dc < 0 else et)
         dcost.append(dc)
@@ -152,15 +174,25 @@ def main(argv=None):
     ap.add_argument("--amplitude-only", action="store_true",
                     help="|y| for the detector and the fits, against the bound of |y| (the "
                          "slow test's seed is then int(10 cn0 + d_m) + 1)")
+    ap.add_argument("--max-accel", type=float, default=None,
+                    help="the detector's stated limit on |acc| (m/s^2; default none)")
+    ap.add_argument("--min-speed", type=float, default=None,
+                    help="the detector's stated lower speed (m/s; default 30)")
+    ap.add_argument("--accel-range", type=float, default=0.0,
+                    help="draw each trial's acceleration from U(accel +- this) (m/s^2)")
     ap.add_argument("-v", "--verbose", action="store_true", help="print every outlier")
     a = ap.parse_args(argv)
     r = evaluate(a.signal, a.target, a.d_km, a.cn0, a.trials, a.seed, a.v, a.accel, a.fit_w,
-                 a.amplitude_only, a.verbose)
+                 a.amplitude_only, a.verbose, a.max_accel, a.min_speed, a.accel_range)
     e_det, dcost, sig = r["det"], r["dcost"], r["sigma"]
     out = np.abs(e_det) > 3
     br = np.random.default_rng(1)
     print(f"{a.signal} {a.target} {a.d_km:g} km {a.cn0:g} dB-Hz, v {a.v:g} m/s, acc "
-          f"{a.accel:g} m/s^2, seed {r['seed']}: {a.trials} trials, pd {r['pd']:.2f}, "
+          f"{a.accel:g}" + (f" +- {a.accel_range:g}" if a.accel_range > 0 else "")
+          + " m/s^2" + (f", stated |acc| <= {a.max_accel:g} m/s^2" if a.max_accel is not None
+                        else "")
+          + (f", speed >= {a.min_speed:g} m/s" if a.min_speed is not None else "")
+          + f", seed {r['seed']}: {a.trials} trials, pd {r['pd']:.2f}, "
           f"CRLB on t0 +- {a.fit_w:g} s {r['crlb_s'] * 1e3:.3f} ms ({r['ms']:.0f} ms of CPU "
           f"a trial)")
     for name, e in (("detector", e_det), ("from the truth", r["truth"]),

@@ -47,11 +47,13 @@ def staging(folder, with_correlations=True):
 
 def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite,
                         amplitude_only=None, progress=False, constant_speed=False,
-                        final_folder=None):
+                        final_folder=None, max_accel_mps2=None, min_speed_mps=None):
     """Detect the correlations file into folder/detections.h5, estimate into
     folder/estimate.h5; returns (correlations dict, detections dict, estimate summary or
     None with the reason, per-pair detections). final_folder: where folder's files will
-    live (folder being a staging folder): the provenance names the parents there."""
+    live (folder being a staging folder): the provenance names the parents there.
+    max_accel_mps2, min_speed_mps: the detector's stated prior (`detect.prior_kw`)."""
+    prior = dict(max_accel_mps2=max_accel_mps2, min_speed_mps=min_speed_mps)
     folder = Path(folder)
 
     def shown(p):
@@ -60,10 +62,10 @@ def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite
                 and p.resolve().parent == folder.resolve() else p)
     c = h5io.read_correlations(corr_path)
     det, res = detstage.detect_all(c, p_fa, amplitude_only, progress=progress,
-                                   constant_speed=constant_speed)
+                                   constant_speed=constant_speed, **prior)
     det_path = folder / "detections.h5"
     detstage.write(det_path, c, det, res, p_fa, overwrite, constant_speed=constant_speed,
-                   parent_shown=shown(corr_path))
+                   parent_shown=shown(corr_path), **prior)
     used = det["detected"]
     bad = [f"{c['tx_id'][n]}" for n in range(len(c["tx_id"]))
            if used[n].any() and not np.all(np.isfinite(c["tx_pos_m"][n]))]

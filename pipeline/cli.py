@@ -510,11 +510,12 @@ def _chain_common(args, folder, corr, with_corr):
 
     method = args.method
     model = args.model
+    prior = _check_prior(args)
     c, d, det, s, why = chain.detect_and_estimate(corr, folder, method, model, 0.01,
                                                   args.p_fa, args.overwrite,
                                                   progress=not args.quiet,
                                                   constant_speed=args.constant_speed,
-                                                  final_folder=args.out)
+                                                  final_folder=args.out, **prior)
     obj = chain.summary(c, d, det, s, why)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")
@@ -541,6 +542,7 @@ def cmd_run(args):
 
     sc = _seeded_scenario(args)
     _check_p_fa(args.p_fa)
+    _check_prior(args)
     chain.check_outputs(args.out, args.overwrite)
     args.method = args.method or sc.estimate["method"]
     args.model = args.model or sc.estimate["model"]
@@ -561,6 +563,7 @@ def cmd_replay(args):
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
         raise cfgmod.ConfigError(f"{args.correlations}: is one of the outputs")
     _check_p_fa(args.p_fa)
+    _check_prior(args)
     args.method = args.method or "paper"
     args.model = args.model or "ca"
     with chain.staging(args.out, with_correlations=False) as stage:
@@ -865,6 +868,7 @@ def build_parser():
         r.add_argument("--constant-speed", action="store_true",
                        help="fit the constant-speed signature (default: the along-track "
                        "acceleration is fitted too)")
+        _prior_arguments(r)
         r.add_argument("--quiet", action="store_true")
         r.add_argument("--out", type=Path, required=True, help="output folder")
         r.set_defaults(func=cmd_run if name == "run" else cmd_replay)

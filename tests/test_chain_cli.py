@@ -109,6 +109,15 @@ def test_detect_with_a_stated_prior(tmp_path, capsys):
         rc, _, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "1", "-o", o,
                          "--quiet", *bad)
         assert rc == 2 and words in err and not o.exists(), (bad, err)
+        rc, _, err = run(capsys, "replay", c, "--out", tmp_path / "rp", "--quiet", *bad)
+        assert rc == 2 and words in err and not (tmp_path / "rp").exists(), (bad, err)
+    # fsr replay passes the prior on to its detections file (the bench's one crossing is
+    # too few to estimate from: exit 2, the detections written)
+    rc, out, err = run(capsys, "replay", c, "--out", tmp_path / "rp", "--quiet",
+                       "--max-accel", "3", "--min-speed", "150")
+    assert rc == 2 and "fewer crossings than unknowns" in out + err, (out, err)
+    with h5py.File(tmp_path / "rp" / "detections.h5") as f:
+        assert f["provenance"].attrs["max_accel_mps2"] == 3.0
 
 
 def test_no_signature_is_not_detected(tmp_path, capsys):

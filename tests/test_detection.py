@@ -773,6 +773,34 @@ def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
     assert 0.7 <= calib <= 1.5 and cover >= 0.8
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["gps-l1ca", "bds-b3i"])
+def test_stated_acceleration_prior_at_the_a320_threshold_points(sig):
+    # The A320 at 2 km, 35 dB-Hz (pd >= 0.9, the criterion unmet without a prior): with an
+    # airliner's stated prior, |acc| <= 3 m/s^2 from 150 m/s (`detect`'s max_accel_mps2;
+    # docs/detection.md "Session 9"), on the slow test's records (acc = 0, inside it):
+    # the fit from the truth, with the same limit, is still efficient (allowed 1.3 as in
+    # `test_search_close_to_the_likelihood_oracle`); the oracle (the more likely of the
+    # detector's minimum and the truth's) meets the criterion, RMSE <= 1.5 CRLB (measured
+    # on 400 trials 1.44 and 1.29, 90 % to 1.54 and 1.37); the detector is within 1.35 x
+    # the oracle (measured on 400: 1.28 and 1.17, the search's loss) and at least 10 %
+    # better than without the prior on the same records (measured 1.52 against 1.83 and
+    # 1.51 against 2.04 on these 100)
+    O = _bench_tool("detect_oracle")
+    r = O.evaluate(sig, "A320", 2.0, 35.0, trials=100, max_accel=3.0, min_speed=150.0)
+    free = O.evaluate(sig, "A320", 2.0, 35.0, trials=100)
+    rmse = {k: float(np.sqrt(np.mean(r[k] ** 2))) for k in ("det", "truth", "oracle")}
+    rmse_free = float(np.sqrt(np.mean(free["det"] ** 2)))
+    print(f"\nstated prior {sig} A320 2 km 35 dB-Hz: pd {r['pd']:.2f} detector "
+          f"{rmse['det']:.2f} (without the prior {rmse_free:.2f}) from the truth "
+          f"{rmse['truth']:.2f} oracle {rmse['oracle']:.2f}")
+    assert r["pd"] >= 0.9
+    assert rmse["truth"] <= 1.3
+    assert rmse["oracle"] <= 1.5
+    assert rmse["det"] <= 1.35 * rmse["oracle"]
+    assert rmse["det"] <= 0.9 * rmse_free
+
+
 def test_exact_model_ml_tool_field_and_derivatives():
     # benchmarks/exact_model_ml.py's closed-form field is `planform_field` and its
     # derivatives along t0 and acc are the central differences' (to 1e-6 relative)
