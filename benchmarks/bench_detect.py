@@ -12,6 +12,10 @@ detector's products are small, and threaded BLAS only adds overhead on a shared 
 ``python benchmarks/bench_detect.py --compare OLD.py``: also runs another version of
 ``fsrsim/detection.py`` (e.g. ``git show HEAD:fsrsim/detection.py > /tmp/old.py``) on the
 same channels, interleaved round by round, and prints the ratios (same machine state).
+
+``python benchmarks/bench_detect.py --prior``: the same, the detector without and with the
+stated prior of docs/detection.md "Session 9" (max_accel_mps2=3, speed_range_mps=(150,
+350)) on the same channels.
 """
 
 import os
@@ -19,6 +23,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import importlib.util  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -92,17 +97,25 @@ def bench(name, chans, mods, rounds=3):
         res[k] = (w, c)
     if len(mods) == 2:
         (_, (w1, c1)), (_, (w2, c2)) = res.items()
-        print(f"{'':8s} {name:34s} ratio new / compared: wall {w1 / w2:.2f}, cpu {c1 / c2:.2f}")
+        (k1, k2) = mods
+        print(f"{'':8s} {name:34s} ratio {k1} / {k2}: wall {w1 / w2:.2f}, cpu {c1 / c2:.2f}")
     return res
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--compare", help="another fsrsim/detection.py to time on the same data")
+    ap.add_argument("--prior", action="store_true",
+                    help="time the detector with the stated prior against it without")
     args = ap.parse_args()
     mods = {"new": D}
     if args.compare:
         mods["compared"] = load(args.compare)
+    elif args.prior:
+        class _Prior:  # the detector with the stated prior (|acc| <= 3 m/s^2 from 150 m/s)
+            detect = staticmethod(functools.partial(D.detect, max_accel_mps2=3.0,
+                                                    speed_range_mps=(150.0, 350.0)))
+        mods["prior"] = _Prior
     rng = np.random.default_rng(2022)
     a320 = [channel(rng, D.A320_RECTS, s, d, 45.0) for s, d in
             (("gps-l1ca", 2e3), ("gps-l1ca", 7e3), ("gps-l1ca", 10e3),

@@ -782,10 +782,10 @@ def test_stated_acceleration_prior_at_the_a320_threshold_points(sig):
     # the fit from the truth, with the same limit, is still efficient (allowed 1.3 as in
     # `test_search_close_to_the_likelihood_oracle`); the oracle (the more likely of the
     # detector's minimum and the truth's) meets the criterion, RMSE <= 1.5 CRLB (measured
-    # on 400 trials 1.44 and 1.29, 90 % to 1.54 and 1.37); the detector is within 1.35 x
-    # the oracle (measured on 400: 1.28 and 1.17, the search's loss) and at least 10 %
-    # better than without the prior on the same records (measured 1.52 against 1.83 and
-    # 1.51 against 2.04 on these 100)
+    # 1.47 and 1.37 on these 100, the L1 one close to the line; 1.44 and 1.29 on 400); the
+    # detector is within 1.35 x the oracle (1.03 and 1.10 here, 1.28 and 1.17 on 400: the
+    # search's loss) and at least 10 % better than without the prior on the same records
+    # (1.52 against 1.83, 1.51 against 2.04); the fit from the truth 1.11 and 1.09
     O = _bench_tool("detect_oracle")
     r = O.evaluate(sig, "A320", 2.0, 35.0, trials=100, max_accel=3.0, min_speed=150.0)
     free = O.evaluate(sig, "A320", 2.0, 35.0, trials=100)
