@@ -221,7 +221,8 @@ def signal_chunk(payload):
                 d = detection.detect(t, prompt[a, b], p["wavelength_m"], spec.t_int_s,
                                      p_fa=p["p_fa"], bit_period=p["bit_period"][a],
                                      chirp_slope=p.get("chirp_slope", True),
-                                     code_chip_ratio=p.get("code_chip_ratio"))
+                                     code_chip_ratio=p.get("code_chip_ratio"),
+                                     **p.get("prior", {}))
                 if d.detected and np.isfinite(d.time_s) and np.isfinite(d.sigma_s):
                     times[j, a, b] = d.time_s
                     sigmas[j, a, b] = d.sigma_s

@@ -87,6 +87,10 @@ def cmd_montecarlo(args):
                                          "inside it (the folder is emptied at the end)")
     if args.level == "signal":
         _check_p_fa(args.p_fa)
+        prior = _check_prior(args)
+    elif args.max_accel is not None or args.min_speed is not None:
+        raise cfgmod.ConfigError("--max-accel / --min-speed: the detector's prior, for "
+                                 "--level signal only (the crossing level runs no detector)")
     trials = sc.montecarlo["trials"] if args.trials is None else args.trials
     _check_trials_workers(trials, args.workers)
     seed = sc.seed if args.seed is None else args.seed
@@ -96,7 +100,7 @@ def cmd_montecarlo(args):
         mcstage.sweep_scenarios(sc, raw, sweep)
     backend = "dask" if args.scheduler else args.backend
     runner = mcstage.run_signal if args.level == "signal" else mcstage.run
-    kw = dict(p_fa=args.p_fa, constant_speed=args.constant_speed) \
+    kw = dict(p_fa=args.p_fa, constant_speed=args.constant_speed, **prior) \
         if args.level == "signal" else {}
     if args.level == "signal":
         _check_p_fa(args.p_fa)
@@ -719,6 +723,7 @@ def build_parser():
                    "probability per channel (--level signal; default 1e-3)")
     m.add_argument("--constant-speed", action="store_true", help="(--level signal) the "
                    "constant-speed detector")
+    _prior_arguments(m)
     m.add_argument("--backend", choices=("processes", "dask"), default="processes",
                    help="where the chunks run: a local process pool, or Dask distributed "
                    "(a local cluster of --workers processes unless --scheduler is given)")

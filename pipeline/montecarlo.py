@@ -7,6 +7,8 @@ for any number of workers. Chunks are spread over ``--workers`` processes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fsrsim import montecarlo as mc
@@ -135,12 +137,15 @@ def _sig_decode(z):
 
 def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="all",
                model=None, workers=0, progress=True, backend="processes", scheduler=None,
-               checkpoint=None, p_fa=1e-3, constant_speed=False):
+               checkpoint=None, p_fa=1e-3, constant_speed=False, max_accel_mps2=None,
+               min_speed_mps=None):
     """Signal-level Monte Carlo: every trial simulates the correlator outputs (correlator
     fidelity: the noiseless signal computed once per point, a new noise and bit realisation
     per trial), detects every pair and estimates (``fsrsim.montecarlo.signal_chunk``).
     Chunks of ``[montecarlo] signal_chunk_trials`` trials, each trial keyed (seed, its index
-    in the run): the result does not depend on the chunk size or the workers."""
+    in the run): the result does not depend on the chunk size or the workers.
+    max_accel_mps2, min_speed_mps: the detector's stated prior (`detect.prior_kw`)."""
+    from .detect import prior_kw
     from fsrsim import detection, signals
     from fsrsim import scene as scenemod
     from fsrsim import simulate as simmod
@@ -162,6 +167,7 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
         payload = dict(Sm=cs["Sm"], spec=spec, tx_id=sc.tx_id, rx_id=sc.rx_id, t_s=cs["t_s"],
                        wavelength_m=scene.wavelength_m, p_fa=p_fa,
                        chirp_slope=not constant_speed,
+                       prior=prior_kw(max_accel_mps2, min_speed_mps),
                        code_chip_ratio=sig.code_carrier_ratio,
                        bit_period=[detection.samples_per_bit(sig.bit_period_s(p),
                                                              spec.t_int_s) for p in spec.prn],
@@ -186,6 +192,9 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                                     trials=trials, seed=seed, sizes=sizes, model=model,
                                     methods=[sorted(p["ok"]) for p in points], p_fa=p_fa,
                                     constant_speed=constant_speed, seeding="trial",
+                                    **({} if max_accel_mps2 is None and min_speed_mps is None
+                                       else dict(max_accel_mps2=max_accel_mps2,
+                                                 min_speed_mps=min_speed_mps)),
                                     scoring="first-baseline crossing",
                                     sweep=None if sweep is None else sweep[0]))
         ck = executor.Checkpoint(checkpoint, key, _sig_encode, _sig_decode)
@@ -214,7 +223,8 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                     nan_ok=True)
     out["signal"] = dict(detected_time_s=det_t, detected_sigma_s=det_s, true_time_s=tc,
                          pd=pd, bias_s=bias, rmse_s=rmse, mean_sigma_s=msig,
-                         sigma_missing=nmiss, p_fa=p_fa)
+                         sigma_missing=nmiss, p_fa=p_fa, max_accel_mps2=max_accel_mps2,
+                         min_speed_mps=min_speed_mps)
     out["summary"]["level"] = "signal"
     out["summary"]["detection"] = [
         dict(value=_v(out, i), pairs=[dict(tx=base.tx_id[a], rx=base.rx_id[b],
@@ -392,6 +402,8 @@ def write(path, out, base: Scenario, overwrite=False, store_trials=True):
             sg = f.create_group("signal")
             s = out["signal"]
             sg.attrs["p_fa"] = s["p_fa"]
+            for k in ("max_accel_mps2", "min_speed_mps"):  # the stated prior (NaN: none)
+                sg.attrs[k] = math.nan if s.get(k) is None else float(s[k])
             sg.attrs["fidelity"] = "correlator"
             for name, units, desc, dims in (
                     ("detected_time_s", "s", "detected crossing time of every trial; NaN "

@@ -261,6 +261,24 @@ def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3)
     assert all("sigma_missing" in q for d in s["detection"] for q in d["pairs"])
 
 
+def test_signal_level_montecarlo_with_a_stated_prior(tmp_path, capsys, a320_t3):
+    """--max-accel / --min-speed reach the signal level's detector (its /signal attributes);
+    the crossing level, which runs no detector, refuses them (exit 2, no output)."""
+    o = tmp_path / "p.h5"
+    rc, out, err = run(capsys, "montecarlo", a320_t3, "--level", "signal", "--trials", "2",
+                       "--method", "gls", "--quiet", "--json", "--workers", "1",
+                       "--max-accel", "3", "--min-speed", "150", "-o", o)
+    assert rc == 0, err
+    with h5py.File(o) as f:
+        assert f["signal"].attrs["max_accel_mps2"] == 3.0
+        assert f["signal"].attrs["min_speed_mps"] == 150.0
+        assert f["signal/pd"][()].min() == 1.0  # level flight: inside the prior
+    o2 = tmp_path / "q.h5"
+    rc, _, err = run(capsys, "montecarlo", a320_t3, "--trials", "2", "--quiet",
+                     "--max-accel", "3", "-o", o2)
+    assert rc == 2 and "--level signal" in err and not o2.exists(), err
+
+
 def test_format_md_correlations_writer_replays(tmp_path, capsys, monkeypatch):
     """docs/FORMAT.md's minimal correlations writer gives a file that fsr replay reads:
     every pair noise only, so nothing is detected, and the estimate is refused (exit 2)."""
