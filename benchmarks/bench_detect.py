@@ -104,9 +104,10 @@ def bench(name, chans, mods, rounds=3):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--compare", help="another fsrsim/detection.py to time on the same data")
-    ap.add_argument("--prior", action="store_true",
-                    help="time the detector with the stated prior against it without")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument("--compare", help="another fsrsim/detection.py to time on the same data")
+    which.add_argument("--prior", action="store_true",
+                       help="time the detector with the stated prior against it without")
     args = ap.parse_args()
     mods = {"new": D}
     if args.compare:

@@ -100,6 +100,7 @@ from __future__ import annotations
 
 import contextvars
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -689,6 +690,9 @@ class Detection:
     within about 1.1 to 1.3 of it (docs/detection.md, measured).
     minima_time_s, minima_weight: the minima along the slope (the reported one first) and
     their normalised likelihood weights (empty with chirp_slope=False).
+    accel_at_limit: the fit ended on the stated acceleration limit (`detect`'s
+    max_accel_mps2): its acc / v is the limit's, the time is then biased unless the target
+    really accelerates at the limit, and the sigma is that of the fit with beta tied there.
     """
 
     detected: bool
@@ -722,6 +726,7 @@ class Detection:
     side_minima_weight: float = 0.0
     minima_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     minima_weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    accel_at_limit: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1214,6 +1219,9 @@ def _gram(A, r=None):
 # f_chip / (4 f_carrier), set by `detect` for the duration of a call (a ContextVar: safe with
 # threads), 0 = no taper.
 _TAPER_KAPPA = contextvars.ContextVar("fsrsim_detection_taper_kappa", default=0.0)
+# `detect`'s default target speeds (m/s): the chirp-rate search range, and the lower end
+# the speed of a stated acceleration limit (max_accel_mps2)
+SPEED_RANGE_MPS = (30.0, 350.0)
 # the stated limit on |acc / v| (1/s) of `detect`'s max_accel_mps2 (inf: none): the slope's
 # fits, walks and scans keep |beta| <= alpha g_max / 2
 _ACCEL_RATIO = contextvars.ContextVar("fsrsim_detection_accel_ratio", default=math.inf)
@@ -1443,7 +1451,8 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
                 lam *= 10
                 continue
             th_n = th + step
-            if bounded:  # on the limit at the new alpha (the step held it at the old one's)
+            if bounded:  # within the limit at the new alpha (the tied step lands on it, an
+                # unconstrained one was checked at th + step: this only absorbs rounding)
                 b_n = fit.beta_bound(th_n)
                 th_n[-1] = min(max(th_n[-1], -b_n), b_n)
             if th_n[1] <= 0:  # alpha must stay positive
@@ -1836,7 +1845,8 @@ def _beta_walk(fit, yw, th, cost, n_u=None, step=None, stop=None):
     / N) above the lowest cost met. Returns (best, path): best = (cost, th) the lowest point
     met (th itself when none is lower), path = [(k, th_k, cost_k)] every point with its
     offset k in u, th's own first (k = 0), then the negative side outwards, then the
-    positive."""
+    positive. A stated acceleration limit (`_Fit.beta_bound`) ends a side's walk where its
+    next step would pass it."""
     n_u = BETA_PROFILE_U if n_u is None else n_u
     step = BETA_PROFILE_STEP if step is None else step
     stop = (BETA_PROFILE_STOP if stop is None else stop) * cost / max(yw.size, 1)
@@ -1860,6 +1870,8 @@ def _beta_walk(fit, yw, th, cost, n_u=None, step=None, stop=None):
                 break
             th_n = th_k.copy()
             th_n[:-1] += dth
+            b_n = fit.beta_bound(th_n)  # alpha moved: beta kept within the limit there
+            th_n[-1] = min(max(th_n[-1], -b_n), b_n)
             if th_n[1] > 0:
                 c_n = fit.residual(th_n, yw)[1]
                 if c_n < c_k:
@@ -2232,7 +2244,7 @@ def _common_window_rss(t, x, real, cands, half_w, deg):
 
 def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, *,
            bit_period=None, secondary=None, window_s=0.256, dc_degree=2,
-           chirp_rate_range_hzps=None, speed_range_mps=(30.0, 350.0),
+           chirp_rate_range_hzps=None, speed_range_mps=SPEED_RANGE_MPS,
            distance_range_m=(1e3, 3e4), fit_half_window_s=2.0, direct_degree=2,
            max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=2.5,
            estimate=True, return_map=False, chirp_slope=True,
@@ -2264,6 +2276,12 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     f_carrier of the signal (e.g. 10.23 / 1268.52 for B3I): the fit then tapers the
     signature's tails by the scattered path's code decorrelation (`code_taper`), which on
     B3I reaches a chip within the fit window for fast or low targets; None: no taper.
+    max_accel_mps2: a stated prior, |along-track acceleration| <= max_accel_mps2 (m/s^2;
+    None: none). The blind fit measures acc / v, so the limit is |acc / v| <=
+    max_accel_mps2 / speed_range_mps[0] (the lower speed is used as such even when
+    chirp_rate_range_hzps is given; a target faster than it may accelerate up to
+    max_accel_mps2 v / speed_range_mps[0]). Needs chirp_slope=True. A fit that ends on the
+    limit says so (accel_at_limit).
 
     Returns a `Detection`; a channel without a significant signature gives detected=False and
     NaN time (never an exception). Raises ValueError naming the problem for bad input
@@ -2274,7 +2292,12 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
         raise ValueError(f"code_chip_ratio must be in [0, 1), got {code_chip_ratio!r}")
     g_max = math.inf
     if max_accel_mps2 is not None:
-        if not (math.isfinite(float(max_accel_mps2)) and float(max_accel_mps2) >= 0.0):
+        if not chirp_slope:
+            raise ValueError("max_accel_mps2 limits the fitted acceleration: it needs "
+                             "chirp_slope=True")
+        if not (isinstance(max_accel_mps2, numbers.Real) and not isinstance(max_accel_mps2,
+                                                                             bool)
+                and math.isfinite(float(max_accel_mps2)) and float(max_accel_mps2) >= 0.0):
             raise ValueError(f"max_accel_mps2 must be a finite number >= 0, got "
                              f"{max_accel_mps2!r}")
         if not (len(speed_range_mps) == 2 and float(speed_range_mps[0]) > 0.0):
@@ -2422,9 +2445,16 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
             raise ValueError("no hypothesis could be fitted")
         _, ((cost, fit, th, conv), tw, yw), t0_m, alpha_m = best
         m, J, S, Pd = fit.eval(th)
-        dof = tw.size - (fit.n_par if real else fit.n_par / 2)
+        at_limit = bool(fit.slope and math.isfinite(fit.g_max)
+                        and abs(th[-1]) >= fit.beta_bound(th) * (1.0 - 1e-9))
+        n_free = fit.n_par - int(at_limit)
+        dof = tw.size - (n_free if real else n_free / 2)
         s2 = cost / max(dof, 1.0)  # sigma_A^2 (real) or sigma^2 (complex)
         A, _ = _normal(J, np.zeros(tw.size), real)
+        if at_limit:  # beta tied to alpha on the limit: the information of that model
+            T = np.eye(fit.n_par)[:, :-1]
+            T[-1, 1] = math.copysign(0.5 * fit.g_max, th[-1]) if th[-1] != 0 else 0.0
+            A = T.T @ A @ T
         sc = np.sqrt(np.where(np.diag(A) > 0, np.diag(A), 1.0))
         inv = np.linalg.pinv(A / np.outer(sc, sc)) / np.outer(sc, sc)
         var_t0 = (s2 if real else s2 / 2.0) * inv[0, 0]
@@ -2480,6 +2510,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     det.converged = bool(conv)
     det.chi2_dof = float(sig2_c / noise_rec) if noise_rec > 0 else math.nan
     det.beta_per_s2 = float(fit.beta(th))
+    det.accel_at_limit = at_limit
     det.accel_over_v_per_s = float(2.0 * det.beta_per_s2 / alpha)
     det.ambiguity_index = float(det.sigma_fisher_s * det.chirp_rate_hzps * (tw[-1] - tw[0]))
     return det

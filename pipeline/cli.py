@@ -442,23 +442,39 @@ def _check_p_fa(p_fa):
 
 def _check_prior(args):
     """--max-accel and --min-speed: the stated prior on the target (`detect.prior_kw`)."""
+    from fsrsim.detection import SPEED_RANGE_MPS
+
     a, v = args.max_accel, args.min_speed
     if a is not None and not (math.isfinite(a) and a >= 0.0):
         raise cfgmod.ConfigError(f"--max-accel: expected an acceleration >= 0 m/s^2, found "
                                  f"{a}")
-    if v is not None and not (math.isfinite(v) and 0.0 < v < 350.0):
+    if v is not None and not (math.isfinite(v) and 0.0 < v < SPEED_RANGE_MPS[1]):
         raise cfgmod.ConfigError(f"--min-speed: expected a speed above 0 and below the "
-                                 f"detector's upper end of 350 m/s, found {v}")
+                                 f"detector's upper end of {SPEED_RANGE_MPS[1]:g} m/s, found "
+                                 f"{v}")
     if args.constant_speed and a is not None:
         raise cfgmod.ConfigError("--max-accel: the constant-speed model (--constant-speed) "
                                  "fits no acceleration to limit")
     return dict(max_accel_mps2=a, min_speed_mps=v)
 
 
+def _prior_limit(prior):
+    """The stated prior's |acc / v| limit (1/s; None without --max-accel)."""
+    from fsrsim.detection import SPEED_RANGE_MPS
+
+    if prior["max_accel_mps2"] is None:
+        return None
+    v = SPEED_RANGE_MPS[0] if prior["min_speed_mps"] is None else prior["min_speed_mps"]
+    return prior["max_accel_mps2"] / v
+
+
 def _prior_text(prior):
     parts = []
     if prior["max_accel_mps2"] is not None:
-        parts.append(f"|acc| <= {prior['max_accel_mps2']:g} m/s^2")
+        parts.append(f"|acc| <= {prior['max_accel_mps2']:g} m/s^2, fitted as |acc / v| <= "
+                     f"{_prior_limit(prior):.3g} /s")
+        if prior["min_speed_mps"] is None:
+            parts.append("from the default lower speed of 30 m/s (--min-speed not given)")
     if prior["min_speed_mps"] is not None:
         parts.append(f"speed >= {prior['min_speed_mps']:g} m/s")
     return f", stated prior {', '.join(parts)}" if parts else ""
@@ -490,7 +506,9 @@ def cmd_detect(args):
                    constant_speed=args.constant_speed, **prior)
     obj = detstage.summary(c, det)
     obj["output"] = str(args.output)
-    human = []
+    obj.update(prior, accel_over_v_limit_per_s=_prior_limit(prior))
+    human = [f"stated prior{_prior_text(prior)[len(', stated prior'):]}"] \
+        if _prior_text(prior) else []
     for r in obj["crossings"]:
         if r["detected"]:
             human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
@@ -500,6 +518,8 @@ def cmd_detect(args):
                             f"side minima weigh {r['side_minima_weight'] or 0.0:.2f} in the "
                             "sigma)"
                             if (r["ambiguity_index"] or 0.0) > AMBIGUITY_THRESHOLD else "")
+                         + (", on the stated acceleration limit (its time biased unless "
+                            "the target accelerates at it)" if r["accel_at_limit"] else "")
                          + (f"  (true {r['true_time_s']:.6f})" if r.get("true_time_s")
                             is not None else ""))
         else:

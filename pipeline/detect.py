@@ -26,7 +26,7 @@ def prior_kw(max_accel_mps2=None, min_speed_mps=None):
     |acc / v| <= max_accel_mps2 / min_speed (the blind fit measures acc / v, not acc)."""
     kw = {}
     if min_speed_mps is not None:
-        kw["speed_range_mps"] = (float(min_speed_mps), 350.0)
+        kw["speed_range_mps"] = (float(min_speed_mps), detection.SPEED_RANGE_MPS[1])
     if max_accel_mps2 is not None:
         kw["max_accel_mps2"] = float(max_accel_mps2)
     return kw
@@ -61,7 +61,8 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                statistic=np.full(shape, np.nan), threshold=np.full(shape, np.nan),
                ambiguity_index=np.full(shape, np.nan),
                crossing_time_sigma_fisher_s=np.full(shape, np.nan),
-               side_minima_weight=np.full(shape, np.nan))
+               side_minima_weight=np.full(shape, np.nan),
+               accel_at_limit=np.zeros(shape, bool))
     results = {}
     bar = progress_bar(int(np.sum(c["valid"])), "detect", "pair", progress)
     for n in range(n_tx):
@@ -91,6 +92,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                              ("side_minima_weight", d.side_minima_weight)):
                 if out["detected"][n, k]:
                     out[key][n, k] = val
+            out["accel_at_limit"][n, k] = bool(out["detected"][n, k] and d.accel_at_limit)
             out["p_value"][n, k] = d.p_value
             out["statistic"][n, k] = d.statistic
             out["threshold"][n, k] = d.threshold
@@ -139,6 +141,7 @@ def summary(c, det):
                        ambiguity_index=f(det["ambiguity_index"][n, k]),
                        sigma_fisher_s=f(det["crossing_time_sigma_fisher_s"][n, k]),
                        side_minima_weight=f(det["side_minima_weight"][n, k]),
+                       accel_at_limit=bool(det["accel_at_limit"][n, k]),
                        p_value=(float(det["p_value"][n, k])
                                 if math.isfinite(det["p_value"][n, k]) else None))
             if tc is not None:
@@ -159,7 +162,8 @@ def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
                           more=dict(p_value=det["p_value"], statistic=det["statistic"],
                                     threshold=det["threshold"],
                                     ambiguity_index=det["ambiguity_index"],
-                                    side_minima_weight=det["side_minima_weight"]),
+                                    side_minima_weight=det["side_minima_weight"],
+                                    accel_at_limit=det["accel_at_limit"]),
                           maps={f"{c['tx_id'][n]}-{c['rx_id'][k]}": r.tf_map
                                 for (n, k), r in results.items()
                                 if keep_maps and getattr(r, "tf_map", None) is not None})

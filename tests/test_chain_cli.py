@@ -71,33 +71,79 @@ def test_detect_json_and_file(tmp_path, capsys):
     assert rc == 0 and png.read_bytes()[:4] == b"\x89PNG", err
 
 
-def test_detect_with_a_stated_prior(tmp_path, capsys):
-    """--max-accel / --min-speed reach the detector and its file's provenance; bad values
-    exit 2 naming the option, before anything is written."""
+def _record_detect_calls(monkeypatch):
+    """Wrap fsrsim.detection.detect to record the keywords each call gets (in-process)."""
+    from fsrsim import detection
+
+    calls = []
+    real = detection.detect
+
+    def spy(*a, **kw):
+        calls.append(kw)
+        return real(*a, **kw)
+    monkeypatch.setattr(detection, "detect", spy)
+    return calls
+
+
+def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
+    """--max-accel / --min-speed reach the detector of fsr detect, crlb, replay and run, and
+    their files; bad values exit 2 naming the option, before anything is written."""
     c = tmp_path / "c.h5"
     assert run(capsys, "simulate", BENCH, "-o", c, "--quiet")[0] == 0
+    calls = _record_detect_calls(monkeypatch)
+    prior = ["--max-accel", "3", "--min-speed", "150"]
+
+    def reached(n_min=1):
+        ok = (len(calls) >= n_min and all(k.get("max_accel_mps2") == 3.0
+                                          and k.get("speed_range_mps") == (150.0, 350.0)
+                                          for k in calls))
+        calls.clear()
+        return ok
+
     d = tmp_path / "d.h5"
     # the bench's target: 200 m/s level flight, inside an airliner's limit of 3 m/s^2
-    rc, out, err = run(capsys, "detect", c, "-o", d, "--json", "--quiet", "--max-accel", "3",
-                       "--min-speed", "150")
+    rc, out, err = run(capsys, "detect", c, "-o", d, "--json", "--quiet", *prior)
     assert rc == 0, err
-    (r,) = json.loads(out)["crossings"]
+    assert reached()
+    s = json.loads(out)
+    (r,) = s["crossings"]
     assert r["detected"] and abs(r["time_s"] - 5.0) < 5 * r["sigma_s"]
+    assert r["accel_at_limit"] is False
+    assert s["max_accel_mps2"] == 3.0 and s["accel_over_v_limit_per_s"] == pytest.approx(0.02)
     with h5py.File(d) as f:
         assert f["provenance"].attrs["max_accel_mps2"] == 3.0
         assert f["provenance"].attrs["min_speed_mps"] == 150.0
+        assert not f["detections/accel_at_limit"][0, 0]
+    # a limit of 0 holds the fit at constant speed: on the limit, and said so
+    rc, out, err = run(capsys, "detect", c, "-o", tmp_path / "d2.h5", "--json", "--quiet",
+                       "--max-accel", "0")
+    assert rc == 0, err
+    assert json.loads(out)["crossings"][0]["accel_at_limit"] is True
+    calls.clear()
     rc, _, err = run(capsys, "detect", c, "-o", tmp_path / "d0.h5", "--quiet")
+    assert rc == 0 and calls and all("max_accel_mps2" not in k for k in calls)
     with h5py.File(tmp_path / "d0.h5") as f:
         assert np.isnan(f["provenance"].attrs["max_accel_mps2"])
+    calls.clear()
     o = tmp_path / "crlb.h5"
     rc, out, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "2", "-o", o,
-                       "--json", "--quiet", "--max-accel", "3", "--min-speed", "150")
+                       "--json", "--quiet", *prior)
     assert rc == 0, err
+    assert reached(2)
     s = json.loads(out)
     assert s["max_accel_mps2"] == 3.0 and s["min_speed_mps"] == 150.0
     assert s["points"][0]["pd"] == 1.0
     with h5py.File(o) as f:
         assert f["provenance"].attrs["max_accel_mps2"] == 3.0
+    # fsr replay and fsr run (the bench's one crossing is too few to estimate from: exit 2,
+    # the detections written)
+    for cmd in (["replay", c], ["run", BENCH]):
+        out_dir = tmp_path / cmd[0]
+        rc, out, err = run(capsys, *cmd, "--out", out_dir, "--quiet", *prior)
+        assert rc == 2 and "fewer crossings than unknowns" in out + err, (cmd, out, err)
+        assert reached(), cmd
+        with h5py.File(out_dir / "detections.h5") as f:
+            assert f["provenance"].attrs["max_accel_mps2"] == 3.0
     for bad, words in ((["--max-accel", "-1"], "--max-accel"),
                        (["--max-accel", "nan"], "--max-accel"),
                        (["--min-speed", "0"], "--min-speed"),
@@ -109,15 +155,10 @@ def test_detect_with_a_stated_prior(tmp_path, capsys):
         rc, _, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "1", "-o", o,
                          "--quiet", *bad)
         assert rc == 2 and words in err and not o.exists(), (bad, err)
-        rc, _, err = run(capsys, "replay", c, "--out", tmp_path / "rp", "--quiet", *bad)
-        assert rc == 2 and words in err and not (tmp_path / "rp").exists(), (bad, err)
-    # fsr replay passes the prior on to its detections file (the bench's one crossing is
-    # too few to estimate from: exit 2, the detections written)
-    rc, out, err = run(capsys, "replay", c, "--out", tmp_path / "rp", "--quiet",
-                       "--max-accel", "3", "--min-speed", "150")
-    assert rc == 2 and "fewer crossings than unknowns" in out + err, (out, err)
-    with h5py.File(tmp_path / "rp" / "detections.h5") as f:
-        assert f["provenance"].attrs["max_accel_mps2"] == 3.0
+        for cmd in (["replay", c], ["run", BENCH]):
+            rc, _, err = run(capsys, *cmd, "--out", tmp_path / "bad", "--quiet", *bad)
+            assert rc == 2 and words in err and not (tmp_path / "bad").exists(), (bad, err)
+    assert not calls  # bad input: the detector never ran
 
 
 def test_no_signature_is_not_detected(tmp_path, capsys):
@@ -261,14 +302,20 @@ def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3)
     assert all("sigma_missing" in q for d in s["detection"] for q in d["pairs"])
 
 
-def test_signal_level_montecarlo_with_a_stated_prior(tmp_path, capsys, a320_t3):
-    """--max-accel / --min-speed reach the signal level's detector (its /signal attributes);
-    the crossing level, which runs no detector, refuses them (exit 2, no output)."""
+def test_signal_level_montecarlo_with_a_stated_prior(tmp_path, capsys, a320_t3,
+                                                     monkeypatch):
+    """--max-accel / --min-speed reach the signal level's detector (one worker: in-process)
+    and its /signal attributes; the crossing level, which runs no detector, refuses them
+    (exit 2, no output)."""
+    calls = _record_detect_calls(monkeypatch)
     o = tmp_path / "p.h5"
     rc, out, err = run(capsys, "montecarlo", a320_t3, "--level", "signal", "--trials", "2",
                        "--method", "gls", "--quiet", "--json", "--workers", "1",
                        "--max-accel", "3", "--min-speed", "150", "-o", o)
     assert rc == 0, err
+    assert len(calls) == 2 * 6 and all(k.get("max_accel_mps2") == 3.0 and
+                                       k.get("speed_range_mps") == (150.0, 350.0)
+                                       for k in calls)
     with h5py.File(o) as f:
         assert f["signal"].attrs["max_accel_mps2"] == 3.0
         assert f["signal"].attrs["min_speed_mps"] == 150.0

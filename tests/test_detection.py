@@ -559,9 +559,14 @@ def test_bad_acceleration_limit_raises():
             D.detect(t, y, L1, T_INT, max_accel_mps2=bad)
     with pytest.raises(ValueError, match="speed_range_mps"):
         D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(0.0, 350.0))
+    with pytest.raises(ValueError, match="max_accel_mps2"):
+        D.detect(t, y, L1, T_INT, max_accel_mps2="3")
+    with pytest.raises(ValueError, match="chirp_slope"):
+        D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, chirp_slope=False)
 
 
-def test_acceleration_limit_bounds_the_fit_and_is_optimal_on_it():
+@pytest.mark.parametrize("real, side", [(False, 1.0), (False, -1.0), (True, 1.0)])
+def test_acceleration_limit_bounds_the_fit_and_is_optimal_on_it(real, side):
     # A noiseless K = 1 signature with x = alpha tau + beta tau^2, beta = alpha g / 2, fitted
     # with |acc / v| limited to half the truth's g: Levenberg-Marquardt ends on the limit
     # (beta = alpha g_max / 2 to 1e-9) at the minimum of the cost on it, which scipy's
@@ -572,21 +577,22 @@ def test_acceleration_limit_bounds_the_fit_and_is_optimal_on_it():
     from scipy.optimize import least_squares
 
     t = np.arange(4500, 5501) * T_INT
-    t0, alpha, xi, g = 5.0, 14.5, 1.5, 0.04
-    fit = D._Fit(t, t0, 0.5, 1, 2, False, slope=True)
-    th_true = D._theta(alpha, [xi], [0.3 + 0.1j], [1.0, 0, 0, 0, 0, 0], 0.5 * alpha * g)
+    t0, alpha, xi, g = 5.0, 14.5, 1.5, 0.04 * side
+    fit = D._Fit(t, t0, 0.5, 1, 2, real, slope=True)
+    direct = [1.0, 0, 0] if real else [1.0, 0, 0, 0, 0, 0]
+    th_true = D._theta(alpha, [xi], [0.3 + 0.1j], direct, 0.5 * alpha * g)
     y = fit.eval(th_true, jac=False)[0]
     start = th_true.copy()
     start[0] += 2e-3
     start[1] *= 1.002
     start[-1] = 0.0
-    tok = D._ACCEL_RATIO.set(0.5 * g)
+    tok = D._ACCEL_RATIO.set(0.5 * abs(g))
     try:
-        f2 = D._Fit(t, t0, 0.5, 1, 2, False, slope=True)
+        f2 = D._Fit(t, t0, 0.5, 1, 2, real, slope=True)
         th, cost, _ = D._lm(f2, y, start, max_iter=200, t0_tol=1e-6)
     finally:
         D._ACCEL_RATIO.reset(tok)
-    c = 0.25 * g
+    c = 0.25 * g  # the limit on the truth's side
     assert th[-1] == pytest.approx(c * th[1], rel=1e-9)
 
     def res(p):
@@ -614,7 +620,7 @@ def test_acceleration_limit_inactive_gives_the_unlimited_detection():
         free = D.detect(t, y, L1, T_INT)
         lim = D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(150.0, 350.0))
         assert free.detected and lim.detected
-        assert abs(lim.accel_over_v_per_s) <= 0.02 * (1 + 1e-9)
+        assert abs(lim.accel_over_v_per_s) <= 0.9 * 0.02 and not lim.accel_at_limit
         assert abs(lim.time_s - free.time_s) <= 0.05 * free.sigma_fisher_s
         assert abs(free.time_s - t0) < 4 * free.sigma_s
 
@@ -629,6 +635,22 @@ def test_acceleration_limit_binds_on_a_target_beyond_it():
     lim = D.detect(t, y, L1, T_INT, max_accel_mps2=3.0, speed_range_mps=(150.0, 350.0))
     assert free.accel_over_v_per_s == pytest.approx(50.0 / 350.0, rel=0.05)
     assert lim.accel_over_v_per_s == pytest.approx(0.02, rel=1e-6)
+    assert lim.accel_at_limit and not free.accel_at_limit
+
+
+def test_acceleration_limit_of_zero_is_the_constant_speed_fit():
+    # max_accel_mps2=0 holds beta at 0 on the limit: the fit, its sigma (the information
+    # of the model with beta tied there, the degrees of freedom without beta) and its time
+    # are the constant-speed fit's (chirp_slope=False) where both end at the same minimum,
+    # a clear A320 at 7 km, 50 dB-Hz
+    rng = np.random.default_rng(33)
+    t0 = 5.0 + rng.uniform(-0.5, 0.5)
+    t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 50.0, t0)
+    cs = D.detect(t, y, L1, T_INT, chirp_slope=False)
+    z = D.detect(t, y, L1, T_INT, max_accel_mps2=0.0)
+    assert z.accel_at_limit and z.beta_per_s2 == 0.0
+    assert abs(z.time_s - cs.time_s) <= 1e-3 * cs.sigma_fisher_s
+    assert z.sigma_fisher_s == pytest.approx(cs.sigma_fisher_s, rel=1e-3)
 
 
 # ---------------------------------------------------------------------------------------------
