@@ -325,7 +325,8 @@ def test_far_rectangles_through_the_endpoint_expansion(u0, v0):
 def test_chirp_rate_truth_with_a_fast_satellite():
     """A LEO-like satellite (7.5 km/s): the truth's chirp rate is v_rel^2 / (lambda d) with
     v_rel the target's velocity against the moving pierce point; checked against -dD/dt of
-    the Doppler from finite differences of the excess path computed here with plain norms."""
+    the Doppler (the excess path's rate in closed form, computed here with plain norms) by
+    a central difference."""
     u = np.array([0.3, 0.1, 1.0]) / np.linalg.norm([0.3, 0.1, 1.0])
     T0 = u * 5e5
     U = np.array([7500.0, 0.0, 0.0])
@@ -339,15 +340,20 @@ def test_chirp_rate_truth_with_a_fast_satellite():
         cr = scene.crossings(sc, 0, 10)
         tc = cr.crossing_time_s[0, 0]
 
-        def excess(t):
+        def dop(t):
+            # -d/dt of the excess path |T - P| + |P| - |T| over lambda, its derivative in
+            # closed form: a finite difference of the excess itself (norms of 5e5 m, steps
+            # of 1e-5 s) loses some 0.3 % of mu to rounding, which a numpy update (2.4)
+            # turned into a failure
             P = sc.target_pos_m + v * t
             T = T0 + U * t
-            return np.linalg.norm(T - P) + np.linalg.norm(P) - np.linalg.norm(T)
+            rate = ((T - P) @ (U - v) / np.linalg.norm(T - P) + P @ v / np.linalg.norm(P)
+                    - T @ U / np.linalg.norm(T))
+            return -rate / LAM
 
         h = 1e-3
-        dop = lambda t: -(excess(t + 1e-5) - excess(t - 1e-5)) / 2e-5 / LAM  # noqa: E731
         mu = -(dop(tc + h) - dop(tc - h)) / (2 * h)
-        assert cr.chirp_rate_hzps[0, 0] == pytest.approx(mu, rel=2e-3), vt
+        assert cr.chirp_rate_hzps[0, 0] == pytest.approx(mu, rel=1e-6), vt  # 2e-10 measured
 
 
 def test_long_intervals_fidelities_agree():
