@@ -1684,6 +1684,13 @@ SIDE_MINIMA_NLL = 9.0  # minima less likely than the fit's by more (negative log
 SIDE_MINIMA_FITS = 4  # at most this many of them (the most likely) confirmed and kept
 SIDE_MINIMA_STEP = 1.0  # the walk's step (u) and its end above the lowest cost (noise
 SIDE_MINIMA_STOP = 20.0  # variances); the range is BETA_PROFILE_U
+# the whole-range bank's second start (session 9): at 35 dB-Hz its one-term objective can be
+# flat over the chirp rate (L1 A320 at 2 km: 9.5 to 10.8 from 0.83 to 2.47 x the true
+# alpha), and its best, at the top of the grid, is out of the joint scan's exp(+-0.6) reach
+# of the truth; where the best alpha more than PAIR_SCAN_WHOLE's range from the bank's best
+# reaches this fraction of its objective, it is refined as a hypothesis of its own (the
+# common window picks). 0: never
+WHOLE_SECOND_START = 0.9
 SCAN_GROW = 1.5  # the window's growth from one continuation fit to the next after a scan
 
 
@@ -2417,15 +2424,31 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         Dm = (_bank_decimation(alphas[-1], half_mf, 1.25 * XI_GRID[-1] / alphas[-1], rel, dt)
               if rel >= 0.09 else 1)
         xm_, tm_ = _block_mean(x, t, Dm) if Dm > 1 else (x, t)
-        t0_m, alpha_m, xi_m, _ = _matched_filter(xm_, tm_, Dm * dt, real, centre, sets,
-                                                 search, half_mf)
-        try:
-            res = _refine(t, x, dt, real, t0_m, alpha_m, xi_m, fit_half_window_s,
-                          int(direct_degree), max_terms, model_select_chi2, coarse_scan,
-                          0.03, slope=bool(chirp_slope), pair_scan=pair_scan)
-        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-            continue
-        cands.append((res, t0_m, alpha_m))
+        if pair_scan is PAIR_SCAN_WHOLE and WHOLE_SECOND_START:
+            # the whole-range bank alpha by alpha: its best, and a second start where the
+            # bank is flat (`WHOLE_SECOND_START`)
+            per = []
+            for a in alphas:
+                sa = [st for st in sets if st[0] == a]
+                if sa:
+                    per.append(_matched_filter(xm_, tm_, Dm * dt, real, centre, sa, search,
+                                               half_mf))
+            per.sort(key=lambda r: -r[3])
+            starts = per[:1]
+            far = [r for r in per[1:] if abs(math.log(r[1] / per[0][1])) > pair_scan[0]]
+            if far and far[0][3] >= WHOLE_SECOND_START * per[0][3]:
+                starts.append(far[0])
+        else:
+            starts = [_matched_filter(xm_, tm_, Dm * dt, real, centre, sets, search,
+                                      half_mf)]
+        for t0_m, alpha_m, xi_m, _ in starts:
+            try:
+                res = _refine(t, x, dt, real, t0_m, alpha_m, xi_m, fit_half_window_s,
+                              int(direct_degree), max_terms, model_select_chi2, coarse_scan,
+                              0.03, slope=bool(chirp_slope), pair_scan=pair_scan)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                continue
+            cands.append((res, t0_m, alpha_m))
     best = None
     if len(cands) == 1:
         best = (0.0,) + cands[0]

@@ -453,6 +453,28 @@ def test_whole_range_bank_reaches_the_chirp_rate_of_a_faint_a320():
     assert off <= 1, f"{off} of 5 chirp rates off by more than 15 % in alpha"
 
 
+def test_whole_range_bank_second_start_where_the_bank_is_flat():
+    # The A320 at 2 km, L1, 35 dB-Hz, with the stated prior (|acc| <= 3 m/s^2 from 150 m/s):
+    # trials 180 and 296 of seed 2350 (docs/detection.md "Session 9"), where the
+    # whole-range bank's one-term objective is flat over the chirp rate (9.5 to 10.8 from
+    # 0.83 to 2.47 x the true alpha) and its best, the top of the grid, is out of the joint
+    # scan's reach: one start ended 9.7 and -10.9 CRLB off, one-term fits 40 and 34 noise
+    # variances less likely than the fit from the truth. The second start
+    # (`WHOLE_SECOND_START`) ends both within 2 CRLB (measured 1.51 and 1.75) with two
+    # terms. Truth: the simulation's crossing time, the bound on t0 +- 2 s
+    lam, d, cn0 = L1, 2e3, 35.0
+    crlb = bound(D.A320_RECTS, lam, d, cn0)
+    rng = np.random.default_rng(2350)
+    for k in range(297):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, D.A320_RECTS, lam, d, cn0, t0)
+        if k in (180, 296):
+            det = D.detect(t, y, lam, T_INT, max_accel_mps2=3.0,
+                           speed_range_mps=(150.0, 350.0))
+            assert det.detected and det.n_terms == 2
+            assert abs(det.time_s - t0) < 2.0 * crlb, (k, (det.time_s - t0) / crlb)
+
+
 def test_noiseless_accelerating_crossing():
     # 50 m/s^2 along the track at 350 m/s (the paper's scenario), 7 km: x = alpha tau +
     # beta tau^2, beta = alpha acc / (2 v); the crossing is the centre's, t0
