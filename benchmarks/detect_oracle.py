@@ -104,11 +104,11 @@ def evaluate(signal="gps-l1ca", target="A320", d_km=2.0, cn0=35.0, trials=100, s
     s2 = 1.0 / (10 ** (cn0 / 10) * T_INT)
     prior = {}
     if min_speed is not None:
-        prior["speed_range_mps"] = (float(min_speed), 350.0)
+        prior["speed_range_mps"] = (float(min_speed), D.SPEED_RANGE_MPS[1])
     if max_accel is not None:
         prior["max_accel_mps2"] = float(max_accel)
-    g_max = (math.inf if max_accel is None
-             else float(max_accel) / prior.get("speed_range_mps", (30.0,))[0])
+    g_max = D.accel_over_v_limit(prior.get("max_accel_mps2"),
+                                 prior.get("speed_range_mps", D.SPEED_RANGE_MPS))
     rng = np.random.default_rng(seed)
     e_det, e_tru, e_orc, dcost, sig = [], [], [], [], []
     n_det = 0

@@ -2249,6 +2249,23 @@ def _common_window_rss(t, x, real, cands, half_w, deg):
 # the detector
 
 
+def accel_over_v_limit(max_accel_mps2, speed_range_mps=SPEED_RANGE_MPS):
+    """The |acc / v| limit (1/s) that `detect` fits to for a stated max_accel_mps2 (m/s^2)
+    and speed range (m/s): max_accel_mps2 / speed_range_mps[0]; inf when max_accel_mps2 is
+    None. Raises ValueError for a negative or non-finite acceleration or a lower speed that
+    is not positive."""
+    if max_accel_mps2 is None:
+        return math.inf
+    if not (isinstance(max_accel_mps2, numbers.Real) and not isinstance(max_accel_mps2, bool)
+            and math.isfinite(float(max_accel_mps2)) and float(max_accel_mps2) >= 0.0):
+        raise ValueError(f"max_accel_mps2 must be a finite number >= 0, got "
+                         f"{max_accel_mps2!r}")
+    if not (len(speed_range_mps) == 2 and float(speed_range_mps[0]) > 0.0):
+        raise ValueError(f"max_accel_mps2 needs speed_range_mps with a lower speed > 0, "
+                         f"got {speed_range_mps!r}")
+    return float(max_accel_mps2) / float(speed_range_mps[0])
+
+
 def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, *,
            bit_period=None, secondary=None, window_s=0.256, dc_degree=2,
            chirp_rate_range_hzps=None, speed_range_mps=SPEED_RANGE_MPS,
@@ -2297,20 +2314,10 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     """
     if code_chip_ratio is not None and not (0.0 <= float(code_chip_ratio) < 1.0):
         raise ValueError(f"code_chip_ratio must be in [0, 1), got {code_chip_ratio!r}")
-    g_max = math.inf
-    if max_accel_mps2 is not None:
-        if not chirp_slope:
-            raise ValueError("max_accel_mps2 limits the fitted acceleration: it needs "
-                             "chirp_slope=True")
-        if not (isinstance(max_accel_mps2, numbers.Real) and not isinstance(max_accel_mps2,
-                                                                             bool)
-                and math.isfinite(float(max_accel_mps2)) and float(max_accel_mps2) >= 0.0):
-            raise ValueError(f"max_accel_mps2 must be a finite number >= 0, got "
-                             f"{max_accel_mps2!r}")
-        if not (len(speed_range_mps) == 2 and float(speed_range_mps[0]) > 0.0):
-            raise ValueError(f"max_accel_mps2 needs speed_range_mps with a lower speed > 0, "
-                             f"got {speed_range_mps!r}")
-        g_max = float(max_accel_mps2) / float(speed_range_mps[0])
+    if max_accel_mps2 is not None and not chirp_slope:
+        raise ValueError("max_accel_mps2 limits the fitted acceleration: it needs "
+                         "chirp_slope=True")
+    g_max = accel_over_v_limit(max_accel_mps2, speed_range_mps)
     token = _TAPER_KAPPA.set(0.0 if code_chip_ratio is None else 0.25 * float(code_chip_ratio))
     token_g = _ACCEL_RATIO.set(g_max)
     try:

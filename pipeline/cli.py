@@ -102,8 +102,6 @@ def cmd_montecarlo(args):
     runner = mcstage.run_signal if args.level == "signal" else mcstage.run
     kw = dict(p_fa=args.p_fa, constant_speed=args.constant_speed, **prior) \
         if args.level == "signal" else {}
-    if args.level == "signal":
-        _check_p_fa(args.p_fa)
     out = runner(sc, raw, trials, seed, sweep, args.method, args.model, args.workers,
                  progress=not args.quiet, backend=backend, scheduler=args.scheduler,
                  checkpoint=args.checkpoint, **kw)
@@ -460,15 +458,18 @@ def _check_prior(args):
 
 def _prior_limit(prior):
     """The stated prior's |acc / v| limit (1/s; None without --max-accel)."""
-    from fsrsim.detection import SPEED_RANGE_MPS
+    from fsrsim.detection import SPEED_RANGE_MPS, accel_over_v_limit
+
+    from .detect import prior_kw
 
     if prior["max_accel_mps2"] is None:
         return None
-    v = SPEED_RANGE_MPS[0] if prior["min_speed_mps"] is None else prior["min_speed_mps"]
-    return prior["max_accel_mps2"] / v
+    kw = prior_kw(**prior)
+    return accel_over_v_limit(kw["max_accel_mps2"], kw.get("speed_range_mps", SPEED_RANGE_MPS))
 
 
 def _prior_text(prior):
+    """The stated prior in words ("" when none)."""
     parts = []
     if prior["max_accel_mps2"] is not None:
         parts.append(f"|acc| <= {prior['max_accel_mps2']:g} m/s^2, fitted as |acc / v| <= "
@@ -477,7 +478,7 @@ def _prior_text(prior):
             parts.append("from the default lower speed of 30 m/s (--min-speed not given)")
     if prior["min_speed_mps"] is not None:
         parts.append(f"speed >= {prior['min_speed_mps']:g} m/s")
-    return f", stated prior {', '.join(parts)}" if parts else ""
+    return ", ".join(parts)
 
 
 def _prior_arguments(p):
@@ -507,8 +508,7 @@ def cmd_detect(args):
     obj = detstage.summary(c, det)
     obj["output"] = str(args.output)
     obj.update(prior, accel_over_v_limit_per_s=_prior_limit(prior))
-    human = [f"stated prior{_prior_text(prior)[len(', stated prior'):]}"] \
-        if _prior_text(prior) else []
+    human = [f"stated prior {_prior_text(prior)}"] if _prior_text(prior) else []
     for r in obj["crossings"]:
         if r["detected"]:
             human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
@@ -529,12 +529,11 @@ def cmd_detect(args):
     return 0
 
 
-def _chain_common(args, folder, corr, with_corr):
+def _chain_common(args, folder, corr, with_corr, prior):
     from . import chain, plots
 
     method = args.method
     model = args.model
-    prior = _check_prior(args)
     c, d, det, s, why = chain.detect_and_estimate(corr, folder, method, model, 0.01,
                                                   args.p_fa, args.overwrite,
                                                   progress=not args.quiet,
@@ -566,7 +565,7 @@ def cmd_run(args):
 
     sc = _seeded_scenario(args)
     _check_p_fa(args.p_fa)
-    _check_prior(args)
+    prior = _check_prior(args)
     chain.check_outputs(args.out, args.overwrite)
     args.method = args.method or sc.estimate["method"]
     args.model = args.model or sc.estimate["model"]
@@ -574,7 +573,7 @@ def cmd_run(args):
         c, truth = simstage.run(sc, args.fidelity, truth_field=False, progress=not args.quiet)
         corr = stage / "correlations.h5"
         simstage.write(corr, sc, c, truth, True)
-        return _chain_common(args, stage, corr, True)
+        return _chain_common(args, stage, corr, True, prior)
 
 
 def cmd_replay(args):
@@ -587,11 +586,11 @@ def cmd_replay(args):
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
         raise cfgmod.ConfigError(f"{args.correlations}: is one of the outputs")
     _check_p_fa(args.p_fa)
-    _check_prior(args)
+    prior = _check_prior(args)
     args.method = args.method or "paper"
     args.model = args.model or "ca"
     with chain.staging(args.out, with_correlations=False) as stage:
-        return _chain_common(args, stage, args.correlations, False)
+        return _chain_common(args, stage, args.correlations, False, prior)
 
 
 def _sigma_ms(q):
@@ -632,7 +631,7 @@ def cmd_crlb(args):
     obj.update(output=str(args.output), figure=str(fig))
     human = [f"{obj['pair']['tx']}-{obj['pair']['rx']}: window {obj['window_s'][0]:.3f}-"
              f"{obj['window_s'][1]:.3f} s, {args.trials} trials a point"
-             + _prior_text(prior),
+             + (f", stated prior {_prior_text(prior)}" if _prior_text(prior) else ""),
              f"{'C/N0':>6} {'CRLB ms':>9} {'RMSE ms':>9} {'bias ms':>9} {'pd':>5} {'RMSE/CRLB':>9}"]
     for p in obj["points"]:
         r, b, c = p["rmse_s"], p["bias_s"], p["crlb_s"]

@@ -7,8 +7,6 @@ for any number of workers. Chunks are spread over ``--workers`` processes.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from fsrsim import montecarlo as mc
@@ -16,6 +14,7 @@ from fsrsim.crlb import motion_crlb
 from fsrsim.estimators import DIM, METHODS, GeometryError
 
 from . import h5io
+from .detect import prior_attrs, prior_kw
 from .config import ConfigError, Scenario, with_overrides_raw
 
 SERIAL_BELOW_TRIALS = 20000  # total trials under which a process pool costs more than it saves
@@ -145,7 +144,6 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     Chunks of ``[montecarlo] signal_chunk_trials`` trials, each trial keyed (seed, its index
     in the run): the result does not depend on the chunk size or the workers.
     max_accel_mps2, min_speed_mps: the detector's stated prior (`detect.prior_kw`)."""
-    from .detect import prior_kw
     from fsrsim import detection, signals
     from fsrsim import scene as scenemod
     from fsrsim import simulate as simmod
@@ -402,8 +400,8 @@ def write(path, out, base: Scenario, overwrite=False, store_trials=True):
             sg = f.create_group("signal")
             s = out["signal"]
             sg.attrs["p_fa"] = s["p_fa"]
-            for k in ("max_accel_mps2", "min_speed_mps"):  # the stated prior (NaN: none)
-                sg.attrs[k] = math.nan if s.get(k) is None else float(s[k])
+            # the stated prior (NaN: none)
+            sg.attrs.update(prior_attrs(s.get("max_accel_mps2"), s.get("min_speed_mps")))
             sg.attrs["fidelity"] = "correlator"
             for name, units, desc, dims in (
                     ("detected_time_s", "s", "detected crossing time of every trial; NaN "
