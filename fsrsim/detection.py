@@ -83,9 +83,10 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    slope (`_side_minima`), sigma_s^2 = sigma_fisher_s^2 + sum_k w_k (t_k - t0)^2, the w_k
    their likelihoods relative to the fit's (all but nil outside the threshold region). The
    searches use a tabulated F (`_F_fast`, error < 5e-6); the final fit and its information
-   use scipy's exact Fresnel integrals. The hot loops (the table look-ups, the model and its
-   Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`,
-   `_eval_kernel`; their numpy twins `_interp_numpy`, `_Fit._eval_numpy`, tested to agree).
+   use scipy's exact Fresnel integrals. The hot loops (the table look-ups, the searches'
+   templates F(x + xi) - F(x - xi), the model and its Jacobian in the Levenberg-Marquardt
+   fits) are compiled with numba (`_interp_kernel`, `_G_kernel`, `_eval_kernel`; their numpy
+   twins `_interp_numpy`, `_G_numpy`, `_Fit._eval_numpy`, tested to agree).
 
 Bound (`crossing_time_crlb`, PHYSICS.md 2.2): J_ij = (2 / sigma^2) sum Re{du*/dtheta_i
 du/dtheta_j} for complex samples of u = P (1 + S); for amplitude-only samples of |u| (noise
@@ -228,6 +229,30 @@ def _dF(x):
     return np.exp(-0.5j * np.pi * x * x)
 
 
+def _G_numpy(xa, xis):
+    """The twin of `_G_kernel`: F(xa + xi) - F(xa - xi) of the tabulated F (`_F_fast`) for
+    xa (R, N) and xis (R, P): (R, P, N)."""
+    xp = xa[:, None, :] + xis[:, :, None]
+    xm = xa[:, None, :] - xis[:, :, None]
+    return _F_fast(xp) - _F_fast(xm)
+
+
+def _G_fast(xa, xis):
+    """G(x; xi) = F(x + xi) - F(x - xi) of the tabulated F for every row of xa (R, N)
+    (float) and each of its row's half-lengths xis (R, P): (R, P, N) complex, in one pass
+    (the compiled `_G_kernel`; the twin `_G_numpy` without numba, for small arrays or where
+    an argument leaves the table, exactly as `_F_fast` there). The searches' templates."""
+    xa = np.ascontiguousarray(xa, dtype=float)
+    xis = np.ascontiguousarray(xis, dtype=float)
+    if not HAVE_NUMBA or xa.size * xis.shape[1] < 64:
+        return _G_numpy(xa, xis)
+    tab, slope = _tables()["F"]
+    out = np.empty((xa.shape[0], xis.shape[1], xa.shape[1]), complex)
+    if not _G_kernel(xa, xis, tab, slope, _F_X, 1.0 / _F_H, out):
+        return _G_numpy(xa, xis)
+    return out
+
+
 # Compiled kernels (numba, module level, cached) of the searches' and fits' hot loops; their
 # plain-numpy twins are `_interp_numpy` and `_Fit._eval_numpy` (tests/test_detection.py checks
 # that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels) selects the twins.
@@ -243,6 +268,26 @@ def _interp_kernel_py(x, tab, slope, x0, inv_h, out):
         u = (xk + x0) * inv_h
         i = int(u)
         out[k] = tab[i] + slope[i] * (u - i)
+    return True
+
+
+def _G_kernel_py(xa, xis, tab, slope, x0, inv_h, out):
+    """out[r, p, n] = F(xa[r, n] + xis[r, p]) - F(xa[r, n] - xis[r, p]), each F by the
+    table look-up of `_interp_kernel`; False (out unfinished) as soon as an argument leaves
+    [-x0, x0)."""
+    for r in range(xa.shape[0]):
+        for p in range(xis.shape[1]):
+            xi = xis[r, p]
+            for n in range(xa.shape[1]):
+                xp = xa[r, n] + xi
+                xm = xa[r, n] - xi
+                if not (-x0 <= xp < x0 and -x0 <= xm < x0):
+                    return False
+                up = (xp + x0) * inv_h
+                ip = int(up)
+                um = (xm + x0) * inv_h
+                im = int(um)
+                out[r, p, n] = (tab[ip] + slope[ip] * (up - ip)) - (tab[im] + slope[im] * (um - im))
     return True
 
 
@@ -360,9 +405,11 @@ def _eval_kernel_py(t, t_ref, scale, dt0, alpha, beta, slope, xi, c, dco, real, 
 
 if HAVE_NUMBA:
     _interp_kernel = numba.njit(cache=True, error_model="numpy")(_interp_kernel_py)
+    _G_kernel = numba.njit(cache=True, error_model="numpy")(_G_kernel_py)
     _eval_kernel = numba.njit(cache=True, error_model="numpy")(_eval_kernel_py)
 else:  # pragma: no cover
     _interp_kernel = _interp_kernel_py
+    _G_kernel = _G_kernel_py
     _eval_kernel = _eval_kernel_py
 
 
@@ -1076,8 +1123,9 @@ def _template_rows(tau, al, xis, real, chirp_term):
     real input."""
     xa = al[:, None] * tau[None, :]  # (n, L)
     rows = []
+    G = _G_fast(xa, xis)  # (n, K, L)
     for i in range(xis.shape[1]):
-        g = _F_fast(xa + xis[:, i:i + 1]) - _F_fast(xa - xis[:, i:i + 1])
+        g = G[:, i]
         rows.extend([g.real, -g.imag] if real else [g])
     if chirp_term:  # lim G(x; xi) / (2 xi), xi -> 0: a part short along the track
         g = _dF_fast(xa)
@@ -1507,8 +1555,8 @@ class _Linear:
         V = ((t - t0) / scale)[:, None] ** np.arange(deg + 1)[None, :]
         x = alpha * (t - t0) + beta * (t - t0) ** 2
         cols = [V]
-        for xi in xis:
-            G = _F_fast(x + xi) - _F_fast(x - xi)
+        Gs = _G_fast(x[None, :], np.asarray(xis, float).reshape(1, -1))[0]  # (K, N)
+        for G in Gs:
             cols.append(np.stack([G.real, -G.imag], axis=1) if real else G[:, None])
         A = np.concatenate(cols, axis=1)
         if real:
@@ -1795,10 +1843,10 @@ def _pair_rss(tw, yw, t0, scale, alphas, xis, pair_idx, deg, real, betas=None):
     tau = tw - t0
     nd = deg + 1
     V = (tau / scale)[:, None] ** np.arange(nd)[None, :]  # (N, nd)
-    xa = alphas[:, None, None] * tau[None, None, :]  # (nA, 1, N)
+    xa = alphas[:, None] * tau[None, :]  # (nA, N)
     if betas is not None:
-        xa = xa + betas[:, None, None] * (tau ** 2)[None, None, :]
-    G = _F_fast(xa + xis[None, :, None]) - _F_fast(xa - xis[None, :, None])  # (nA, nx, N)
+        xa = xa + betas[:, None] * (tau ** 2)[None, :]
+    G = _G_fast(xa, np.broadcast_to(xis, (xa.shape[0], xis.size)))  # (nA, nx, N)
     nA, nx = G.shape[0], G.shape[1]
     if real:
         # (nA, 2 nx, N): Re G_i, -Im G_i interleaved (Re(c G) = Re c Re G - Im c Im G)

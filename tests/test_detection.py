@@ -995,6 +995,28 @@ def test_compiled_fresnel_table_matches_its_numpy_twin_and_the_exact_F():
     np.testing.assert_allclose(D._F_fast(x), D._F(x), rtol=0, atol=5e-6)
 
 
+@pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
+def test_compiled_template_kernel_matches_its_numpy_twin():
+    # `_G_kernel` (G = F(x + xi) - F(x - xi) in one pass, the searches' templates) against
+    # `_G_numpy` (two `_F_fast` calls) on the same table: the same look-ups and arithmetic,
+    # so equal to the last bit; beyond the table (|x +- xi| >= 64) the twin with the exact F
+    rng = np.random.default_rng(41)
+    xa = np.sort(rng.uniform(-40.0, 40.0, (5, 700)), axis=1)
+    xis = rng.uniform(0.05, 3.0, (5, 4))
+    got = D._G_fast(xa, xis)
+    assert got.shape == (5, 4, 700) and got.dtype == complex
+    np.testing.assert_array_equal(got, D._G_numpy(xa, xis))
+    # each row its own half-lengths, against the table-free closed form to the table's error
+    want = D._F(xa[:, None, :] + xis[:, :, None]) - D._F(xa[:, None, :] - xis[:, :, None])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    # some arguments beyond the table: the twin, the exact F there (the table's error of
+    # two look-ups near |x| = 64, 2 x h^2 pi |x| / 8 = 1.2e-5, inside)
+    wide = xa * 1.7
+    np.testing.assert_array_equal(D._G_fast(wide, xis), D._G_numpy(wide, xis))
+    np.testing.assert_allclose(D._G_fast(wide, xis), D._F(wide[:, None, :] + xis[:, :, None])
+                               - D._F(wide[:, None, :] - xis[:, :, None]), rtol=0, atol=2e-5)
+
+
 def test_matched_filter_direct_lags_equal_the_fft_correlation():
     # at most 64 lags the correlation is a matrix product, above it an FFT: same objective
     rng = np.random.default_rng(8)
