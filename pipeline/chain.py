@@ -47,12 +47,14 @@ def staging(folder, with_correlations=True):
 
 def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite,
                         amplitude_only=None, progress=False, constant_speed=False,
-                        final_folder=None, max_accel_mps2=None, min_speed_mps=None):
+                        final_folder=None, max_accel_mps2=None, min_speed_mps=None,
+                        workers=1):
     """Detect the correlations file into folder/detections.h5, estimate into
     folder/estimate.h5; returns (correlations dict, detections dict, estimate summary or
     None with the reason, per-pair detections). final_folder: where folder's files will
     live (folder being a staging folder): the provenance names the parents there.
-    max_accel_mps2, min_speed_mps: the detector's stated prior (`detect.prior_kw`)."""
+    max_accel_mps2, min_speed_mps: the detector's stated prior (`detect.prior_kw`).
+    workers: processes for the detection (`detect.detect_all`)."""
     prior = dict(max_accel_mps2=max_accel_mps2, min_speed_mps=min_speed_mps)
     folder = Path(folder)
 
@@ -62,7 +64,7 @@ def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite
                 and p.resolve().parent == folder.resolve() else p)
     c = h5io.read_correlations(corr_path)
     det, res = detstage.detect_all(c, p_fa, amplitude_only, progress=progress,
-                                   constant_speed=constant_speed, **prior)
+                                   constant_speed=constant_speed, workers=workers, **prior)
     det_path = folder / "detections.h5"
     detstage.write(det_path, c, det, res, p_fa, overwrite, constant_speed=constant_speed,
                    parent_shown=shown(corr_path), **prior)

@@ -47,13 +47,24 @@ def _check_seed(args):
         raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
 
 
+def _workers_argument(p):
+    p.add_argument("--workers", type=int, default=0,
+                   help="processes over the pairs for the detection (default 0: one per "
+                   "core; the detections are the same for any number)")
+
+
+def _check_workers(workers):
+    """--workers >= 0 (0: all cores), exit 2 otherwise."""
+    if workers < 0:
+        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
+                                 f"{workers}")
+
+
 def _check_trials_workers(trials, workers):
     """--trials >= 1 and --workers >= 0 (0: all cores), exit 2 otherwise."""
     if trials < 1:
         raise cfgmod.ConfigError(f"--trials: expected a positive number, found {trials}")
-    if workers < 0:
-        raise cfgmod.ConfigError(f"--workers: expected 0 (all cores) or more, found "
-                                 f"{workers}")
+    _check_workers(workers)
 
 
 def _emit(args, obj, human):
@@ -496,13 +507,14 @@ def cmd_detect(args):
     from . import detect as detstage
 
     _check_p_fa(args.p_fa)
+    _check_workers(args.workers)
     prior = _check_prior(args)
     _check_outputs(args, [args.output], [args.correlations])
     c = h5io.read_correlations(args.correlations)
     amp = True if args.amplitude_only else None
     det, res = detstage.detect_all(c, args.p_fa, amp, keep_maps=args.maps,
                                    progress=not args.quiet, constant_speed=args.constant_speed,
-                                   **prior)
+                                   workers=args.workers, **prior)
     detstage.write(args.output, c, det, res, args.p_fa, args.overwrite, keep_maps=args.maps,
                    constant_speed=args.constant_speed, **prior)
     obj = detstage.summary(c, det)
@@ -538,7 +550,8 @@ def _chain_common(args, folder, corr, with_corr, prior):
                                                   args.p_fa, args.overwrite,
                                                   progress=not args.quiet,
                                                   constant_speed=args.constant_speed,
-                                                  final_folder=args.out, **prior)
+                                                  final_folder=args.out,
+                                                  workers=args.workers, **prior)
     obj = chain.summary(c, d, det, s, why)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")
@@ -565,6 +578,7 @@ def cmd_run(args):
 
     sc = _seeded_scenario(args)
     _check_p_fa(args.p_fa)
+    _check_workers(args.workers)
     prior = _check_prior(args)
     chain.check_outputs(args.out, args.overwrite)
     args.method = args.method or sc.estimate["method"]
@@ -586,6 +600,7 @@ def cmd_replay(args):
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
         raise cfgmod.ConfigError(f"{args.correlations}: is one of the outputs")
     _check_p_fa(args.p_fa)
+    _check_workers(args.workers)
     prior = _check_prior(args)
     args.method = args.method or "paper"
     args.model = args.model or "ca"
@@ -866,6 +881,7 @@ def build_parser():
                     help="fit the constant-speed signature (default: the along-track "
                     "acceleration is fitted too)")
     _prior_arguments(dt)
+    _workers_argument(dt)
     dt.add_argument("--maps", action="store_true", help="store the time-frequency maps")
     dt.add_argument("--quiet", action="store_true")
     dt.add_argument("-o", "--output", type=Path, required=True, help="detections.h5")
@@ -893,6 +909,7 @@ def build_parser():
                        help="fit the constant-speed signature (default: the along-track "
                        "acceleration is fitted too)")
         _prior_arguments(r)
+        _workers_argument(r)
         r.add_argument("--quiet", action="store_true")
         r.add_argument("--out", type=Path, required=True, help="output folder")
         r.set_defaults(func=cmd_run if name == "run" else cmd_replay)

@@ -16,7 +16,7 @@ import numpy as np
 from fsrsim import detection, signals
 
 from . import h5io
-from .executor import progress_bar
+from .executor import run_tasks
 
 
 def prior_kw(max_accel_mps2=None, min_speed_mps=None):
@@ -32,13 +32,26 @@ def prior_kw(max_accel_mps2=None, min_speed_mps=None):
     return kw
 
 
+def _detect_pair(payload):
+    """One pair's `detection.detect` (module level: it runs in the worker processes of
+    `detect_all`); a ValueError (bad input) is returned, not raised, so that the caller can
+    name the pair."""
+    t, y, lam, t_int, kw = payload
+    try:
+        return detection.detect(t, y, lam, t_int, **kw)
+    except ValueError as exc:
+        return exc
+
+
 def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=False,
-               constant_speed=False, max_accel_mps2=None, min_speed_mps=None):
+               constant_speed=False, max_accel_mps2=None, min_speed_mps=None, workers=1):
     """Detections of every pair of a correlations dict (``h5io.read_correlations``).
 
     constant_speed: fit the constant-speed signature (no along-track acceleration; more
     precise when the target really does not accelerate, biased when it does).
     max_accel_mps2, min_speed_mps: a stated prior on the target (`prior_kw`).
+    workers: processes over the pairs (1: in this process; 0: one per core). The detector
+    draws nothing at random, so the detections are the same for any number of workers.
     Returns (det dict for ``h5io.write_detections``, {(n, k): Detection})."""
     prior = prior_kw(max_accel_mps2, min_speed_mps)
     P = c["prompt"]
@@ -63,41 +76,37 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                crossing_time_sigma_fisher_s=np.full(shape, np.nan),
                side_minima_weight=np.full(shape, np.nan),
                accel_at_limit=np.zeros(shape, bool))
-    results = {}
-    bar = progress_bar(int(np.sum(c["valid"])), "detect", "pair", progress)
+    tasks = []
     for n in range(n_tx):
         per = None
         if not amp:
             b = 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
             per = detection.samples_per_bit(b, t_int)
+        kw = dict(p_fa=p_fa, amplitude_only=amp, bit_period=per, return_map=keep_maps,
+                  chirp_slope=not constant_speed, code_chip_ratio=ratio, **prior)
         for k in range(n_rx):
-            if not c["valid"][n, k]:
-                continue
-            y = np.abs(P[n, k]) if amp else P[n, k]
-            try:
-                d = detection.detect(t, y, lam, t_int, p_fa=p_fa, amplitude_only=amp,
-                                     bit_period=per, return_map=keep_maps,
-                                     chirp_slope=not constant_speed,
-                                     code_chip_ratio=ratio, **prior)
-            except ValueError as exc:
-                raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
-                                      f"{exc}") from None
-            results[n, k] = d
-            out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
-            for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s",
-                                                             d.sigma_s),
-                             ("chirp_rate_hzps", d.chirp_rate_hzps), ("snr_db", d.snr_db),
-                             ("ambiguity_index", d.ambiguity_index),
-                             ("crossing_time_sigma_fisher_s", d.sigma_fisher_s),
-                             ("side_minima_weight", d.side_minima_weight)):
-                if out["detected"][n, k]:
-                    out[key][n, k] = val
-            out["accel_at_limit"][n, k] = bool(out["detected"][n, k] and d.accel_at_limit)
-            out["p_value"][n, k] = d.p_value
-            out["statistic"][n, k] = d.statistic
-            out["threshold"][n, k] = d.threshold
-            bar.update()
-    bar.close()
+            if c["valid"][n, k]:
+                y = np.abs(P[n, k]) if amp else np.asarray(P[n, k])
+                tasks.append(((n, k), (t, y, lam, t_int, kw)))
+    results = run_tasks(_detect_pair, tasks, workers=workers, progress=progress,
+                        desc="detect", serial=workers == 1)
+    for (n, k), _ in tasks:  # in the pairs' order, whatever order they finished in
+        d = results[n, k]
+        if isinstance(d, ValueError):
+            raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
+                                  f"{d}") from None
+        out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
+        for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s", d.sigma_s),
+                         ("chirp_rate_hzps", d.chirp_rate_hzps), ("snr_db", d.snr_db),
+                         ("ambiguity_index", d.ambiguity_index),
+                         ("crossing_time_sigma_fisher_s", d.sigma_fisher_s),
+                         ("side_minima_weight", d.side_minima_weight)):
+            if out["detected"][n, k]:
+                out[key][n, k] = val
+        out["accel_at_limit"][n, k] = bool(out["detected"][n, k] and d.accel_at_limit)
+        out["p_value"][n, k] = d.p_value
+        out["statistic"][n, k] = d.statistic
+        out["threshold"][n, k] = d.threshold
     det = dict(tx_id=c["tx_id"], rx_id=c["rx_id"], tx_pos_m=c["tx_pos_m"],
                tx_vel_mps=c.get("tx_vel_mps", np.zeros((n_tx, 3))), rx_pos_m=c["rx_pos_m"],
                rx_pos_sigma_m=np.zeros(n_rx), tx_pos_sigma_m=np.zeros(n_tx), **out)

@@ -174,10 +174,10 @@ def test_no_signature_is_not_detected(tmp_path, capsys):
 def test_run_and_replay_identical(tmp_path, capsys, a320_t3):
     """fsr run on the paper's network: the estimate within its reported uncertainty of the
     truth (Mahalanobis distance of the position error); replaying the run's correlations
-    file gives the identical estimate."""
+    file gives the identical estimate, with the detection on any number of processes."""
     out = tmp_path / "run"
     rc, o, err = run(capsys, "run", a320_t3, "--out", out, "--json", "--quiet", "--method",
-                     "gls")
+                     "gls", "--workers", "2")
     assert rc == 0, err
     s = json.loads(o)
     assert set(s) >= {"estimate", "truth", "error_pos_m"}
@@ -193,13 +193,23 @@ def test_run_and_replay_identical(tmp_path, capsys, a320_t3):
         assert f["provenance/parents/detect"].attrs["path"] == str(out / "detections.h5")
     with h5py.File(out / "detections.h5") as f:
         assert f["provenance/parents/simulate"].attrs["path"] == str(out / "correlations.h5")
+    # the run detected its six pairs on a pool of two processes, the replay in this one:
+    # the same detections to the last bit, the same estimate
     rp = tmp_path / "replay"
     rc, o2, err = run(capsys, "replay", out / "correlations.h5", "--out", rp, "--json",
-                      "--quiet", "--method", "gls")
+                      "--quiet", "--method", "gls", "--workers", "1")
     assert rc == 0, err
     s2 = json.loads(o2)
     assert s2["estimate"]["pos_m"] == s["estimate"]["pos_m"]
     assert s2["estimate"]["cov"] == s["estimate"]["cov"]
+    with h5py.File(out / "detections.h5") as f, h5py.File(rp / "detections.h5") as g:
+        for name in ("crossing_time_s", "crossing_time_sigma_s", "chirp_rate_hzps",
+                     "snr_db", "p_value", "detected"):
+            np.testing.assert_array_equal(f["detections"][name][()],
+                                          g["detections"][name][()])
+    rc, _, err = run(capsys, "replay", out / "correlations.h5", "--out", tmp_path / "bad",
+                     "--quiet", "--workers", "-1")
+    assert rc == 2 and "--workers" in err and not (tmp_path / "bad").exists()
     # the folder is refused whole without --overwrite
     rc, _, err = run(capsys, "run", a320_t3, "--out", out, "--quiet")
     assert rc == 2 and "exists" in err
