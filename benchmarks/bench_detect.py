@@ -16,6 +16,12 @@ same channels, interleaved round by round, and prints the ratios (same machine s
 ``python benchmarks/bench_detect.py --prior``: the same, the detector without and with the
 stated prior of docs/detection.md "Session 9" (max_accel_mps2=3, speed_range_mps=(150,
 350)) on the same channels.
+
+``python benchmarks/bench_detect.py --workers N``: the paper's six channels as `fsr detect`
+runs them (`data/scenarios/paper_run.toml` simulated to a correlations file, then
+`pipeline.detect.detect_all`), in this process against a pool of N processes (0: one per
+core; the pool's start included), wall clock, interleaved round by round; the detections
+are checked equal.
 """
 
 import os
@@ -102,13 +108,49 @@ def bench(name, chans, mods, rounds=3):
     return res
 
 
+def bench_workers(workers, rounds=3):
+    """`pipeline.detect.detect_all` on paper_run.toml's six channels: in-process against a
+    pool of `workers` processes (median wall clock of `rounds`, interleaved)."""
+    import tempfile
+
+    from pipeline import cli, h5io
+    from pipeline import detect as detstage
+
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        corr = Path(tmp) / "c.h5"
+        assert cli.main(["simulate", str(root / "data/scenarios/paper_run.toml"), "-o",
+                         str(corr), "--quiet"]) == 0
+        c = h5io.read_correlations(corr)
+    n = int(np.sum(c["valid"]))
+    detstage.detect_all(c)  # warm-up (tables, compiled kernels), in this process
+    wall = {1: [], workers: []}
+    dets = {}
+    for _ in range(rounds):
+        for w in (1, workers):
+            w0 = time.perf_counter()
+            dets[w] = detstage.detect_all(c, workers=w)[0]
+            wall[w].append(time.perf_counter() - w0)
+    same = all(np.array_equal(dets[1][k], dets[workers][k], equal_nan=True)
+               for k in ("crossing_time_s", "crossing_time_sigma_s", "detected"))
+    w1, wn = float(np.median(wall[1])), float(np.median(wall[workers]))
+    print(f"paper_run.toml, {n} channels, {os.cpu_count()} cores: one process {w1 * 1e3:.0f} ms, "
+          f"--workers {workers} {wn * 1e3:.0f} ms (wall, medians of {rounds}); ratio "
+          f"{wn / w1:.2f}; detections the same: {same}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     which = ap.add_mutually_exclusive_group()
     which.add_argument("--compare", help="another fsrsim/detection.py to time on the same data")
     which.add_argument("--prior", action="store_true",
                        help="time the detector with the stated prior against it without")
+    which.add_argument("--workers", type=int, default=None,
+                       help="time fsr detect's pool of N processes (0: one per core) "
+                       "against one process on the paper's scenario")
     args = ap.parse_args()
+    if args.workers is not None:
+        return bench_workers(args.workers)
     mods = {"new": D}
     if args.compare:
         mods["compared"] = load(args.compare)
