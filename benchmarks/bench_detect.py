@@ -125,14 +125,16 @@ def bench_workers(workers, rounds=3):
     n = int(np.sum(c["valid"]))
     detstage.detect_all(c)  # warm-up (tables, compiled kernels), in this process
     wall = {1: [], workers: []}
-    dets = {}
+    same = True
     for _ in range(rounds):
+        dets = {}
         for w in (1, workers):
             w0 = time.perf_counter()
             dets[w] = detstage.detect_all(c, workers=w)[0]
             wall[w].append(time.perf_counter() - w0)
-    same = all(np.array_equal(dets[1][k], dets[workers][k], equal_nan=True)
-               for k in ("crossing_time_s", "crossing_time_sigma_s", "detected"))
+        same = same and all(np.array_equal(np.asarray(dets[1][k]), np.asarray(dets[workers][k]),
+                                           equal_nan=np.asarray(dets[1][k]).dtype.kind == "f")
+                            for k in dets[1])
     w1, wn = float(np.median(wall[1])), float(np.median(wall[workers]))
     print(f"paper_run.toml, {n} channels, {os.cpu_count()} cores: one process {w1 * 1e3:.0f} ms, "
           f"--workers {workers} {wn * 1e3:.0f} ms (wall, medians of {rounds}); ratio "
@@ -150,6 +152,8 @@ def main():
                        "against one process on the paper's scenario")
     args = ap.parse_args()
     if args.workers is not None:
+        if args.workers < 0 or args.workers == 1:
+            ap.error("--workers: 0 (one per core) or 2 and more (one process is the baseline)")
         return bench_workers(args.workers)
     mods = {"new": D}
     if args.compare:

@@ -244,6 +244,9 @@ def _G_fast(xa, xis):
     an argument leaves the table, exactly as `_F_fast` there). The searches' templates."""
     xa = np.ascontiguousarray(xa, dtype=float)
     xis = np.ascontiguousarray(xis, dtype=float)
+    if xa.ndim != 2 or xis.ndim != 2 or xis.shape[0] != xa.shape[0]:
+        raise ValueError(f"_G_fast: xa (R, N) and xis (R, P), found {xa.shape} and "
+                         f"{xis.shape}")
     if not HAVE_NUMBA or xa.size * xis.shape[1] < 64:
         return _G_numpy(xa, xis)
     tab, slope = _tables()["F"]
@@ -254,8 +257,8 @@ def _G_fast(xa, xis):
 
 
 # Compiled kernels (numba, module level, cached) of the searches' and fits' hot loops; their
-# plain-numpy twins are `_interp_numpy` and `_Fit._eval_numpy` (tests/test_detection.py checks
-# that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels) selects the twins.
+# plain-numpy twins are `_interp_numpy`, `_G_numpy` and `_Fit._eval_numpy`
+# (tests/test_detection.py checks that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels) selects the twins.
 
 
 def _interp_kernel_py(x, tab, slope, x0, inv_h, out):

@@ -16,7 +16,7 @@ import numpy as np
 from fsrsim import detection, signals
 
 from . import h5io
-from .executor import run_tasks
+from .executor import progress_bar, run_tasks
 
 
 def prior_kw(max_accel_mps2=None, min_speed_mps=None):
@@ -88,13 +88,29 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             if c["valid"][n, k]:
                 y = np.abs(P[n, k]) if amp else np.asarray(P[n, k])
                 tasks.append(((n, k), (t, y, lam, t_int, kw)))
-    results = run_tasks(_detect_pair, tasks, workers=workers, progress=progress,
-                        desc="detect", serial=workers == 1)
-    for (n, k), _ in tasks:  # in the pairs' order, whatever order they finished in
+
+    def refuse(key, exc):
+        n, k = key
+        raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
+                              f"{exc}") from None
+
+    if workers == 1 or len(tasks) <= 1:  # in this process: a bad pair refused at once
+        found = {}
+        with progress_bar(len(tasks), "detect", "pair", progress) as bar:
+            for key, payload in tasks:
+                found[key] = _detect_pair(payload)
+                if isinstance(found[key], ValueError):
+                    refuse(key, found[key])
+                bar.update()
+    else:
+        found = run_tasks(_detect_pair, tasks, workers=workers, progress=progress,
+                          desc="detect", unit="pair")
+        for key, _ in tasks:  # the first bad pair in the pairs' order
+            if isinstance(found[key], ValueError):
+                refuse(key, found[key])
+    results = {key: found[key] for key, _ in tasks}  # the pairs' order, not the finish's
+    for (n, k), _ in tasks:
         d = results[n, k]
-        if isinstance(d, ValueError):
-            raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
-                                  f"{d}") from None
         out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
         for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s", d.sigma_s),
                          ("chirp_rate_hzps", d.chirp_rate_hzps), ("snr_db", d.snr_db),

@@ -123,7 +123,7 @@ def progress_bar(total, desc, unit="chunk", enabled=True, initial=0):
 
 
 def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpoint=None,
-              progress=True, desc="chunks", serial=False):
+              progress=True, desc="chunks", serial=False, unit="chunk"):
     """Results {key: fn(payload)} of tasks [(key, payload)].
 
     backend: 'processes' (a local pool of ``workers`` processes; serial when ``serial`` or one
@@ -140,7 +140,7 @@ def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpo
             todo.append((k, payload))
         else:
             results[k] = r
-    bar = progress_bar(len(tasks), desc, enabled=progress, initial=len(results))
+    bar = progress_bar(len(tasks), desc, unit, enabled=progress, initial=len(results))
 
     def done(k, r):
         results[k] = r
@@ -156,7 +156,7 @@ def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpo
             for k, payload in todo:
                 done(k, fn(payload))
         else:
-            with cf.ProcessPoolExecutor(max_workers=n_workers) as ex:
+            with cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo))) as ex:
                 futs = {ex.submit(fn, p): k for k, p in todo}
                 for fut in cf.as_completed(futs):
                     done(futs[fut], fut.result())

@@ -102,7 +102,8 @@ def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
 
     d = tmp_path / "d.h5"
     # the bench's target: 200 m/s level flight, inside an airliner's limit of 3 m/s^2
-    rc, out, err = run(capsys, "detect", c, "-o", d, "--json", "--quiet", *prior)
+    rc, out, err = run(capsys, "detect", c, "-o", d, "--json", "--quiet", "--workers", "1",
+                       *prior)
     assert rc == 0, err
     assert reached()
     s = json.loads(out)
@@ -120,7 +121,7 @@ def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
     assert rc == 0, err
     assert json.loads(out)["crossings"][0]["accel_at_limit"] is True
     calls.clear()
-    rc, _, err = run(capsys, "detect", c, "-o", tmp_path / "d0.h5", "--quiet")
+    rc, _, err = run(capsys, "detect", c, "-o", tmp_path / "d0.h5", "--quiet", "--workers", "1")
     assert rc == 0 and calls and all("max_accel_mps2" not in k for k in calls)
     with h5py.File(tmp_path / "d0.h5") as f:
         assert np.isnan(f["provenance"].attrs["max_accel_mps2"])
@@ -139,7 +140,8 @@ def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
     # the detections written)
     for cmd in (["replay", c], ["run", BENCH]):
         out_dir = tmp_path / cmd[0]
-        rc, out, err = run(capsys, *cmd, "--out", out_dir, "--quiet", *prior)
+        rc, out, err = run(capsys, *cmd, "--out", out_dir, "--quiet", "--workers", "1",
+                           *prior)
         assert rc == 2 and "fewer crossings than unknowns" in out + err, (cmd, out, err)
         assert reached(), cmd
         with h5py.File(out_dir / "detections.h5") as f:
@@ -203,8 +205,8 @@ def test_run_and_replay_identical(tmp_path, capsys, a320_t3):
     assert s2["estimate"]["pos_m"] == s["estimate"]["pos_m"]
     assert s2["estimate"]["cov"] == s["estimate"]["cov"]
     with h5py.File(out / "detections.h5") as f, h5py.File(rp / "detections.h5") as g:
-        for name in ("crossing_time_s", "crossing_time_sigma_s", "chirp_rate_hzps",
-                     "snr_db", "p_value", "detected"):
+        assert set(f["detections"]) == set(g["detections"]) and len(f["detections"]) >= 12
+        for name in f["detections"]:
             np.testing.assert_array_equal(f["detections"][name][()],
                                           g["detections"][name][()])
     rc, _, err = run(capsys, "replay", out / "correlations.h5", "--out", tmp_path / "bad",
@@ -380,6 +382,37 @@ def test_detect_bad_files(tmp_path, capsys):
                 f["correlations/t_s"][...] = d
         rc, _, err = run(capsys, "detect", p, "-o", out, "--quiet")
         assert rc == code and str(p) in err and all(w in err for w in words), (edit, err)
+        assert not out.exists()
+
+
+def test_detect_bad_pair_named_on_any_number_of_workers(tmp_path, capsys, monkeypatch,
+                                                        a320_t3):
+    """The detector refusing one pair of six (a ValueError: here a stand-in that refuses a
+    marked prompt, inherited by the pool's forked processes): exit 2 naming that pair, in
+    this process and on a pool of two, and nothing written."""
+    from fsrsim import detection
+
+    c = tmp_path / "c.h5"
+    assert run(capsys, "simulate", a320_t3, "-o", c, "--quiet",
+               "--set", "scenario.duration_s=2.0")[0] == 0
+    with h5py.File(c, "r+") as f:
+        d = f["correlations/prompt"][()]
+        assert d.shape[:2] == (2, 3)
+        d[0, 2, 100] = 1234.5  # the mark
+        f["correlations/prompt"][...] = d
+        names = [f"{a}-{b}" for a in f["geometry/tx_id"].asstr()[()]
+                 for b in f["geometry/rx_id"].asstr()[()]]
+    real = detection.detect
+
+    def refusing(t, y, *a, **kw):
+        if y[100] == 1234.5:
+            raise ValueError("a refused prompt")
+        return real(t, y, *a, **kw)
+    monkeypatch.setattr(detection, "detect", refusing)
+    out = tmp_path / "d.h5"
+    for w in ("1", "2"):
+        rc, _, err = run(capsys, "detect", c, "-o", out, "--quiet", "--workers", w)
+        assert rc == 2 and f"pair {names[2]}: a refused prompt" in err, (w, err)
         assert not out.exists()
 
 

@@ -1003,9 +1003,21 @@ def test_compiled_template_kernel_matches_its_numpy_twin():
     rng = np.random.default_rng(41)
     xa = np.sort(rng.uniform(-40.0, 40.0, (5, 700)), axis=1)
     xis = rng.uniform(0.05, 3.0, (5, 4))
-    got = D._G_fast(xa, xis)
-    assert got.shape == (5, 4, 700) and got.dtype == complex
+    tab, slope = D._tables()["F"]
+    got = np.empty((5, 4, 700), complex)
+    assert D._G_kernel(xa, xis, tab, slope, D._F_X, 1.0 / D._F_H, got)  # the compiled path
     np.testing.assert_array_equal(got, D._G_numpy(xa, xis))
+    np.testing.assert_array_equal(D._G_fast(xa, xis), got)
+    np.testing.assert_array_equal(D._G_fast(xa[:1, :10], xis[:1, :2]),  # small: the twin
+                                  got[:1, :2, :10])
+    py = np.empty((2, 4, 50), complex)  # the kernel's source, run by the interpreter
+    assert D._G_kernel_py(xa[:2, :50].copy(), xis[:2], tab, slope, D._F_X, 1.0 / D._F_H, py)
+    np.testing.assert_array_equal(py, got[:2, :, :50])
+    # one argument beyond the table, on either side: the kernel refuses (False), the twin
+    for x_out, xi in ((D._F_X - 0.5, 1.0), (-D._F_X + 0.5, 1.0)):  # x + xi, x - xi out
+        edge = np.array([[0.0, x_out]])
+        assert not D._G_kernel(edge, np.array([[xi]]), tab, slope, D._F_X, 1.0 / D._F_H,
+                               np.empty((1, 1, 2), complex))
     # each row its own half-lengths, against the table-free closed form to the table's error
     want = D._F(xa[:, None, :] + xis[:, :, None]) - D._F(xa[:, None, :] - xis[:, :, None])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
