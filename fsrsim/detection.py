@@ -258,7 +258,8 @@ def _G_fast(xa, xis):
 
 # Compiled kernels (numba, module level, cached) of the searches' and fits' hot loops; their
 # plain-numpy twins are `_interp_numpy`, `_G_numpy` and `_Fit._eval_numpy`
-# (tests/test_detection.py checks that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels) selects the twins.
+# (tests/test_detection.py checks that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels)
+# selects the twins.
 
 
 def _interp_kernel_py(x, tab, slope, x0, inv_h, out):
@@ -290,7 +291,8 @@ def _G_kernel_py(xa, xis, tab, slope, x0, inv_h, out):
                 ip = int(up)
                 um = (xm + x0) * inv_h
                 im = int(um)
-                out[r, p, n] = (tab[ip] + slope[ip] * (up - ip)) - (tab[im] + slope[im] * (um - im))
+                out[r, p, n] = ((tab[ip] + slope[ip] * (up - ip))
+                                - (tab[im] + slope[im] * (um - im)))
     return True
 
 
