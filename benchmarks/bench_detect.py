@@ -3,8 +3,10 @@
 ``python benchmarks/bench_detect.py``: `fsrsim.detection.detect` on six channels of 10 s at
 1 kHz (the paper's scenario size: 2 transmitters x 3 receivers), C/N0 45 dB-Hz, crossing
 near the middle of each record, data bits (GPS) or NH code and bits (BeiDou B3I) wiped by
-the detector. Three sets: A320-like planform at 2 to 10 km, the paper-scale 40 x 5 m plate
-at 7 km, and noise only. Medians of 3 rounds after one warm-up (which also builds the
+the detector. Four sets: A320-like planform at 2 to 10 km, the paper-scale 40 x 5 m plate
+at 7 km, noise only, and the paper's own scenario (`data/scenarios/paper_run.toml`
+simulated: B3I, 7 km, 350 m/s, the A320-like planform; its six channels as `fsr detect`
+gets them from the correlations file). Medians of 3 rounds after one warm-up (which also builds the
 tabulated Fresnel integral), wall clock and process CPU time, and the ratio to the 1 s
 target. BLAS is held to one thread (OPENBLAS_NUM_THREADS=1, set before numpy loads): the
 detector's products are small, and threaded BLAS only adds overhead on a shared machine.
@@ -108,20 +110,38 @@ def bench(name, chans, mods, rounds=3):
     return res
 
 
-def bench_workers(workers, rounds=3):
-    """`pipeline.detect.detect_all` on paper_run.toml's six channels: in-process against a
-    pool of `workers` processes (median wall clock of `rounds`, interleaved)."""
+def paper_correlations():
+    """data/scenarios/paper_run.toml simulated (`fsr simulate`) and read back: the
+    correlations dict of the paper's six channels (B3I, 7 km, 350 m/s, 45 dB-Hz)."""
     import tempfile
 
     from pipeline import cli, h5io
-    from pipeline import detect as detstage
 
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         corr = Path(tmp) / "c.h5"
         assert cli.main(["simulate", str(root / "data/scenarios/paper_run.toml"), "-o",
                          str(corr), "--quiet"]) == 0
-        c = h5io.read_correlations(corr)
+        return h5io.read_correlations(corr)
+
+
+def paper_channels():
+    """The paper's six channels as `channel` dicts (the NH code already wiped in the file,
+    the data bits left for the detector, as `fsr detect` has them)."""
+    c = paper_correlations()
+    lam = float(c["attrs"]["wavelength_m"])
+    t = np.asarray(c["t_s"], float)
+    return [dict(t=t, y=np.asarray(c["prompt"][n, k]), lam=lam, secondary=None,
+                 t0=float(c["truth"]["crossing_time_s"][n, k]))
+            for n in range(c["prompt"].shape[0]) for k in range(c["prompt"].shape[1])]
+
+
+def bench_workers(workers, rounds=3):
+    """`pipeline.detect.detect_all` on paper_run.toml's six channels: in-process against a
+    pool of `workers` processes (median wall clock of `rounds`, interleaved)."""
+    from pipeline import detect as detstage
+
+    c = paper_correlations()
     n = int(np.sum(c["valid"]))
     detstage.detect_all(c)  # warm-up (tables, compiled kernels), in this process
     wall = {1: [], workers: []}
@@ -176,6 +196,7 @@ def main():
     bench("A320-like, 2/7/10 km, L1 and B3I", a320, mods)
     bench("40 x 5 m plate, 7 km, L1 and B3I", plate, mods)
     bench("noise only (no crossing)", noise, mods)
+    bench("paper_run.toml: B3I 7 km 350 m/s", paper_channels(), mods)
 
 
 if __name__ == "__main__":
