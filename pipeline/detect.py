@@ -109,8 +109,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             if isinstance(found[key], ValueError):
                 refuse(key, found[key])
     results = {key: found[key] for key, _ in tasks}  # the pairs' order, not the finish's
-    for (n, k), _ in tasks:
-        d = results[n, k]
+    for (n, k), d in results.items():
         out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
         for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s", d.sigma_s),
                          ("chirp_rate_hzps", d.chirp_rate_hzps), ("snr_db", d.snr_db),
