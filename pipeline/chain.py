@@ -14,11 +14,13 @@ refused whole unless ``--overwrite``.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
+from fsrsim import estimators
 from fsrsim.estimators import GeometryError
 
 from . import detect as detstage
@@ -102,12 +104,12 @@ def summary(c, d, det, est_summary, why):
     if truth is not None:
         out["truth"] = truth
         out["error_pos_m"] = err
-        cov = np.array(s["cov"])[:3, :3]
-        e = np.array(err)
-        try:
-            out["error_mahalanobis_pos"] = float(np.sqrt(e @ np.linalg.solve(cov, e)))
-        except np.linalg.LinAlgError:
-            out["error_mahalanobis_pos"] = None
+        # in the position covariance's range (rank 1 for wls and gls at the reference
+        # crossing: `estimators.error_mahalanobis`); None where it has none
+        d, rank, outside = estimators.error_mahalanobis(err, np.array(s["cov"])[:3, :3])
+        out["error_mahalanobis_pos"] = d if math.isfinite(d) else None
+        out["error_mahalanobis_dof"] = rank
+        out["error_outside_cov_m"] = outside
     return out
 
 

@@ -185,7 +185,12 @@ def test_run_and_replay_identical(tmp_path, capsys, a320_t3):
     assert set(s) >= {"estimate", "truth", "error_pos_m"}
     assert s["estimate"]["method"] == "gls"
     assert all(r["detected"] for r in s["detect"]["crossings"])
-    assert s["error_mahalanobis_pos"] < 4.0  # chi with 3 degrees of freedom: p = 0.999
+    # gls reports the position at the first crossing, on that baseline and in the plane:
+    # its position covariance has rank 1, and the distance is a chi with 1 degree of
+    # freedom (p = 0.999: 3.29); the error's part outside that range is rounding
+    assert s["error_mahalanobis_dof"] == 1
+    assert s["error_mahalanobis_pos"] < 3.29
+    assert s["error_outside_cov_m"] < 1e-6
     for name in ("correlations.h5", "detections.h5", "estimate.h5", "summary.json",
                  "report.png"):
         assert (out / name).exists()

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from fsrsim import montecarlo as mc
 from fsrsim.estimators import (METHODS, GeometryError, _paper_design, _plane_setup,
-                               estimate, plane_basis, single)
+                               error_mahalanobis, estimate, plane_basis, single)
 from fsrsim.geometry import PairGeometry, crossing_times_s, target_state
 
 from conftest import NOISELESS_RTOL, SCENARIOS, rel_err, rotation
@@ -384,3 +384,39 @@ def test_exactly_determined_fit_has_no_chi_square(table3, method):
                                     np.array(table3.target_acc_mps2), table3.duration_s)
     e = estimate(cr, method, "ca")
     assert e.dof == 0 and e.chi2[0] == 0.0
+
+
+def test_error_mahalanobis_in_the_covariance_range():
+    # a full-rank covariance: the closed form e^T C^-1 e, three degrees of freedom
+    rng = np.random.default_rng(7)
+    L = rng.normal(size=(3, 3))
+    C = L @ L.T + 0.1 * np.eye(3)
+    e = rng.normal(size=3)
+    d, rank, outside = error_mahalanobis(e, C)
+    assert d == pytest.approx(np.sqrt(e @ np.linalg.solve(C, e)), rel=1e-12)
+    assert (rank, outside) == (3, 0.0)
+    # rank 1, sigma^2 v v^T (the plane's methods at the reference crossing, built as
+    # M C M^T in floating point): e = a v + b w, w orthogonal to v -> d = |a| / sigma,
+    # one degree of freedom, |b| outside
+    v = np.array([0.005, 0.01, 1.0])
+    v /= np.linalg.norm(v)
+    w = np.cross(v, [1.0, 0.0, 0.0])
+    w /= np.linalg.norm(w)
+    M = np.column_stack([v, w])
+    C1 = M @ np.diag([17.2 ** 2, 0.0]) @ M.T
+    d, rank, outside = error_mahalanobis(1.19 * v + 0.3 * w, C1)
+    assert d == pytest.approx(1.19 / 17.2, rel=1e-9)
+    assert rank == 1
+    assert outside == pytest.approx(0.3, rel=1e-9)
+    # rank 2 (in-plane, station errors): a genuinely small eigenvalue (1e-7 of the largest)
+    # is kept
+    u = np.cross(v, w)
+    C2 = C1 + 1e-7 * 17.2 ** 2 * np.outer(u, u)
+    d, rank, _ = error_mahalanobis(1e-3 * u, C2)
+    assert rank == 2 and d == pytest.approx(1e-3 / (17.2 * np.sqrt(1e-7)), rel=1e-6)
+    # nothing to measure against: NaN, no degrees of freedom; a wrong shape is refused
+    assert np.isnan(error_mahalanobis(e, np.zeros((3, 3)))[0])
+    assert error_mahalanobis(e, np.full((3, 3), np.nan))[1:] == (0, pytest.approx(
+        np.linalg.norm(e)))
+    with pytest.raises(ValueError, match=r"cov \(3, 3\)"):
+        error_mahalanobis(e, np.eye(2))
