@@ -102,6 +102,7 @@ from __future__ import annotations
 import contextvars
 import math
 import numbers
+import os
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -1252,11 +1253,25 @@ def _poly(V, coef):
     return out
 
 
+def _blas_one_thread():
+    """True when the environment pins OpenBLAS (numpy's wheels) to one thread
+    (OPENBLAS_NUM_THREADS=1, or OMP_NUM_THREADS=1 without it; `pipeline` sets the first
+    before numpy loads): the row blocks of `_gram` are then only overhead."""
+    env = os.environ
+    v = env.get("OPENBLAS_NUM_THREADS", env.get("GOTO_NUM_THREADS",
+                                                  env.get("OMP_NUM_THREADS")))
+    return v is not None and v.strip() == "1"
+
+
 def _gram(A, r=None):
     """A^T A (and A^T r) of a real (N, n) matrix, by row blocks small enough that OpenBLAS
     runs them on one thread: these products are small, and on a shared machine the
-    threaded path is many times slower than the single-threaded one."""
+    threaded path is many times slower than the single-threaded one. Where BLAS is pinned
+    to one thread (`_blas_one_thread`), in one product each (measured 0.66 x the blocks'
+    time for the (8000, 17) Jacobian of a 4 s window)."""
     N, n = A.shape
+    if _BLAS_ONE_THREAD:
+        return A.T @ A, (A.T @ r if r is not None else None)
     step = max(int(2.0e5 // max(n * n, 1)), 64)
     G = np.zeros((n, n))
     g = np.zeros(n) if r is not None else None
@@ -1267,6 +1282,9 @@ def _gram(A, r=None):
             g += Ai.T @ r[i:i + step]
     return G, g
 
+
+# read once, at import: OpenBLAS reads its thread count when numpy loads
+_BLAS_ONE_THREAD = _blas_one_thread()
 
 # The scattered path's code decorrelation (a taper of the signature's tails): kappa =
 # f_chip / (4 f_carrier), set by `detect` for the duration of a call (a ContextVar: safe with
@@ -1538,6 +1556,9 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
 def _cgram(A, r):
     """A^H A and A^H r of a complex (N, n) matrix, by row blocks (see `_gram`)."""
     N, n = A.shape
+    if _BLAS_ONE_THREAD:
+        Ah = A.conj().T
+        return Ah @ A, Ah @ r
     step = max(int(5.0e4 // max(n * n, 1)), 64)
     G = np.zeros((n, n), complex)
     g = np.zeros(n, complex)
