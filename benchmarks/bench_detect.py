@@ -67,7 +67,7 @@ def run(chans, mod=D):
     out = []
     for c in chans:
         out.append(mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
-                              secondary=c["secondary"]))
+                              secondary=c["secondary"], code_chip_ratio=c.get("ratio")))
     return out
 
 
@@ -127,12 +127,16 @@ def paper_correlations():
 
 def paper_channels():
     """The paper's six channels as `channel` dicts (the NH code already wiped in the file,
-    the data bits left for the detector, as `fsr detect` has them)."""
+    the data bits left for the detector, as `fsr detect` has them), with the code taper
+    `fsr detect` fits for a known signal (code_chip_ratio: B3I's f_chip / f_carrier; the
+    simulated channels' correlator fidelity has the code decorrelation in them)."""
     c = paper_correlations()
     lam = float(c["attrs"]["wavelength_m"])
     t = np.asarray(c["t_s"], float)
+    name = c["attrs"]["signal"]
+    ratio = signals.get(name.decode() if isinstance(name, bytes) else name).code_carrier_ratio
     return [dict(t=t, y=np.asarray(c["prompt"][n, k]), lam=lam, secondary=None,
-                 t0=float(c["truth"]["crossing_time_s"][n, k]))
+                 t0=float(c["truth"]["crossing_time_s"][n, k]), ratio=ratio)
             for n in range(c["prompt"].shape[0]) for k in range(c["prompt"].shape[1])]
 
 
