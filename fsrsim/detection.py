@@ -109,7 +109,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import fft as sp_fft
 from scipy.optimize import brentq
-from scipy.special import gammaln
+from scipy.special import gammaln, i0e, i1e
 
 from .kernels import HAVE_NUMBA
 from .scatter import fresnel_F as _F, rect_field
@@ -2284,16 +2284,54 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     return (cost, exact, th, conv2), tw, yw
 
 
-def _rice_corrected(sig2_c, mean_m2, direct_p2, n_iter=5):
-    """(complex noise variance, direct-path power) from a fit to |y| (amplitude-only): the
-    fit's 2 sigma_A^2 and p^2 are biased by the Rician statistics of |y| = |u + w|,
-    var|y| = sigma^2 / 2 (1 - sigma^2 / (8 |u|^2)) and (E|y|)^2 = |u|^2 + sigma^2 / 2 to
-    second order; mean_m2: the mean of the fitted model's square (|u|^2 + sigma^2 / 2)."""
-    s2 = sig2_c
-    for _ in range(n_iter):
-        u2 = max(mean_m2 - 0.5 * s2, 1e-12)
-        s2 = sig2_c / max(1.0 - s2 / (8.0 * u2), 0.5)
-    return s2, max(direct_p2 - 0.5 * s2, 1e-12)
+_RICE = {}
+
+
+def _rice_mean(K):
+    """E|y| / sigma of a Rician |y| = |A + w| (w complex Gaussian of variance sigma^2),
+    K = A^2 / sigma^2: sqrt(pi / 4) L_1/2(-K), L_1/2 the Laguerre function, in scipy's
+    exponentially scaled Bessel functions."""
+    return math.sqrt(math.pi / 4.0) * ((1.0 + K) * i0e(0.5 * K) + K * i1e(0.5 * K))
+
+
+def _rice_K(r):
+    """The inverse of `_rice_mean`: K for E|y| / sigma = r (any shape; 0 below sqrt(pi) / 2,
+    the Rayleigh mean), by interpolation in a table on K = 0 and 1e-8 .. 1e8 (4001 points
+    a geometric step of 0.9 %: K to 1e-5 of itself)."""
+    if "K" not in _RICE:
+        K = np.concatenate([[0.0], np.geomspace(1e-8, 1e8, 4001)])
+        _RICE["K"], _RICE["h"] = K, _rice_mean(K)
+    return np.interp(r, _RICE["h"], _RICE["K"])
+
+
+def _rice_corrected(sig2_c, m, p):
+    """(complex noise variance, direct-path power) from a fit to |y| (amplitude-only), by
+    the exact Rician moments: the least-squares fit of |y| estimates E|y| sample by sample
+    (m, the fitted model; p, its direct path alone) and its residual variance sigma_A^2 =
+    sig2_c / 2 the mean of var|y| = sigma^2 (1 + K - (E|y| / sigma)^2), K = A^2 / sigma^2
+    the sample's own, K = `_rice_K`(m / sigma). sigma is the root of that equation
+    (bracketed by the high-SNR and the Rayleigh limits of var|y| / sigma^2, 1/2 and
+    1 - pi / 4); the direct path's power is the mean of sigma^2 K(p / sigma). (Before session
+    11 a second-order expansion, which left +0.4 dB in C/N0 at 35 dB-Hz, 5 dB a sample.)"""
+    m = np.abs(np.asarray(m, float))
+    p = np.abs(np.asarray(p, float))
+    s2A = 0.5 * float(sig2_c)
+    if not (s2A > 0.0 and math.isfinite(s2A)):
+        return float(sig2_c), float(np.mean(p ** 2))
+
+    def excess(sig):
+        K = _rice_K(m / sig)
+        return sig * sig * float(np.mean(1.0 + K - _rice_mean(K) ** 2)) - s2A
+
+    lo, hi = math.sqrt(2.0 * s2A), math.sqrt(s2A / (1.0 - 0.25 * math.pi))
+    f_lo, f_hi = excess(lo), excess(hi)
+    if f_lo >= 0.0:  # at the bracket's ends to rounding (the interpolated table)
+        sig = lo
+    elif f_hi <= 0.0:
+        sig = hi
+    else:
+        sig = brentq(excess, lo, hi, xtol=1e-12 * hi, rtol=1e-12)
+    return sig * sig, float(np.mean(sig * sig * _rice_K(p / sig)))
 
 
 def _common_window_rss(t, x, real, cands, half_w, deg):
@@ -2600,7 +2638,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     det.v2_over_d_mps2 = det.chirp_rate_hzps * wavelength_m
     noise_c, direct_p = sig2_c, float(np.mean(np.abs(Pd) ** 2))
     if real:
-        noise_c, direct_p = _rice_corrected(sig2_c, float(np.mean(m ** 2)), direct_p)
+        noise_c, direct_p = _rice_corrected(sig2_c, m, Pd.real)
     with np.errstate(divide="ignore"):
         det.snr_db = (float(10 * np.log10(np.sum(np.abs(S_fit) ** 2) / noise_c))
                       if noise_c > 0 else math.inf)

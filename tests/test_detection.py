@@ -499,22 +499,47 @@ def test_amplitude_only_reaches_its_own_bound():
     _assert_efficient(err, sig_f, crlb_amp, n)
 
 
-def test_amplitude_only_cn0_is_rice_corrected():
+@pytest.mark.parametrize("cn0, n_min, tol_db", [(35.0, 5, 0.15), (40.0, 10, 0.1)])
+def test_amplitude_only_cn0_is_rice_corrected(cn0, n_min, tol_db):
     """|y| = |u + w| is Rician: the fit's 2 var|y| underestimates sigma^2 and its p^2
-    overestimates |u|^2 by sigma^2 / 2 (second order). Truth: the simulated C/N0 (L1 A320 at
-    2 km, 40 dB-Hz, 10 records): the reported C/N0 within 0.12 dB of it on average (its
-    scatter is 0.11 dB a record: 3.4 standard errors), noise_var within 3 %. Without the
-    correction +0.28 dB and 0.98."""
-    rng = np.random.default_rng(7)
+    overestimates |u|^2 (`_rice_corrected`: the exact moments). Truth: the simulated C/N0
+    (L1 A320 at 2 km, 10 records a point; at 35 dB-Hz, 5 dB a sample, about two in three
+    detected amplitude-only): the reported C/N0's mean within tol_db of it (its scatter,
+    0.14 dB a record at 35 and 0.08 at 40: some 3 standard errors), noise_var within 3 %.
+    Measured on 2 x 20 records: -0.02 / +0.00 dB at 35, -0.04 / -0.04 dB at 40; the
+    second-order correction before it +0.42 / +0.43 and +0.03 / +0.04, without any +1.17
+    and +0.28 (session 6)."""
+    rng = np.random.default_rng(7 if cn0 == 40.0 else 8)
     bias, nv = [], []
     for _ in range(10):
-        t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, 40.0, 5.0 + rng.uniform(-0.5, 0.5))
+        t, y, _ = simulate(rng, D.A320_RECTS, L1, 2e3, cn0, 5.0 + rng.uniform(-0.5, 0.5))
         det = D.detect(t, np.abs(y), L1, T_INT, amplitude_only=True)
-        assert det.detected
-        bias.append(det.cn0_dbhz - 40.0)
-        nv.append(det.noise_var / sigma2(40.0))
-    assert abs(np.mean(bias)) < 0.12, np.mean(bias)
+        if det.detected and math.isfinite(det.cn0_dbhz):
+            bias.append(det.cn0_dbhz - cn0)
+            nv.append(det.noise_var / sigma2(cn0))
+    assert len(bias) >= n_min
+    assert abs(np.mean(bias)) < tol_db, np.mean(bias)
     assert np.mean(nv) == pytest.approx(1.0, abs=0.03)
+
+
+def test_rice_moments_are_exact():
+    # `_rice_mean` against scipy.stats.rice (b = A / sigma_r, sigma_r^2 = sigma^2 / 2) and
+    # its inverse `_rice_K`; `_rice_corrected` on a constant amplitude returns the sigma^2
+    # and A^2 whose moments they are (the Rayleigh limit K = 0 too)
+    from scipy import stats
+    for K in (0.0, 0.3, 3.16, 10.0, 100.0):
+        sr = math.sqrt(0.5)  # sigma = 1
+        if K == 0.0:  # Rayleigh (scipy's rice warns at b = 0)
+            mean, var = sr * math.sqrt(math.pi / 2), (4 - math.pi) / 2 * sr ** 2
+        else:
+            mean, var = stats.rice.stats(math.sqrt(K) / sr, scale=sr, moments="mv")
+        assert D._rice_mean(K) == pytest.approx(float(mean), rel=1e-10)
+        assert D._rice_K(D._rice_mean(K)) == pytest.approx(K, rel=1e-4, abs=1e-9)
+        s2, A2 = 0.02, 0.02 * K  # sigma^2 = 0.02: E|y| and var|y| scale with sigma
+        m = np.full(100, math.sqrt(s2) * float(mean))
+        got_s2, got_A2 = D._rice_corrected(2 * s2 * float(var), m, m)
+        assert got_s2 == pytest.approx(s2, rel=1e-6)
+        assert got_A2 == pytest.approx(A2, rel=1e-4, abs=1e-12)
 
 
 def test_residual_direct_phase_is_absorbed():
