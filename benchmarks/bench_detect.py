@@ -6,10 +6,11 @@ near the middle of each record, data bits (GPS) or NH code and bits (BeiDou B3I)
 the detector. Four sets: A320-like planform at 2 to 10 km, the paper-scale 40 x 5 m plate
 at 7 km, noise only, and the paper's own scenario (`data/scenarios/paper_run.toml`
 simulated: B3I, 7 km, 350 m/s, the A320-like planform; its six channels as `fsr detect`
-gets them from the correlations file). Medians of 3 rounds after one warm-up (which also
-builds the tabulated Fresnel integral), wall clock and process CPU time, and the ratio to
-the 1 s target. BLAS is held to one thread (OPENBLAS_NUM_THREADS=1, set before numpy loads): the
-detector's products are small, and threaded BLAS only adds overhead on a shared machine.
+gets them from the correlations file, with the code taper it fits for B3I). Medians of 3
+rounds after one warm-up (which also builds the tabulated Fresnel integral), wall clock
+and process CPU time, and the ratio to the 1 s target. BLAS is held to one thread
+(OPENBLAS_NUM_THREADS=1, set before numpy loads): the detector's products are small, and
+threaded BLAS only adds overhead on a shared machine.
 
 ``python benchmarks/bench_detect.py --compare OLD.py``: also runs another version of
 ``fsrsim/detection.py`` (e.g. ``git show HEAD:fsrsim/detection.py > /tmp/old.py``) on the
@@ -66,8 +67,9 @@ def channel(rng, rects, sig, d_m, cn0, target=True):
 def run(chans, mod=D):
     out = []
     for c in chans:
+        taper = {} if c.get("ratio") is None else dict(code_chip_ratio=c["ratio"])
         out.append(mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
-                              secondary=c["secondary"], code_chip_ratio=c.get("ratio")))
+                              secondary=c["secondary"], **taper))
     return out
 
 

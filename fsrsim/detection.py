@@ -102,7 +102,6 @@ from __future__ import annotations
 import contextvars
 import math
 import numbers
-import os
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -1254,20 +1253,23 @@ def _poly(V, coef):
 
 
 def _blas_one_thread():
-    """True when the environment pins OpenBLAS (numpy's wheels) to one thread
-    (OPENBLAS_NUM_THREADS=1, or OMP_NUM_THREADS=1 without it; `pipeline` sets the first
-    before numpy loads): the row blocks of `_gram` are then only overhead."""
-    env = os.environ
-    v = env.get("OPENBLAS_NUM_THREADS", env.get("GOTO_NUM_THREADS",
-                                                  env.get("OMP_NUM_THREADS")))
-    return v is not None and v.strip() == "1"
+    """True when every BLAS library loaded in this process (numpy's OpenBLAS) runs on one
+    thread, as threadpoolctl reads it from the library itself (`pipeline` pins OpenBLAS to
+    one thread before numpy loads; a caller's numpy imported earlier may not be): the row
+    blocks of `_gram` are then only overhead. False when it cannot tell."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:  # pragma: no cover - a dependency
+        return False
+    blas = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+    return bool(blas) and all(int(i.get("num_threads") or 0) == 1 for i in blas)
 
 
 def _gram(A, r=None):
     """A^T A (and A^T r) of a real (N, n) matrix, by row blocks small enough that OpenBLAS
     runs them on one thread: these products are small, and on a shared machine the
-    threaded path is many times slower than the single-threaded one. Where BLAS is pinned
-    to one thread (`_blas_one_thread`), in one product each (measured 0.66 x the blocks'
+    threaded path is many times slower than the single-threaded one. Where BLAS runs on
+    one thread (`_blas_one_thread`), in one product each (measured 0.66 x the blocks'
     time for the (8000, 17) Jacobian of a 4 s window)."""
     N, n = A.shape
     if _BLAS_ONE_THREAD:
@@ -1283,7 +1285,7 @@ def _gram(A, r=None):
     return G, g
 
 
-# read once, at import: OpenBLAS reads its thread count when numpy loads
+# read once, at import (numpy, and with it its OpenBLAS, is loaded by now)
 _BLAS_ONE_THREAD = _blas_one_thread()
 
 # The scattered path's code decorrelation (a taper of the signature's tails): kappa =
@@ -2294,34 +2296,53 @@ def _rice_mean(K):
     return math.sqrt(math.pi / 4.0) * ((1.0 + K) * i0e(0.5 * K) + K * i1e(0.5 * K))
 
 
-def _rice_K(r):
-    """The inverse of `_rice_mean`: K for E|y| / sigma = r (any shape; 0 below sqrt(pi) / 2,
-    the Rayleigh mean), by interpolation in a table on K = 0 and 1e-8 .. 1e8 (4001 points
-    a geometric step of 0.9 %: K to 1e-5 of itself)."""
+def _rice_tables():
+    """The tables of `_rice_K` and `_rice_var`: K = 0 and 1e-8 .. 1e8 (4002 points, a
+    geometric step of 0.925 %), h = E|y| / sigma and v = var|y| / sigma^2 = 1 + K - h^2."""
     if "K" not in _RICE:
         K = np.concatenate([[0.0], np.geomspace(1e-8, 1e8, 4001)])
-        _RICE["K"], _RICE["h"] = K, _rice_mean(K)
-    return np.interp(r, _RICE["h"], _RICE["K"])
+        h = _rice_mean(K)
+        _RICE.update(K=K, h=h, v=1.0 + K - h * h)
+    return _RICE
+
+
+def _rice_K(r):
+    """The inverse of `_rice_mean`: K for E|y| / sigma = r (any shape; 0 below sqrt(pi) / 2,
+    the Rayleigh mean), by interpolation in `_rice_tables` (K to 6e-6 of itself), and
+    beyond it (r > h(1e8) = 1e4, 80 dB a sample) the asymptote K = r^2 - 1/2."""
+    T = _rice_tables()
+    r = np.asarray(r, float)
+    return np.where(r > T["h"][-1], r * r - 0.5, np.interp(r, T["h"], T["K"]))
+
+
+def _rice_var(r):
+    """var|y| / sigma^2 of a Rician |y| whose E|y| / sigma is r: from 1 - pi / 4 (Rayleigh,
+    r <= sqrt(pi) / 2) to 1/2 (r beyond the table), interpolated in `_rice_tables`."""
+    T = _rice_tables()
+    return np.interp(r, T["h"], T["v"], right=0.5)
 
 
 def _rice_corrected(sig2_c, m, p):
     """(complex noise variance, direct-path power) from a fit to |y| (amplitude-only), by
     the exact Rician moments: the least-squares fit of |y| estimates E|y| sample by sample
     (m, the fitted model; p, its direct path alone) and its residual variance sigma_A^2 =
-    sig2_c / 2 the mean of var|y| = sigma^2 (1 + K - (E|y| / sigma)^2), K = A^2 / sigma^2
-    the sample's own, K = `_rice_K`(m / sigma). sigma is the root of that equation
-    (bracketed by the high-SNR and the Rayleigh limits of var|y| / sigma^2, 1/2 and
-    1 - pi / 4); the direct path's power is the mean of sigma^2 K(p / sigma). (Before session
-    11 a second-order expansion, which left +0.4 dB in C/N0 at 35 dB-Hz, 5 dB a sample.)"""
+    sig2_c / 2 the mean of var|y| = sigma^2 v(m / sigma) (`_rice_var`; v = 1 + K - (E|y| /
+    sigma)^2, K = A^2 / sigma^2 the sample's own). sigma is the root of that equation
+    (bracketed by the high-SNR and the Rayleigh limits of v, 1/2 and 1 - pi / 4); the
+    direct path's power is the mean of sigma^2 K(p / sigma) (`_rice_K`). sig2_c not
+    positive or not finite: returned as it is, with the mean of p^2; m or p not finite:
+    NaN. (Before session 11 a second-order expansion, which left +0.4 dB in C/N0 at
+    35 dB-Hz, 5 dB a sample.)"""
     m = np.abs(np.asarray(m, float))
     p = np.abs(np.asarray(p, float))
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(p))):
+        return math.nan, math.nan
     s2A = 0.5 * float(sig2_c)
     if not (s2A > 0.0 and math.isfinite(s2A)):
         return float(sig2_c), float(np.mean(p ** 2))
 
     def excess(sig):
-        K = _rice_K(m / sig)
-        return sig * sig * float(np.mean(1.0 + K - _rice_mean(K) ** 2)) - s2A
+        return sig * sig * float(np.mean(_rice_var(m / sig))) - s2A
 
     lo, hi = math.sqrt(2.0 * s2A), math.sqrt(s2A / (1.0 - 0.25 * math.pi))
     f_lo, f_hi = excess(lo), excess(hi)

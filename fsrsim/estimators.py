@@ -883,30 +883,35 @@ MODELS = ("ca", "cv", "auto")
 DIM = {"paper": 2, "wls": 2, "gls": 2, "mlplane": 2, "line3d": 3, "ml3d": 3}
 
 
-def error_mahalanobis(err, cov, rtol=1e-9):
+def error_mahalanobis(err, cov, rtol=1e-12):
     """The Mahalanobis distance of an error vector err (n,) under a covariance cov (n, n)
     that may be singular, and where err leaves it.
 
     The plane's methods report the position at the first measured crossing: there the
     target is on that baseline whatever its time error, and in the plane, so their position
-    covariance has rank 1 (wls, gls) or 2, and ``err @ solve(cov, err)`` is rounding noise
-    (or a LinAlgError). The distance is taken in the covariance's range: the eigenvectors
-    whose eigenvalue exceeds rtol times the largest, d^2 = sum_i (v_i . err)^2 / lambda_i,
-    a chi-square with `rank` degrees of freedom for a consistent estimate.
+    covariance has rank 1 (wls, gls without station errors) or 2, and ``err @ solve(cov,
+    err)`` is rounding noise (or a LinAlgError). The distance is taken in the covariance's
+    numerical range: the eigenvectors whose eigenvalue exceeds rtol times the largest
+    (rounding leaves 1e-16 to 1e-14 of it in the null space; a genuine eigenvalue 1.3e-10 of
+    the largest was seen with moving transmitters), d^2 = sum_i (v_i . err)^2 / lambda_i, a
+    chi-square with `rank` degrees of freedom for a consistent estimate.
     Returns (d, rank, outside): outside the norm of err's part in the null space (model
-    error, in err's units: the estimator can say nothing there). NaN, 0, |err| when cov
-    is zero or not finite."""
-    e = np.asarray(err, float)
+    error, in err's units: the estimator says nothing there). (NaN, 0, NaN) when err or cov
+    is not finite, when cov has no positive eigenvalue, or when it has an eigenvalue below
+    -rtol times the largest (not a covariance)."""
+    e = np.ravel(np.asarray(err, float))
     C = np.asarray(cov, float)
+    nan = (float("nan"), 0, float("nan"))
     if C.shape != (e.size, e.size):
         raise ValueError(f"error_mahalanobis: err ({e.size},) needs cov ({e.size}, "
                          f"{e.size}), got {C.shape}")
     if not (np.all(np.isfinite(C)) and np.all(np.isfinite(e))):
-        return float("nan"), 0, float(np.linalg.norm(e))
+        return nan
     lam, V = np.linalg.eigh(0.5 * (C + C.T))
-    keep = lam > rtol * max(float(lam[-1]), 0.0)
-    if not np.any(keep):
-        return float("nan"), 0, float(np.linalg.norm(e))
+    top = float(lam[-1]) if lam.size else 0.0
+    if not top > 0.0 or float(lam[0]) < -rtol * top:
+        return nan
+    keep = lam > rtol * top
     proj = V.T @ e
     d = float(np.sqrt(np.sum(proj[keep] ** 2 / lam[keep])))
     return d, int(np.count_nonzero(keep)), float(np.sqrt(np.sum(proj[~keep] ** 2)))

@@ -106,10 +106,10 @@ def summary(c, d, det, est_summary, why):
         out["error_pos_m"] = err
         # in the position covariance's range (rank 1 for wls and gls at the reference
         # crossing: `estimators.error_mahalanobis`); None where it has none
-        d, rank, outside = estimators.error_mahalanobis(err, np.array(s["cov"])[:3, :3])
-        out["error_mahalanobis_pos"] = d if math.isfinite(d) else None
+        dist, rank, outside = estimators.error_mahalanobis(err, np.array(s["cov"])[:3, :3])
+        out["error_mahalanobis_pos"] = dist if math.isfinite(dist) else None
         out["error_mahalanobis_dof"] = rank
-        out["error_outside_cov_m"] = outside
+        out["error_outside_cov_m"] = outside if math.isfinite(outside) else None
     return out
 
 

@@ -505,7 +505,9 @@ def test_amplitude_only_cn0_is_rice_corrected(cn0, n_min, tol_db):
     overestimates |u|^2 (`_rice_corrected`: the exact moments). Truth: the simulated C/N0
     (L1 A320 at 2 km, 10 records a point; at 35 dB-Hz, 5 dB a sample, about two in three
     detected amplitude-only): the reported C/N0's mean within tol_db of it (its scatter,
-    0.14 dB a record at 35 and 0.08 at 40: some 3 standard errors), noise_var within 3 %.
+    0.14 dB a record at 35 and 0.08 at 40: 2.4 to 4 standard errors), noise_var within 3 %.
+    The 35 dB-Hz point tells the exact correction from the second order; at 40 the two
+    differ by less than tol_db.
     Measured on 2 x 20 records: -0.02 / +0.00 dB at 35, -0.04 / -0.04 dB at 40; the
     second-order correction before it +0.42 / +0.43 and +0.03 / +0.04, without any +1.17
     and +0.28 (session 6)."""
@@ -523,23 +525,39 @@ def test_amplitude_only_cn0_is_rice_corrected(cn0, n_min, tol_db):
 
 
 def test_rice_moments_are_exact():
-    # `_rice_mean` against scipy.stats.rice (b = A / sigma_r, sigma_r^2 = sigma^2 / 2) and
-    # its inverse `_rice_K`; `_rice_corrected` on a constant amplitude returns the sigma^2
-    # and A^2 whose moments they are (the Rayleigh limit K = 0 too)
+    # `_rice_mean` and `_rice_var` against scipy.stats.rice (b = A / sigma_r, sigma_r^2 =
+    # sigma^2 / 2), at the table's nodes and between them (30, 250), and the inverse
+    # `_rice_K`; `_rice_corrected` on a constant amplitude returns the sigma^2 and A^2 whose
+    # moments they are (the Rayleigh limit K = 0 too)
     from scipy import stats
-    for K in (0.0, 0.3, 3.16, 10.0, 100.0):
+    for K in (0.0, 0.3, 3.16, 10.0, 30.0, 100.0, 250.0):
         sr = math.sqrt(0.5)  # sigma = 1
         if K == 0.0:  # Rayleigh (scipy's rice warns at b = 0)
             mean, var = sr * math.sqrt(math.pi / 2), (4 - math.pi) / 2 * sr ** 2
         else:
             mean, var = stats.rice.stats(math.sqrt(K) / sr, scale=sr, moments="mv")
-        assert D._rice_mean(K) == pytest.approx(float(mean), rel=1e-10)
-        assert D._rice_K(D._rice_mean(K)) == pytest.approx(K, rel=1e-4, abs=1e-9)
+        mean, var = float(mean), float(var)
+        assert D._rice_mean(K) == pytest.approx(mean, rel=1e-10)
+        assert D._rice_var(mean) == pytest.approx(var, rel=1e-5)
+        assert D._rice_K(mean) == pytest.approx(K, rel=1e-5, abs=1e-9)
         s2, A2 = 0.02, 0.02 * K  # sigma^2 = 0.02: E|y| and var|y| scale with sigma
-        m = np.full(100, math.sqrt(s2) * float(mean))
-        got_s2, got_A2 = D._rice_corrected(2 * s2 * float(var), m, m)
-        assert got_s2 == pytest.approx(s2, rel=1e-6)
+        m = np.full(100, math.sqrt(s2) * mean)
+        got_s2, got_A2 = D._rice_corrected(2 * s2 * var, m, m)
+        assert got_s2 == pytest.approx(s2, rel=1e-5)
         assert got_A2 == pytest.approx(A2, rel=1e-4, abs=1e-12)
+    # a shadow: half the samples at K = 1 and half at K = 30 (sigma^2 = 0.02), the direct
+    # path at K = 30: the mean of the two variances gives sigma^2 back, p gives A^2
+    h1, h30 = D._rice_mean(1.0), D._rice_mean(30.0)
+    v1, v30 = 1 + 1.0 - h1 ** 2, 1 + 30.0 - h30 ** 2
+    m = math.sqrt(0.02) * np.r_[np.full(50, h1), np.full(50, h30)]
+    got_s2, got_A2 = D._rice_corrected(0.02 * (v1 + v30), m, np.full(100, math.sqrt(0.02) * h30))
+    assert got_s2 == pytest.approx(0.02, rel=1e-5)
+    assert got_A2 == pytest.approx(0.6, rel=1e-4)
+    # beyond the table (100 dB a sample): the asymptote, the power of a unit direct path
+    assert D._rice_K(D._rice_mean(1e10)) == pytest.approx(1e10, rel=1e-9)
+    assert D._rice_corrected(1e-10, np.ones(10), np.ones(10))[1] == pytest.approx(1.0, rel=1e-6)
+    # not finite: NaN, not an exception
+    assert all(math.isnan(v) for v in D._rice_corrected(0.02, np.r_[1.0, np.nan], np.ones(2)))
 
 
 def test_residual_direct_phase_is_absorbed():

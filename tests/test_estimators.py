@@ -414,9 +414,14 @@ def test_error_mahalanobis_in_the_covariance_range():
     C2 = C1 + 1e-7 * 17.2 ** 2 * np.outer(u, u)
     d, rank, _ = error_mahalanobis(1e-3 * u, C2)
     assert rank == 2 and d == pytest.approx(1e-3 / (17.2 * np.sqrt(1e-7)), rel=1e-6)
-    # nothing to measure against: NaN, no degrees of freedom; a wrong shape is refused
-    assert np.isnan(error_mahalanobis(e, np.zeros((3, 3)))[0])
-    assert error_mahalanobis(e, np.full((3, 3), np.nan))[1:] == (0, pytest.approx(
-        np.linalg.norm(e)))
+    # and one 1.3e-10 of the largest (mlplane, moving transmitters) too: rank 2
+    d, rank, _ = error_mahalanobis(1e-3 * u, C1 + 1.3e-10 * 17.2 ** 2 * np.outer(u, u))
+    assert rank == 2 and d == pytest.approx(1e-3 / (17.2 * np.sqrt(1.3e-10)), rel=1e-4)
+    # nothing to measure against (zero, not finite, not a covariance): NaN, no degrees of
+    # freedom; a wrong shape is refused; a (1, 3) error is the (3,) one
+    for bad in (np.zeros((3, 3)), np.full((3, 3), np.nan), np.diag([1.0, 1.0, -1e-3])):
+        d, rank, outside = error_mahalanobis(e, bad)
+        assert np.isnan(d) and rank == 0 and np.isnan(outside)
     with pytest.raises(ValueError, match=r"cov \(3, 3\)"):
         error_mahalanobis(e, np.eye(2))
+    assert error_mahalanobis(e[None, :], C) == error_mahalanobis(e, C)
