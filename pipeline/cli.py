@@ -47,6 +47,14 @@ def _check_seed(args):
         raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
 
 
+def _p_fa_argument(p, when=""):
+    """The detector's --p-fa (checked by `_check_p_fa`); when: the option's condition, as
+    "--level signal", named in its help."""
+    p.add_argument("--p-fa", type=float, default=1e-3,
+                   help="detector false-alarm probability per channel, in (0, 0.5] "
+                   + (f"({when}; " if when else "(") + "default 1e-3)")
+
+
 def _workers_argument(p):
     p.add_argument("--workers", type=int, default=0,
                    help="processes over the pairs for the detection (default 0: one per "
@@ -753,8 +761,7 @@ def build_parser():
     m.add_argument("--level", choices=("crossing", "signal"), default="crossing",
                    help="crossing: Gaussian crossing-time errors from [errors]; signal: every "
                    "trial simulates (correlator fidelity), detects and estimates")
-    m.add_argument("--p-fa", type=float, default=1e-3, help="detector false-alarm "
-                   "probability per channel (--level signal; default 1e-3)")
+    _p_fa_argument(m, "--level signal")
     m.add_argument("--constant-speed", action="store_true", help="(--level signal) the "
                    "constant-speed detector")
     _prior_arguments(m)
@@ -861,7 +868,7 @@ def build_parser():
     pl.add_argument("--kind", choices=("signature", "geometry", "tfmap"), default="signature",
                     help="a pair's signature, the scene, or a pair's detection map with the "
                     "ridge and the detected and true crossings")
-    pl.add_argument("--p-fa", type=float, default=1e-3, help="(tfmap) the detector's p_fa")
+    _p_fa_argument(pl, "tfmap")
     pl.add_argument("--pair", metavar="TX,RX", help="the pair (ids; default: the first "
                     "crossed one)")
     pl.add_argument("--window-s", type=float, default=2.0, help="half-width of the time "
@@ -874,8 +881,7 @@ def build_parser():
     dt = sub.add_parser("detect", help="crossing times from a correlations file (TF ridge "
                         "and Fresnel-signature fit)")
     dt.add_argument("correlations", type=Path)
-    dt.add_argument("--p-fa", type=float, default=1e-3,
-                    help="false-alarm probability per channel (default 1e-3)")
+    _p_fa_argument(dt)
     dt.add_argument("--amplitude-only", action="store_true", help="use |prompt| only")
     dt.add_argument("--constant-speed", action="store_true",
                     help="fit the constant-speed signature (default: the along-track "
@@ -903,8 +909,7 @@ def build_parser():
                        help="estimator (default: the scenario's [estimate] method; replay: "
                        "paper)")
         r.add_argument("--model", choices=MODELS, default=None)
-        r.add_argument("--p-fa", type=float, default=1e-3,
-                       help="detector false-alarm probability per channel (default 1e-3)")
+        _p_fa_argument(r)
         r.add_argument("--constant-speed", action="store_true",
                        help="fit the constant-speed signature (default: the along-track "
                        "acceleration is fitted too)")
@@ -920,8 +925,7 @@ def build_parser():
     cb.add_argument("--cn0", required=True, help="C/N0 values (dB-Hz), comma-separated")
     cb.add_argument("--trials", type=int, default=200, help="trials per C/N0")
     cb.add_argument("--pair", metavar="TX,RX", help="the pair (default: the first crossed)")
-    cb.add_argument("--p-fa", type=float, default=1e-3,
-                    help="detector false-alarm probability per channel (default 1e-3)")
+    _p_fa_argument(cb)
     cb.add_argument("--amplitude-only", action="store_true")
     cb.add_argument("--constant-speed", action="store_true", help="the constant-speed "
                     "detector, against the bound with the speed's change known (zero)")
