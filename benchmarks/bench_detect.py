@@ -112,9 +112,10 @@ def bench(name, chans, mods, rounds=3):
     return res
 
 
-def paper_correlations():
+def paper_correlations(seed=None, cn0=None):
     """data/scenarios/paper_run.toml simulated (`fsr simulate`) and read back: the
-    correlations dict of the paper's six channels (B3I, 7 km, 350 m/s, 45 dB-Hz)."""
+    correlations dict of the paper's six channels (B3I, 7 km, 350 m/s, 45 dB-Hz; seed: the
+    root seed, default the scenario's; cn0: C/N0 in dB-Hz, default the scenario's)."""
     import tempfile
 
     from pipeline import cli, h5io
@@ -122,17 +123,23 @@ def paper_correlations():
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         corr = Path(tmp) / "c.h5"
-        assert cli.main(["simulate", str(root / "data/scenarios/paper_run.toml"), "-o",
-                         str(corr), "--quiet"]) == 0
+        args = ["simulate", str(root / "data/scenarios/paper_run.toml"), "-o", str(corr),
+                "--quiet"]
+        if seed is not None:
+            args += ["--seed", str(seed)]
+        if cn0 is not None:
+            args += ["--set", f"signal.cn0_dbhz={cn0}"]
+        assert cli.main(args) == 0
         return h5io.read_correlations(corr)
 
 
-def paper_channels():
+def paper_channels(seed=None, cn0=None):
     """The paper's six channels as `channel` dicts (the NH code already wiped in the file,
     the data bits left for the detector, as `fsr detect` has them), with the code taper
     `fsr detect` fits for a known signal (code_chip_ratio: B3I's f_chip / f_carrier; the
-    simulated channels' correlator fidelity has the code decorrelation in them)."""
-    c = paper_correlations()
+    simulated channels' correlator fidelity has the code decorrelation in them); seed, cn0:
+    `paper_correlations`'."""
+    c = paper_correlations(seed, cn0)
     lam = float(c["attrs"]["wavelength_m"])
     t = np.asarray(c["t_s"], float)
     name = c["attrs"]["signal"]

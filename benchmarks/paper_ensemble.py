@@ -31,7 +31,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -41,51 +40,28 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_detect import load  # noqa: E402
+from bench_detect import T_INT, load, paper_channels  # noqa: E402
 from fsrsim import detection as D  # noqa: E402
-from fsrsim import signals  # noqa: E402
-from pipeline import cli, h5io  # noqa: E402
 
 
 def channels(runs, cn0):
-    """(t, prompt, wavelength, bit period in samples, code ratio, true t0) of every pair of
-    paper_run.toml simulated at seeds 100 .. 100 + runs - 1."""
-    out = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for s in range(runs):
-            p = Path(tmp) / f"c{s}.h5"
-            args = ["simulate", str(ROOT / "data/scenarios/paper_run.toml"), "-o", str(p),
-                    "--quiet", "--seed", str(100 + s)]
-            if cn0 is not None:
-                args += ["--set", f"signal.cn0_dbhz={cn0}"]
-            assert cli.main(args) == 0
-            c = h5io.read_correlations(p)
-            name = c["attrs"]["signal"]
-            sig = signals.get(name.decode() if isinstance(name, bytes) else name)
-            t = np.asarray(c["t_s"], float)
-            t_int = float(c["attrs"]["t_int_s"])
-            per = D.samples_per_bit(20e-3, t_int)
-            for n in range(c["prompt"].shape[0]):
-                for k in range(c["prompt"].shape[1]):
-                    if c["valid"][n, k]:
-                        out.append((t, np.asarray(c["prompt"][n, k]), sig.wavelength_m, t_int,
-                                    per, sig.code_carrier_ratio,
-                                    float(c["truth"]["crossing_time_s"][n, k])))
-    return out
+    """`bench_detect.paper_channels` at seeds 100 .. 100 + runs - 1, all in one list."""
+    return [c for s in range(runs) for c in paper_channels(100 + s, cn0)]
 
 
 def run(mods, chans):
     """{name: (CPU seconds, errors, sigma_s, sigma_fisher_s, side-minima weights)} of each
     module's detect, interleaved channel by channel (the same machine state for each)."""
     acc = {k: ([0.0], [], [], [], []) for k in mods}
-    for t, y, lam, t_int, per, ratio, t0 in chans:
+    for c in chans:
         for k, mod in mods.items():
             c0 = time.process_time()
-            d = mod.detect(t, y, lam, t_int, bit_period=per, code_chip_ratio=ratio)
+            d = mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
+                           code_chip_ratio=c["ratio"])
             cpu, err, sig, sig_f, side = acc[k]
             cpu[0] += time.process_time() - c0
             if d.detected and math.isfinite(d.time_s):
-                err.append(d.time_s - t0)
+                err.append(d.time_s - c["t0"])
                 sig.append(d.sigma_s)
                 sig_f.append(d.sigma_fisher_s)
                 side.append(d.side_minima_weight)
