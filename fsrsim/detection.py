@@ -166,63 +166,97 @@ def planform_model(rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel_mps2=0.0):
 
 
 _F_TABLE = {}
-_F_X = 64.0  # table range
-_F_H = 1.0 / 2048.0  # table step: linear interpolation error <= h^2 pi |x| / 8 < 5e-6
+_F_X = 64.0  # table range: |x| < 64 (F exact beyond)
+_F_H = 1.0 / 256.0  # table step: cubic Hermite error <= h^4 max|F''''| / 384 < 5e-6
 
 
 def _tables():
-    if "F" not in _F_TABLE:
-        xs = np.arange(-_F_X, _F_X + 2 * _F_H, _F_H)
-        F = _F(xs)
-        dF = _dF(xs)
-        _F_TABLE["F"] = (F[:-1], np.diff(F))
-        _F_TABLE["dF"] = (dF[:-1], np.diff(dF))
-        _F_TABLE["F4"] = np.ascontiguousarray(
-            np.stack([F[:-1], np.diff(F), dF[:-1], np.diff(dF)], axis=1))
-    return _F_TABLE
+    """The table of the tabulated F (`_F_fast`): rows (Re F, Im F, Re E, Im E) at x = n h,
+    n = 0 .. 64 / h + 1, E = dF/dx = exp(-j pi x^2 / 2) (F is odd, E even: |x| looks
+    them up). 512 kB, so that a window's look-ups stay in the core's cache."""
+    if "H" not in _F_TABLE:
+        xs = np.arange(0.0, _F_X + 2.5 * _F_H, _F_H)
+        F, E = _F(xs), _dF(xs)
+        _F_TABLE["H"] = np.ascontiguousarray(np.stack([F.real, F.imag, E.real, E.imag], 1))
+    return _F_TABLE["H"]
 
 
-def _interp_numpy(name, exact, x):
-    """The twin of `_interp_kernel`: linear interpolation in the table, exact outside."""
-    tab, slope = _tables()[name]
+def _as_pairs(z):
+    """A contiguous complex array as its (.., 2) float view (real, imaginary), which shares
+    its memory: the compiled kernels' complex arguments and outputs."""
+    z = np.ascontiguousarray(z, dtype=complex)
+    return z.view(np.float64).reshape(z.shape + (2,))
+
+
+def _hermite_numpy(x, want_e):
+    """The twin of `_hermite_F` / `_hermite_FE` for |x| < 64 (array x): (F, E or None),
+    the same look-ups and arithmetic in the same order (so equal to the last bit)."""
+    tab = _tables()
+    h, inv_h = _F_H, 1.0 / _F_H
+    a = np.abs(x)
+    u = a * inv_h
+    n = u.astype(np.intp)
+    t = u - n
+    om = 1.0 - t
+    h00 = (1.0 + 2.0 * t) * om * om
+    h01 = t * t * (3.0 - 2.0 * t)
+    h10 = h * t * om * om
+    h11 = -h * t * t * om
+    r0, r1 = tab[n], tab[n + 1]
+    neg = x < 0.0
+    fr = h00 * r0[..., 0] + h10 * r0[..., 2] + h01 * r1[..., 0] + h11 * r1[..., 2]
+    fi = h00 * r0[..., 1] + h10 * r0[..., 3] + h01 * r1[..., 1] + h11 * r1[..., 3]
+    F = np.where(neg, -fr, fr) + 1j * np.where(neg, -fi, fi)
+    if not want_e:
+        return F, None
+    p0 = math.pi * (n * h)
+    p1 = math.pi * ((n + 1) * h)
+    er = h00 * r0[..., 2] + h10 * (p0 * r0[..., 3]) + h01 * r1[..., 2] + h11 * (p1 * r1[..., 3])
+    ei = h00 * r0[..., 3] - h10 * (p0 * r0[..., 2]) + h01 * r1[..., 3] - h11 * (p1 * r1[..., 2])
+    return F, er + 1j * ei
+
+
+def _interp_numpy(which, x):
+    """The twin of `_interp_kernel`: F (which 0) or E = dF/dx (which 1) at x (any shape)
+    by cubic Hermite interpolation in the table (`_hermite_numpy`), exact for |x| >= 64."""
     x = np.asarray(x, float)
-    if x.size and (x.min() < -_F_X or x.max() >= _F_X):
+    exact = _dF if which else _F
+    inside = np.abs(x) < _F_X
+    if not inside.all():
         out = np.empty(x.shape, complex)
-        inside = (x >= -_F_X) & (x < _F_X)
-        out[inside] = _interp_numpy(name, exact, x[inside])
+        out[inside] = _interp_numpy(which, x[inside])
         out[~inside] = exact(x[~inside])
         return out
-    u = (x + _F_X) * (1.0 / _F_H)
-    i = u.astype(np.intp)
-    return tab[i] + slope[i] * (u - i)
+    F, E = _hermite_numpy(x, which == 1)
+    return E if which else F
 
 
-def _interp(name, exact, x):
-    """Tabulated F or dF/dx at x (any shape): the compiled kernel when numba is there and x
-    is inside the table, else `_interp_numpy`."""
+def _interp(which, x):
+    """Tabulated F (which 0) or dF/dx (which 1) at x (any shape): the compiled kernel when
+    numba is there and x is inside the table, else `_interp_numpy`."""
     x = np.asarray(x, float)
     if not HAVE_NUMBA or x.size < 64:
-        return _interp_numpy(name, exact, x)
-    tab, slope = _tables()[name]
+        return _interp_numpy(which, x)
     flat = np.ascontiguousarray(x).ravel()
     out = np.empty(flat.size, complex)
-    if not _interp_kernel(flat, tab, slope, _F_X, 1.0 / _F_H, out):
-        return _interp_numpy(name, exact, x)
+    if not _interp_kernel(flat, _tables(), _F_X, _F_H, 1.0 / _F_H, which, _as_pairs(out)):
+        return _interp_numpy(which, x)
     return out.reshape(x.shape)
 
 
 def _F_fast(x):
-    """F(x) by linear interpolation in a table (|x| < 64, step 1/2048; error below 5e-6)
-    and exactly beyond: several times faster than `fresnel`, for the searches (the final
-    fit and its Fisher information use the exact F)."""
-    return _interp("F", _F, x)
+    """F(x) by cubic Hermite interpolation in a table of F and its derivative E at steps of
+    1/256 (|x| < 64; error below 5e-6, below 1e-6 for |x| < 35) and exactly beyond: several
+    times faster than `fresnel`, for the searches and the intermediate fits (the final fit
+    and its Fisher information use the exact F)."""
+    return _interp(0, x)
 
 
 def _dF_fast(x):
-    """dF/dx = exp(-j pi x^2 / 2) from the same kind of table (error below
-    (h^2 / 8) (pi x)^2, 1e-4 at |x| = 20): for the searches' chirp template and the
+    """dF/dx = E(x) = exp(-j pi x^2 / 2) from the same table (Hermite with E' = -j pi x E;
+    error below 1e-4 for |x| < 35, 1e-3 at 64): for the searches' chirp template and the
     intermediate fits' Jacobian only."""
-    return _interp("dF", _dF, x)
+    return _interp(1, x)
 
 
 def _dF(x):
@@ -249,9 +283,8 @@ def _G_fast(xa, xis):
                          f"{xis.shape}")
     if not HAVE_NUMBA or xa.size * xis.shape[1] < 64:
         return _G_numpy(xa, xis)
-    tab, slope = _tables()["F"]
     out = np.empty((xa.shape[0], xis.shape[1], xa.shape[1]), complex)
-    if not _G_kernel(xa, xis, tab, slope, _F_X, 1.0 / _F_H, out):
+    if not _G_kernel(xa, xis, _tables(), _F_X, _F_H, 1.0 / _F_H, _as_pairs(out)):
         return _G_numpy(xa, xis)
     return out
 
@@ -259,62 +292,117 @@ def _G_fast(xa, xis):
 # Compiled kernels (numba, module level, cached) of the searches' and fits' hot loops; their
 # plain-numpy twins are `_interp_numpy`, `_G_numpy` and `_Fit._eval_numpy`
 # (tests/test_detection.py checks that they agree). FSRSIM_NO_NUMBA=1 (fsrsim.kernels)
-# selects the twins.
+# selects the twins. Complex values are (.., 2) float arrays (real, imaginary), each
+# complex product written out as numba's own (a c - b d, a d + b c) and a product by a
+# real number without its zero imaginary part: the results of complex arithmetic to the
+# last bit (signed zeros aside) at about half the cost.
 
 
-def _interp_kernel_py(x, tab, slope, x0, inv_h, out):
-    """out[k] = tab[i] + slope[i] (u - i), u = (x[k] + x0) inv_h, i = floor(u); False (out
-    unfinished) as soon as some x[k] is outside [-x0, x0)."""
+def _hermite_F_py(tab, h, inv_h, z):
+    """(Re F, Im F) at z (|z| < 64) by cubic Hermite interpolation in `_tables`' rows n and
+    n + 1 around |z| (F' = E); F is odd."""
+    u = abs(z) * inv_h
+    n = int(u)
+    t = u - n
+    om = 1.0 - t
+    h00 = (1.0 + 2.0 * t) * om * om
+    h01 = t * t * (3.0 - 2.0 * t)
+    h10 = h * t * om * om
+    h11 = -h * t * t * om
+    fr = h00 * tab[n, 0] + h10 * tab[n, 2] + h01 * tab[n + 1, 0] + h11 * tab[n + 1, 2]
+    fi = h00 * tab[n, 1] + h10 * tab[n, 3] + h01 * tab[n + 1, 1] + h11 * tab[n + 1, 3]
+    if z < 0.0:
+        return -fr, -fi
+    return fr, fi
+
+
+def _hermite_FE_py(tab, h, inv_h, z):
+    """(Re F, Im F, Re E, Im E) at z (|z| < 64): `_hermite_F` and E = dF/dx (even) by the
+    same interpolation with E' = -j pi x E at the two nodes."""
+    u = abs(z) * inv_h
+    n = int(u)
+    t = u - n
+    om = 1.0 - t
+    h00 = (1.0 + 2.0 * t) * om * om
+    h01 = t * t * (3.0 - 2.0 * t)
+    h10 = h * t * om * om
+    h11 = -h * t * t * om
+    e0r = tab[n, 2]
+    e0i = tab[n, 3]
+    e1r = tab[n + 1, 2]
+    e1i = tab[n + 1, 3]
+    fr = h00 * tab[n, 0] + h10 * e0r + h01 * tab[n + 1, 0] + h11 * e1r
+    fi = h00 * tab[n, 1] + h10 * e0i + h01 * tab[n + 1, 1] + h11 * e1i
+    p0 = math.pi * (n * h)
+    p1 = math.pi * ((n + 1) * h)
+    er = h00 * e0r + h10 * (p0 * e0i) + h01 * e1r + h11 * (p1 * e1i)
+    ei = h00 * e0i - h10 * (p0 * e0r) + h01 * e1i - h11 * (p1 * e1r)
+    if z < 0.0:
+        return -fr, -fi, er, ei
+    return fr, fi, er, ei
+
+
+if HAVE_NUMBA:
+    _hermite_F = numba.njit(cache=True, error_model="numpy", inline="always")(_hermite_F_py)
+    _hermite_FE = numba.njit(cache=True, error_model="numpy", inline="always")(_hermite_FE_py)
+else:  # pragma: no cover
+    _hermite_F = _hermite_F_py
+    _hermite_FE = _hermite_FE_py
+
+
+def _interp_kernel_py(x, tab, x0, h, inv_h, which, out):
+    """out[k] = F(x[k]) (which 0) or E(x[k]) (which 1) of the table (`_hermite_F`,
+    `_hermite_FE`); out (n, 2) float. False (out unfinished) as soon as some |x[k]| >= x0."""
     for k in range(x.shape[0]):
         xk = x[k]
-        if not (-x0 <= xk < x0):
+        if not abs(xk) < x0:
             return False
-        u = (xk + x0) * inv_h
-        i = int(u)
-        out[k] = tab[i] + slope[i] * (u - i)
+        if which == 0:
+            fr, fi = _hermite_F(tab, h, inv_h, xk)
+            out[k, 0] = fr
+            out[k, 1] = fi
+        else:
+            fr, fi, er, ei = _hermite_FE(tab, h, inv_h, xk)
+            out[k, 0] = er
+            out[k, 1] = ei
     return True
 
 
-def _G_kernel_py(xa, xis, tab, slope, x0, inv_h, out):
-    """out[r, p, n] = F(xa[r, n] + xis[r, p]) - F(xa[r, n] - xis[r, p]), each F by the
-    table look-up of `_interp_kernel`; False (out unfinished) as soon as an argument leaves
-    [-x0, x0)."""
+def _G_kernel_py(xa, xis, tab, x0, h, inv_h, out):
+    """out[r, p, n] = F(xa[r, n] + xis[r, p]) - F(xa[r, n] - xis[r, p]) of the table
+    (`_hermite_F`); out (R, P, N, 2) float. False (out unfinished) as soon as an argument
+    leaves (-x0, x0)."""
     for r in range(xa.shape[0]):
         for p in range(xis.shape[1]):
             xi = xis[r, p]
             for n in range(xa.shape[1]):
                 xp = xa[r, n] + xi
                 xm = xa[r, n] - xi
-                if not (-x0 <= xp < x0 and -x0 <= xm < x0):
+                if not (abs(xp) < x0 and abs(xm) < x0):
                     return False
-                up = (xp + x0) * inv_h
-                ip = int(up)
-                um = (xm + x0) * inv_h
-                im = int(um)
-                out[r, p, n] = ((tab[ip] + slope[ip] * (up - ip))
-                                - (tab[im] + slope[im] * (um - im)))
+                pr, pi = _hermite_F(tab, h, inv_h, xp)
+                mr, mi = _hermite_F(tab, h, inv_h, xm)
+                out[r, p, n, 0] = pr - mr
+                out[r, p, n, 1] = pi - mi
     return True
 
 
 def _eval_kernel_py(t, t_ref, scale, dt0, alpha, beta, slope, xi, c, dco, real, kappa,
-                    tab4, x0, inv_h, jac, m, Jr, S_out, P_out):
-    """`_Fit.eval` sample by sample: the model m, S, the direct path (P_out, complex; its
-    real part for real input) and, with jac, the Jacobian into Jr in `_Fit`'s parameter
-    order: (N, n_par) for real input, (2 N, n_par) for complex input (rows N + k the
-    imaginary parts of rows k: the real form whose Gram matrix is Re J^H J). tab4 (n, 4):
-    the F table, its slopes, the dF table, its slopes (`_tables`' "F4": one cache line per
-    look-up). The signature is S = sum_i c_i [F(x + xi_i) - F(x - xi_i)], tapered by the
-    code correlation when kappa > 0. False when some argument of F leaves the table (the
-    caller falls back to the twin)."""
+                    tab, x0, h, inv_h, jac, m, Jr, S_out, P_out):
+    """`_Fit.eval` sample by sample, in real arithmetic: the model m, S, the direct path
+    (P_out; its real part for real input) and, with jac, the Jacobian into Jr in `_Fit`'s
+    parameter order: (N, n_par) for real input, (2 N, n_par) for complex input (rows N + k
+    the imaginary parts of rows k: the real form whose Gram matrix is Re J^H J). c (K, 2)
+    the gains, m, S_out and P_out (N, 2) (real, imaginary); F and E = dF/dx from the table
+    (`_hermite_F`, `_hermite_FE`). The signature is S = sum_i c_i [F(x + xi_i) -
+    F(x - xi_i)], tapered by the code correlation when kappa > 0. False when some argument
+    of F leaves the table (the caller falls back to the twin)."""
     N = t.shape[0]
     K = xi.shape[0]
     nS = 2 + 3 * K
     nd = dco.shape[0] // 2 if not real else dco.shape[0]
-    row = np.zeros(nS + 1, np.complex128)
-    dco_c = np.zeros(nd, np.complex128)
-    if not real:
-        for q in range(nd):
-            dco_c[q] = dco[2 * q] + 1j * dco[2 * q + 1]
+    rr = np.zeros(nS + 1)  # dS/dtheta of this sample: real and imaginary parts
+    ri = np.zeros(nS + 1)
     for k in range(N):
         tau = t[k] - t_ref - dt0
         if slope:
@@ -323,88 +411,116 @@ def _eval_kernel_py(t, t_ref, scale, dt0, alpha, beta, slope, xi, c, dco, real, 
         else:
             x = alpha * tau
             dxdt = alpha
-        s = 0j
-        dDs = 0j
+        sr = 0.0
+        si = 0.0
+        er = 0.0  # dS/dx before the taper
+        ei = 0.0
         for i in range(K):
             xp = x + xi[i]
             xm = x - xi[i]
-            if not (-x0 <= xp < x0 and -x0 <= xm < x0):
+            if not (abs(xp) < x0 and abs(xm) < x0):
                 return False
-            up = (xp + x0) * inv_h
-            ip = int(up)
-            fp = up - ip
-            um = (xm + x0) * inv_h
-            im = int(um)
-            fm = um - im
-            G = (tab4[ip, 0] + tab4[ip, 1] * fp) - (tab4[im, 0] + tab4[im, 1] * fm)
-            s += c[i] * G
+            cr = c[i, 0]
+            ci = c[i, 1]
             if jac:
-                Dp = tab4[ip, 2] + tab4[ip, 3] * fp
-                Dm = tab4[im, 2] + tab4[im, 3] * fm
-                dDs += c[i] * (Dp - Dm)
-                row[2 + i] = c[i] * (Dp + Dm)
-                row[2 + K + 2 * i] = G
-                row[3 + K + 2 * i] = 1j * G
+                fpr, fpi, dpr, dpi = _hermite_FE(tab, h, inv_h, xp)
+                fmr, fmi, dmr, dmi = _hermite_FE(tab, h, inv_h, xm)
+            else:
+                fpr, fpi = _hermite_F(tab, h, inv_h, xp)
+                fmr, fmi = _hermite_F(tab, h, inv_h, xm)
+            gr = fpr - fmr
+            gi = fpi - fmi
+            sr += cr * gr - ci * gi
+            si += cr * gi + ci * gr
+            if jac:
+                ar = dpr - dmr
+                ai = dpi - dmi
+                er += cr * ar - ci * ai
+                ei += cr * ai + ci * ar
+                br = dpr + dmr
+                bi = dpi + dmi
+                rr[2 + i] = cr * br - ci * bi
+                ri[2 + i] = cr * bi + ci * br
+                rr[2 + K + 2 * i] = gr
+                ri[2 + K + 2 * i] = gi
+                rr[3 + K + 2 * i] = -gi
+                ri[3 + K + 2 * i] = gr
         if jac:
-            row[0] = -dxdt * dDs
-            row[1] = tau * dDs
-            row[nS] = tau * tau * dDs
+            rr[0] = -dxdt * er
+            ri[0] = -dxdt * ei
+            rr[1] = tau * er
+            ri[1] = tau * ei
+            t2 = tau * tau
+            rr[nS] = t2 * er
+            ri[nS] = t2 * ei
         if kappa > 0.0:  # the code taper of the tails: S -> T(x) S
             q2 = kappa * x * x
             T = 1.0 - q2 if q2 < 1.0 else 0.0
             dT = -2.0 * kappa * x if q2 < 1.0 else 0.0
             if jac:
-                g = s * dT
+                hr = sr * dT
+                hi = si * dT
                 for col in range(nS + 1):
-                    row[col] *= T
-                row[0] += g * (-dxdt)
-                row[1] += g * tau
-                row[nS] += g * tau * tau
-            s = T * s
-        u = 1.0 + s
+                    rr[col] *= T
+                    ri[col] *= T
+                rr[0] += hr * (-dxdt)
+                ri[0] += hi * (-dxdt)
+                rr[1] += hr * tau
+                ri[1] += hi * tau
+                rr[nS] += hr * tau * tau
+                ri[nS] += hi * tau * tau
+            sr = T * sr
+            si = T * si
+        ur = 1.0 + sr
+        ui = si
         v = (t[k] - t_ref) / scale
-        S_out[k] = s
+        S_out[k, 0] = sr
+        S_out[k, 1] = si
         if real:
             p = 0.0
             vq = 1.0
             for q in range(nd):
                 p += dco[q] * vq
                 vq *= v
-            au = max(abs(u), 1e-12)
-            m[k] = p * au
-            P_out[k] = p
+            au = max(math.hypot(ur, ui), 1e-12)
+            m[k, 0] = p * au
+            m[k, 1] = 0.0
+            P_out[k, 0] = p
+            P_out[k, 1] = 0.0
             if jac:
                 w = p / au
                 for col in range(nS):
-                    Jr[k, col] = w * (u.real * row[col].real + u.imag * row[col].imag)
+                    Jr[k, col] = w * (ur * rr[col] + ui * ri[col])
                 vq = 1.0
                 for q in range(nd):
                     Jr[k, nS + q] = vq * au
                     vq *= v
                 if slope:
-                    Jr[k, nS + nd] = w * (u.real * row[nS].real + u.imag * row[nS].imag)
+                    Jr[k, nS + nd] = w * (ur * rr[nS] + ui * ri[nS])
         else:
-            Pd = 0j
+            pr = 0.0
+            pi = 0.0
             vq = 1.0
             for q in range(nd):
-                Pd += dco_c[q] * vq
+                pr += dco[2 * q] * vq
+                pi += dco[2 * q + 1] * vq
                 if jac:
-                    Jr[k, nS + 2 * q] = vq * u.real
-                    Jr[N + k, nS + 2 * q] = vq * u.imag
-                    Jr[k, nS + 2 * q + 1] = -vq * u.imag
-                    Jr[N + k, nS + 2 * q + 1] = vq * u.real
+                    Jr[k, nS + 2 * q] = vq * ur
+                    Jr[N + k, nS + 2 * q] = vq * ui
+                    Jr[k, nS + 2 * q + 1] = -vq * ui
+                    Jr[N + k, nS + 2 * q + 1] = vq * ur
                 vq *= v
-            m[k] = Pd * u
-            P_out[k] = Pd
+            m[k, 0] = pr * ur - pi * ui
+            m[k, 1] = pr * ui + pi * ur
+            P_out[k, 0] = pr
+            P_out[k, 1] = pi
             if jac:
                 for col in range(nS):
-                    z = Pd * row[col]
-                    Jr[k, col] = z.real
-                    Jr[N + k, col] = z.imag
+                    Jr[k, col] = pr * rr[col] - pi * ri[col]
+                    Jr[N + k, col] = pr * ri[col] + pi * rr[col]
                 if slope:
-                    z = Pd * row[nS]
-                    Jr[k, nS + 2 * nd] = z.real
-                    Jr[N + k, nS + 2 * nd] = z.imag
+                    Jr[k, nS + 2 * nd] = pr * rr[nS] - pi * ri[nS]
+                    Jr[N + k, nS + 2 * nd] = pr * ri[nS] + pi * rr[nS]
     return True
 
 
@@ -1369,10 +1485,10 @@ class _Fit:
         Jr = (np.empty((N if self.real else 2 * N, self.n_par)) if jac else self._dummy_r)
         ok = _eval_kernel(self.t, float(self.t_ref), float(self.scale), float(dt0),
                           float(alpha), self.beta(th), self.slope,
-                          np.ascontiguousarray(xi, dtype=float),
-                          np.ascontiguousarray(c, dtype=complex),
+                          np.ascontiguousarray(xi, dtype=float), _as_pairs(c),
                           np.ascontiguousarray(dco, dtype=float), self.real, self.kappa,
-                          _tables()["F4"], _F_X, 1.0 / _F_H, bool(jac), m, Jr, S, Pd)
+                          _tables(), _F_X, _F_H, 1.0 / _F_H, bool(jac), _as_pairs(m), Jr,
+                          _as_pairs(S), _as_pairs(Pd))
         if not ok:
             return None
         if self.real:

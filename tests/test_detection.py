@@ -1029,13 +1029,28 @@ def test_compiled_fit_model_matches_its_numpy_twin(real, K, slope, kappa):
 
 @pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
 def test_compiled_fresnel_table_matches_its_numpy_twin_and_the_exact_F():
-    # inside the table the kernel, beyond it (|x| >= 64) the twin with the exact F
+    # inside the table the kernel, beyond it (|x| >= 64) the twin with the exact F: the same
+    # look-ups and arithmetic, so equal to the last bit
     for x in (np.linspace(-50.0, 50.0, 20001), np.linspace(-70.0, 70.0, 20001)):
-        np.testing.assert_allclose(D._F_fast(x), D._interp_numpy("F", D._F, x), rtol=0,
-                                   atol=1e-14)
-    # and the table's own error, h^2 pi |x| / 8 (h = 1/2048): below 5e-6 for |x| <= 50
-    x = np.linspace(-50.0, 50.0, 20001)
-    np.testing.assert_allclose(D._F_fast(x), D._F(x), rtol=0, atol=5e-6)
+        for which, fast in ((0, D._F_fast), (1, D._dF_fast)):
+            np.testing.assert_array_equal(fast(x), D._interp_numpy(which, x))
+    py = np.empty((50, 2))  # the kernel's source, run by the interpreter
+    assert D._interp_kernel_py(x[:50] * 0.5, D._tables(), D._F_X, D._F_H, 1.0 / D._F_H, 0, py)
+    np.testing.assert_array_equal(py[:, 0] + 1j * py[:, 1], D._interp_numpy(0, x[:50] * 0.5))
+    # the table's own error against the closed forms: cubic Hermite interpolation between
+    # nodes h = 1/256 apart, F's error below h^4 max|d4F/dx4| / 384 = h^4 (pi |x|)^3 / 384
+    # (4.9e-6 at |x| = 64, 8.1e-7 at 35), E's below h^4 (pi |x|)^4 / 384 (9.5e-6 at 20)
+    x = np.linspace(-63.99, 63.99, 400001)
+    h = D._F_H
+    for lim in (64.0, 35.0, 10.0):
+        inside = np.abs(x) < lim
+        bound = h ** 4 * (np.pi * lim) ** 3 / 384
+        err = np.abs(D._F_fast(x[inside]) - D._F(x[inside]))
+        assert err.max() <= bound
+        assert err.max() >= 0.5 * bound  # the bound is tight: the interpolation is cubic
+    inside = np.abs(x) < 20.0
+    assert np.abs(D._dF_fast(x[inside]) - D._dF(x[inside])).max() <= h ** 4 * (
+        np.pi * 20.0) ** 4 / 384
 
 
 @pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
@@ -1046,30 +1061,30 @@ def test_compiled_template_kernel_matches_its_numpy_twin():
     rng = np.random.default_rng(41)
     xa = np.sort(rng.uniform(-40.0, 40.0, (5, 700)), axis=1)
     xis = rng.uniform(0.05, 3.0, (5, 4))
-    tab, slope = D._tables()["F"]
+    tab, args = D._tables(), (D._F_X, D._F_H, 1.0 / D._F_H)
     got = np.empty((5, 4, 700), complex)
-    assert D._G_kernel(xa, xis, tab, slope, D._F_X, 1.0 / D._F_H, got)  # the compiled path
+    assert D._G_kernel(xa, xis, tab, *args, D._as_pairs(got))  # the compiled path
     np.testing.assert_array_equal(got, D._G_numpy(xa, xis))
     np.testing.assert_array_equal(D._G_fast(xa, xis), got)
     np.testing.assert_array_equal(D._G_fast(xa[:1, :10], xis[:1, :2]),  # small: the twin
                                   got[:1, :2, :10])
     py = np.empty((2, 4, 50), complex)  # the kernel's source, run by the interpreter
-    assert D._G_kernel_py(xa[:2, :50].copy(), xis[:2], tab, slope, D._F_X, 1.0 / D._F_H, py)
+    assert D._G_kernel_py(xa[:2, :50].copy(), xis[:2], tab, *args, D._as_pairs(py))
     np.testing.assert_array_equal(py, got[:2, :, :50])
     # one argument beyond the table, on either side: the kernel refuses (False), the twin
     for x_out, xi in ((D._F_X - 0.5, 1.0), (-D._F_X + 0.5, 1.0)):  # x + xi, x - xi out
         edge = np.array([[0.0, x_out]])
-        assert not D._G_kernel(edge, np.array([[xi]]), tab, slope, D._F_X, 1.0 / D._F_H,
-                               np.empty((1, 1, 2), complex))
+        assert not D._G_kernel(edge, np.array([[xi]]), tab, *args, np.empty((1, 1, 2, 2)))
     # each row its own half-lengths, against the table-free closed form to the table's error
+    # (two look-ups at |x| <= 43: 2 h^4 (pi 43)^3 / 384 = 3e-6)
     want = D._F(xa[:, None, :] + xis[:, :, None]) - D._F(xa[:, None, :] - xis[:, :, None])
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
-    # some arguments beyond the table: the twin, the exact F there (the table's error of
-    # two look-ups near |x| = 64, 2 x h^2 pi |x| / 8 = 1.2e-5, inside)
+    np.testing.assert_allclose(got, want, rtol=0, atol=3e-6)
+    # some arguments beyond the table: the twin, the exact F there (two look-ups near
+    # |x| = 64, 2 x 4.9e-6, inside)
     wide = xa * 1.7
     np.testing.assert_array_equal(D._G_fast(wide, xis), D._G_numpy(wide, xis))
     np.testing.assert_allclose(D._G_fast(wide, xis), D._F(wide[:, None, :] + xis[:, :, None])
-                               - D._F(wide[:, None, :] - xis[:, :, None]), rtol=0, atol=2e-5)
+                               - D._F(wide[:, None, :] - xis[:, :, None]), rtol=0, atol=1e-5)
 
 
 def test_matched_filter_direct_lags_equal_the_fft_correlation():
