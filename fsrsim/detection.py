@@ -843,8 +843,8 @@ class Detection:
     gains: (K,) complex c_i; alpha_per_s: a v (1/s). noise_var: measured complex sigma^2.
     cn0_dbhz: |P|^2 / (sigma^2 T_int) from the fit. v2_over_d_mps2: mu lambda = v^2 / d.
     converged: the refinement converged. False either when the fit failed (the
-    matched-filter estimate is reported and sigma_s is NaN) or when only the final polish
-    with the exact Fresnel integrals stopped short (the fit's estimate and sigma reported).
+    matched-filter estimate is reported and sigma_s is NaN) or when the final fit stopped
+    at its iteration cap (the fit's estimate and sigma reported).
     chi2_dof: residual chi-square per degree of freedom of the fit against the record-wide
     noise level (about 1 when the model fits). tf_map: the detection map when asked for.
     beta_per_s2: the chirp-rate slope of x = alpha tau + beta tau^2 (0 with
@@ -2165,8 +2165,8 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     `_xi_scan`; K = 2 is kept when it lowers the chi-square by more than chi2_sel;
     (3) `_xi_scan`, then `_alpha_scan` with the chosen model over +-3 % on 0.4 W and over +-2
     of those steps on W (half-cycle steps), and Levenberg-Marquardt from the best point;
-    (4) the final Levenberg-Marquardt fit on the samples themselves, polished with the
-    exact F; with the slope (an along-track acceleration), the best of the fit from (3)'s
+    (4) the final Levenberg-Marquardt fit on the samples themselves (its cost and, in
+    `_detect`, its information with the exact F); with the slope (an along-track acceleration), the best of the fit from (3)'s
     constant-speed solution and of continuations in the window (windows growing by 1.5, the
     slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window clipped
     by the record) and, for a clear ridge, from the joint scans of (1c); where those fits
@@ -2397,9 +2397,12 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
             if r_s[1].K == 2 and max(b_f) - min(b_f) > 1.0 / (r_s[2][1] * W ** 3):
                 r_s = _beta_profile(r_s)
         cost, fit, th, conv, tw, yw = r_s
+    # the solution with the exact F: its cost here, its Fisher information in `_detect`.
+    # (No polish: the tabulated F's error, below 8e-7 for |x| < 35 and 5e-6 at 64, is
+    # 1e-5 of the noise at 45 dB-Hz; a polish with the exact F moved t0 by 0.5 % of its
+    # sigma (median, 1.3 % at most, 24 channels of paper_run.toml), the fit's own stop.)
     exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
-    th, cost, conv2 = _lm(exact, yw, th, max_iter=20)  # polish with the exact F
-    return (cost, exact, th, conv2), tw, yw
+    return (exact.residual(th, yw)[1], exact, th, conv), tw, yw
 
 
 _RICE = {}
