@@ -1598,9 +1598,6 @@ def _normal(J, r, real):
     return _gram(Jr, rr)
 
 
-LM_LINE_SEARCH = 4.0
-
-
 def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the real parameter vector.
 
@@ -1618,7 +1615,6 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
     lam = 1e-4
     converged = False
     n = y.size
-    prev = None
     for _ in range(max_iter):
         dg = np.diag(A).copy()
         dg[dg <= 0] = 1.0
@@ -1659,27 +1655,6 @@ def _lm(fit, y, th, max_iter=40, t0_tol=1e-2, dec_tol=None):
         if not accepted:
             converged = True  # no descent direction left: at a minimum to working precision
             break
-        if LM_LINE_SEARCH:
-            # the cost along the step, a parabola through the cost at th, its slope there
-            # (-2 g.step) and the cost at th + step: where the residual's curvature, which
-            # Gauss-Newton leaves out, is not small, the steps overshoot (zig-zag) or fall
-            # short (creep) along a curved valley; one more evaluation at the parabola's
-            # minimum, kept when lower
-            s0 = -2.0 * float(g @ step)
-            q = cost_n - cost - s0
-            if s0 < 0 and q > 0:
-                kap = min(-s0 / (2.0 * q), LM_LINE_SEARCH)
-                if abs(kap - 1.0) > 0.25:
-                    th_e = th + kap * step
-                    if bounded:
-                        b_e = fit.beta_bound(th_e)
-                        th_e[-1] = min(max(th_e[-1], -b_e), b_e)
-                    if th_e[1] > 0:
-                        c_e = fit.residual(th_e, y)[1]
-                        if np.isfinite(c_e) and c_e < cost_n:
-                            th_n, cost_n = th_e, c_e
-                            step = th_n - th
-        prev = step
         dec = cost - cost_n
         th, cost = th_n, cost_n
         lam = max(lam / 10, 1e-12)
