@@ -82,8 +82,9 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    with the slope fitted, sigma_s adds the spread of the likelihood's side minima along the
    slope (`_side_minima`), sigma_s^2 = sigma_fisher_s^2 + sum_k w_k (t_k - t0)^2, the w_k
    their likelihoods relative to the fit's (all but nil outside the threshold region). The
-   searches use a tabulated F (`_F_fast`, error < 5e-6); the final fit and its information
-   use scipy's exact Fresnel integrals. The hot loops (the table look-ups, the searches'
+   searches and the fits use a tabulated F (`_F_fast`, cubic Hermite, error < 5e-6); the
+   final fit's cost and its information use scipy's exact Fresnel integrals.
+ The hot loops (the table look-ups, the searches'
    templates F(x + xi) - F(x - xi), the model and its Jacobian in the Levenberg-Marquardt
    fits) are compiled with numba (`_interp_kernel`, `_G_kernel`, `_eval_kernel`; their numpy
    twins `_interp_numpy`, `_G_numpy`, `_Fit._eval_numpy`, tested to agree).
@@ -167,7 +168,7 @@ def planform_model(rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel_mps2=0.0):
 
 _F_TABLE = {}
 _F_X = 64.0  # table range: |x| < 64 (F exact beyond)
-_F_H = 1.0 / 256.0  # table step: cubic Hermite error <= h^4 max|F''''| / 384 < 5e-6
+_F_H = 1.0 / 256.0  # table step: cubic Hermite error <= h^4 (pi |x|)^3 / 384 < 5e-6
 
 
 def _tables():
@@ -246,9 +247,9 @@ def _interp(which, x):
 
 def _F_fast(x):
     """F(x) by cubic Hermite interpolation in a table of F and its derivative E at steps of
-    1/256 (|x| < 64; error below 5e-6, below 1e-6 for |x| < 35) and exactly beyond: several
-    times faster than `fresnel`, for the searches and the intermediate fits (the final fit
-    and its Fisher information use the exact F)."""
+    1/256 (|x| < 64; error below h^4 (pi |x|)^3 / 384: 4.9e-6 at 64, 8e-7 at 35) and
+    exactly beyond: several times faster than `fresnel`, for the searches and the fits (the
+    final fit's cost and its Fisher information use the exact F)."""
     return _interp(0, x)
 
 
@@ -2166,8 +2167,9 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     (3) `_xi_scan`, then `_alpha_scan` with the chosen model over +-3 % on 0.4 W and over +-2
     of those steps on W (half-cycle steps), and Levenberg-Marquardt from the best point;
     (4) the final Levenberg-Marquardt fit on the samples themselves (its cost and, in
-    `_detect`, its information with the exact F); with the slope (an along-track acceleration), the best of the fit from (3)'s
-    constant-speed solution and of continuations in the window (windows growing by 1.5, the
+    `_detect`, its information with the exact F); with the slope (an along-track
+    acceleration), the best of the fit from (3)'s constant-speed solution and of
+    continuations in the window (windows growing by 1.5, the
     slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window clipped
     by the record) and, for a clear ridge, from the joint scans of (1c); where those fits
     ended more than 1 u apart along beta (u = 1 / (alpha W^3), the spacing of the
