@@ -2121,8 +2121,8 @@ def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
     if Dw > 1:
         yb, tb = _block_mean(yw, fit.t, Dw)
         wfit = _Fit(tb, fit.t_ref, fit.scale, K, fit.deg, fit.real, fast=True, slope=True)
-    _, path = _beta_walk(wfit, yb, th, wfit.residual(th, yb)[1], step=SIDE_MINIMA_STEP,
-                         stop=SIDE_MINIMA_STOP)
+    _, path = _beta_walk(wfit, yb, th, wfit.residual(th, yb)[1] if Dw > 1 else cost,
+                         step=SIDE_MINIMA_STEP, stop=SIDE_MINIMA_STOP)
     n_neg = sum(1 for p in path if p[0] < 0)
     # one line of points by beta: the negative side reversed, th's, the positive side
     line = path[1:1 + n_neg][::-1] + path[:1] + path[1 + n_neg:]
@@ -2133,10 +2133,12 @@ def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
     cand = [i for i in np.flatnonzero(lo & hi)
             if i != n_neg and (c[i] - c[n_neg]) / nll_unit <= SIDE_MINIMA_NLL]
     for j, i in enumerate(sorted(cand, key=lambda i: c[i])):
-        th_k = line[i][1]
+        th_k, c_k = line[i][1], line[i][2]
         if j < SIDE_MINIMA_FITS:
-            th_k = _lm(wfit, yb, th_k, max_iter=8, t0_tol=0.3)[0]
-        c_k = fit.residual(th_k, yw)[1]
+            th_k, c_k, _ = _lm(wfit, yb, th_k, max_iter=8, t0_tol=0.3)
+        if Dw > 1:  # the cost on the samples (on them, the walk's and the fit's own)
+            c_k = fit.residual(th_k, yw)[1]
+
         t_k = fit.t_ref + th_k[0]
         if all(abs(t_k - u) > 0.5 * sigma_t0 for u in t_m):
             t_m.append(t_k)
@@ -2399,12 +2401,13 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
             if r_s[1].K == 2 and max(b_f) - min(b_f) > 1.0 / (r_s[2][1] * W ** 3):
                 r_s = _beta_profile(r_s)
         cost, fit, th, conv, tw, yw = r_s
-    # the solution with the exact F: its cost here, its Fisher information in `_detect`.
-    # (No polish: the tabulated F's error, below 8e-7 for |x| < 35 and 5e-6 at 64, is
-    # 1e-5 of the noise at 45 dB-Hz; a polish with the exact F moved t0 by 0.5 % of its
-    # sigma (median, 1.3 % at most, 24 channels of paper_run.toml), the fit's own stop.)
+    # the solution's model with the exact F: `_detect` takes its cost and its Fisher
+    # information there (the cost returned is the tabulated F's). No polish: the tabulated
+    # F's error, below 8e-7 for |x| < 35 and 5e-6 at 64, is 1e-5 of the noise at 45 dB-Hz;
+    # a polish with the exact F moved t0 by 0.5 % of its sigma (median, 1.3 % at most, 24
+    # channels of paper_run.toml), the fit's own stop.
     exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
-    return (exact.residual(th, yw)[1], exact, th, conv), tw, yw
+    return (cost, exact, th, conv), tw, yw
 
 
 _RICE = {}
@@ -2727,8 +2730,11 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     try:
         if best is None:
             raise ValueError("no hypothesis could be fitted")
-        _, ((cost, fit, th, conv), tw, yw), t0_m, alpha_m = best
-        m, J, S, Pd = fit.eval(th)
+        _, ((_, fit, th, conv), tw, yw), t0_m, alpha_m = best
+        m, J, S, Pd = fit.eval(th)  # the exact F
+        r = yw - m
+        cost = float(np.vdot(r, r).real)
+
         at_limit = bool(fit.slope and math.isfinite(fit.g_max)
                         and abs(th[-1]) >= fit.beta_bound(th) * (1.0 - 1e-9))
         n_free = fit.n_par - int(at_limit)
