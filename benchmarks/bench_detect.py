@@ -24,8 +24,11 @@ stated prior of docs/detection.md "Session 9" (max_accel_mps2=3, speed_range_mps
 runs them (`data/scenarios/paper_run.toml` simulated to a correlations file, then
 `pipeline.detect.detect_all`), in this process against a pool of N processes (0: one per
 core; the pool's start included), wall clock, interleaved round by round; the detections
-are checked equal.
+are checked equal. The plain run ends with this line for ``--workers 0`` (the default of
+`fsr detect`): the speed criterion of docs/detection.md ("Speed") is read from its last
+two lines.
 """
+
 
 import os
 
@@ -210,6 +213,8 @@ def main():
     bench("40 x 5 m plate, 7 km, L1 and B3I", plate, mods)
     bench("noise only (no crossing)", noise, mods)
     bench("paper_run.toml: B3I 7 km 350 m/s", paper_channels(), mods)
+    if len(mods) == 1:  # and as `fsr detect` runs them by default: a process per core
+        bench_workers(0)
 
 
 if __name__ == "__main__":
