@@ -83,10 +83,9 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    slope (`_side_minima`), sigma_s^2 = sigma_fisher_s^2 + sum_k w_k (t_k - t0)^2, the w_k
    their likelihoods relative to the fit's (all but nil outside the threshold region). The
    searches and the fits use a tabulated F (`_F_fast`, cubic Hermite, error < 5e-6); the
-   final fit's cost and its information use scipy's exact Fresnel integrals.
- The hot loops (the table look-ups, the searches'
-   templates F(x + xi) - F(x - xi), the model and its Jacobian in the Levenberg-Marquardt
-   fits) are compiled with numba (`_interp_kernel`, `_G_kernel`, `_eval_kernel`; their numpy
+   final fit's cost and its information use scipy's exact Fresnel integrals. The hot loops
+   (the table look-ups, the searches' templates F(x + xi) - F(x - xi), the model and its
+   Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`, `_G_kernel`, `_eval_kernel`; their numpy
    twins `_interp_numpy`, `_G_numpy`, `_Fit._eval_numpy`, tested to agree).
 
 Bound (`crossing_time_crlb`, PHYSICS.md 2.2): J_ij = (2 / sigma^2) sum Re{du*/dtheta_i
@@ -168,12 +167,12 @@ def planform_model(rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel_mps2=0.0):
 
 _F_TABLE = {}
 _F_X = 64.0  # table range: |x| < 64 (F exact beyond)
-_F_H = 1.0 / 256.0  # table step: cubic Hermite error <= h^4 (pi |x|)^3 / 384 < 5e-6
+_F_H = 1.0 / 256.0  # table step: cubic Hermite error about h^4 (pi |x|)^3 / 384 < 5e-6
 
 
 def _tables():
     """The table of the tabulated F (`_F_fast`): rows (Re F, Im F, Re E, Im E) at x = n h,
-    n = 0 .. 64 / h + 1, E = dF/dx = exp(-j pi x^2 / 2) (F is odd, E even: |x| looks
+    n = 0 .. 64 / h + 2, E = dF/dx = exp(-j pi x^2 / 2) (F is odd, E even: |x| looks
     them up). 512 kB, so that a window's look-ups stay in the core's cache."""
     if "H" not in _F_TABLE:
         xs = np.arange(0.0, _F_X + 2.5 * _F_H, _F_H)
@@ -247,7 +246,8 @@ def _interp(which, x):
 
 def _F_fast(x):
     """F(x) by cubic Hermite interpolation in a table of F and its derivative E at steps of
-    1/256 (|x| < 64; error below h^4 (pi |x|)^3 / 384: 4.9e-6 at 64, 8e-7 at 35) and
+    1/256 (|x| < 64; error about h^4 (pi |x|)^3 / 384, the leading term of the bound
+    h^4 max|d4F/dx4| / 384 for |x| >~ 1: 4.9e-6 at 64, 8e-7 at 35) and
     exactly beyond: several times faster than `fresnel`, for the searches and the fits (the
     final fit's cost and its Fisher information use the exact F)."""
     return _interp(0, x)
@@ -296,7 +296,8 @@ def _G_fast(xa, xis):
 # selects the twins. Complex values are (.., 2) float arrays (real, imaginary), each
 # complex product written out as numba's own (a c - b d, a d + b c) and a product by a
 # real number without its zero imaginary part: the results of complex arithmetic to the
-# last bit (signed zeros aside) at about half the cost.
+# last bit, signed zeros aside (checked against the complex-arithmetic `_eval_kernel` it
+# replaced in session 12, bitwise on 60 random cases), with fewer operations.
 
 
 def _hermite_F_py(tab, h, inv_h, z):
@@ -2138,7 +2139,6 @@ def _side_minima(fit, yw, th, nll_unit, sigma_t0, dt):
             th_k, c_k, _ = _lm(wfit, yb, th_k, max_iter=8, t0_tol=0.3)
         if Dw > 1:  # the cost on the samples (on them, the walk's and the fit's own)
             c_k = fit.residual(th_k, yw)[1]
-
         t_k = fit.t_ref + th_k[0]
         if all(abs(t_k - u) > 0.5 * sigma_t0 for u in t_m):
             t_m.append(t_k)
@@ -2168,15 +2168,15 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     `_xi_scan`; K = 2 is kept when it lowers the chi-square by more than chi2_sel;
     (3) `_xi_scan`, then `_alpha_scan` with the chosen model over +-3 % on 0.4 W and over +-2
     of those steps on W (half-cycle steps), and Levenberg-Marquardt from the best point;
-    (4) the final Levenberg-Marquardt fit on the samples themselves (its cost and, in
-    `_detect`, its information with the exact F); with the slope (an along-track
-    acceleration), the best of the fit from (3)'s constant-speed solution and of
-    continuations in the window (windows growing by 1.5, the
-    slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window clipped
-    by the record) and, for a clear ridge, from the joint scans of (1c); where those fits
-    ended more than 1 u apart along beta (u = 1 / (alpha W^3), the spacing of the
-    likelihood's side minima along beta) and the chosen model has K = 2, a walk along beta
-    over +-22 u from the chosen fit (`_beta_profile`).
+    (4) the final Levenberg-Marquardt fit on the samples themselves (on the tabulated F:
+    the cost returned is its; `_detect` takes the cost and the information with the exact
+    F); with the slope (an along-track acceleration), the best of the fit from (3)'s
+    constant-speed solution and of continuations in the window (windows growing by 1.5,
+    the slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window
+    clipped by the record) and, for a clear ridge, from the joint scans of (1c); where
+    those fits ended more than 1 u apart along beta (u = 1 / (alpha W^3), the spacing of
+    the likelihood's side minima along beta) and the chosen model has K = 2, a walk along
+    beta over +-22 u from the chosen fit (`_beta_profile`).
     """
     fs = 1.0 / dt
 
@@ -2734,7 +2734,6 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         m, J, S, Pd = fit.eval(th)  # the exact F
         r = yw - m
         cost = float(np.vdot(r, r).real)
-
         at_limit = bool(fit.slope and math.isfinite(fit.g_max)
                         and abs(th[-1]) >= fit.beta_bound(th) * (1.0 - 1e-9))
         n_free = fit.n_par - int(at_limit)

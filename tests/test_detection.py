@@ -1018,6 +1018,22 @@ def test_compiled_fit_model_matches_its_numpy_twin(real, K, slope, kappa):
     for g, w in zip(got, want):
         assert g.shape == w.shape and g.dtype == w.dtype
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-12 * np.max(np.abs(w)))
+    # without the Jacobian (every trial step's path, `_hermite_F`): the same model, S and
+    # direct path as with it, to the last bit, and the twin's to rounding
+    got0, want0 = fit._eval_compiled(th, False), fit._eval_numpy(th, False)
+    assert got0[1] is None and want0[1] is None
+    for k in (0, 2, 3):
+        np.testing.assert_array_equal(got0[k], got[k])
+        np.testing.assert_allclose(got0[k], want0[k], rtol=0,
+                                   atol=1e-12 * np.max(np.abs(want0[k])))
+    # an argument of F beyond the table (alpha 40 /s: |x| up to 80): the kernel refuses and
+    # `eval` falls back to the twin
+    th_far = th.copy()
+    th_far[1] = 40.0
+    assert fit._eval_compiled(th_far, False) is None
+    np.testing.assert_array_equal(fit.eval(th_far, jac=False)[0],
+                                  fit._eval_numpy(th_far, False)[0])
+
     y = want[0] + 0.01
     r1, c1, A1, g1 = fit.linearise(th, y)
     fit.fast = False  # the twin path (same tabulated F: `fit.F` is fixed at construction)
@@ -1029,17 +1045,34 @@ def test_compiled_fit_model_matches_its_numpy_twin(real, K, slope, kappa):
 
 @pytest.mark.skipif(not D.HAVE_NUMBA, reason="numba not installed")
 def test_compiled_fresnel_table_matches_its_numpy_twin_and_the_exact_F():
-    # inside the table the kernel, beyond it (|x| >= 64) the twin with the exact F: the same
-    # look-ups and arithmetic, so equal to the last bit
-    for x in (np.linspace(-50.0, 50.0, 20001), np.linspace(-70.0, 70.0, 20001)):
-        for which, fast in ((0, D._F_fast), (1, D._dF_fast)):
-            np.testing.assert_array_equal(fast(x), D._interp_numpy(which, x))
-    py = np.empty((50, 2))  # the kernel's source, run by the interpreter
-    assert D._interp_kernel_py(x[:50] * 0.5, D._tables(), D._F_X, D._F_H, 1.0 / D._F_H, 0, py)
-    np.testing.assert_array_equal(py[:, 0] + 1j * py[:, 1], D._interp_numpy(0, x[:50] * 0.5))
+    # inside the table the compiled look-up against its twin: the same look-ups and
+    # arithmetic, so equal to the last bit (both signs, +-0, the table's last interval)
+    tab, args = D._tables(), (D._F_X, D._F_H, 1.0 / D._F_H)
+    edge = np.nextafter(D._F_X, 0.0)
+    x = np.concatenate([np.linspace(-63.999, 63.999, 40001), [0.0, -0.0, edge, -edge]])
+    for which in (0, 1):
+        got = np.empty(x.size, complex)
+        assert D._interp_kernel(x, tab, *args, which, D._as_pairs(got))
+        np.testing.assert_array_equal(got, D._interp_numpy(which, x))
+        np.testing.assert_array_equal(got, (D._F_fast, D._dF_fast)[which](x))
+        sub = np.r_[np.arange(0, x.size - 4, 700), np.arange(x.size - 4, x.size)]
+        py = np.empty((sub.size, 2))  # the kernel's source, run by the interpreter
+        assert D._interp_kernel_py(x[sub], tab, *args, which, py)
+        np.testing.assert_array_equal(py[:, 0] + 1j * py[:, 1], got[sub])
+    # beyond the table (|x| >= 64, or not a number) the kernel refuses; `_F_fast` then
+    # falls back to the twin, which takes the exact F there
+    for bad in (D._F_X, -D._F_X, 70.0, np.nan, np.inf):
+        assert not D._interp_kernel(np.array([1.0, bad]), tab, *args, 0, np.empty((2, 2)))
+    wide = np.linspace(-70.0, 70.0, 20001)
+    out = np.abs(wide) >= D._F_X
+    np.testing.assert_array_equal(D._F_fast(wide)[out], D._F(wide[out]))
+    np.testing.assert_array_equal(D._F_fast(wide)[~out], D._interp_numpy(0, wide[~out]))
+
     # the table's own error against the closed forms: cubic Hermite interpolation between
-    # nodes h = 1/256 apart, F's error below h^4 max|d4F/dx4| / 384 = h^4 (pi |x|)^3 / 384
-    # (4.9e-6 at |x| = 64, 8.1e-7 at 35), E's below h^4 (pi |x|)^4 / 384 (9.5e-6 at 20)
+    # nodes h = 1/256 apart, F's error below h^4 max|d4F/dx4| / 384, whose leading term
+    # for |x| >~ 1 is h^4 (pi |x|)^3 / 384 (4.9e-6 at |x| = 64, 8.1e-7 at 35; measured
+    # 0.999 of it at |x| = 10); E's likewise h^4 (pi |x|)^4 / 384 (9.5e-6 at 20)
+
     x = np.linspace(-63.99, 63.99, 400001)
     h = D._F_H
     for lim in (64.0, 35.0, 10.0):
