@@ -85,8 +85,9 @@ Detector (`detect`), in four stages (wipe-off of bits and secondary code first, 
    searches and the fits use a tabulated F (`_F_fast`, cubic Hermite, error < 5e-6); the
    final fit's cost and its information use scipy's exact Fresnel integrals. The hot loops
    (the table look-ups, the searches' templates F(x + xi) - F(x - xi), the model and its
-   Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`, `_G_kernel`, `_eval_kernel`; their numpy
-   twins `_interp_numpy`, `_G_numpy`, `_Fit._eval_numpy`, tested to agree).
+   Jacobian in the Levenberg-Marquardt fits) are compiled with numba (`_interp_kernel`,
+   `_G_kernel`, `_eval_kernel`; their numpy twins `_interp_numpy`, `_G_numpy`,
+   `_Fit._eval_numpy`, tested to agree).
 
 Bound (`crossing_time_crlb`, PHYSICS.md 2.2): J_ij = (2 / sigma^2) sum Re{du*/dtheta_i
 du/dtheta_j} for complex samples of u = P (1 + S); for amplitude-only samples of |u| (noise
@@ -247,16 +248,16 @@ def _interp(which, x):
 def _F_fast(x):
     """F(x) by cubic Hermite interpolation in a table of F and its derivative E at steps of
     1/256 (|x| < 64; error about h^4 (pi |x|)^3 / 384, the leading term of the bound
-    h^4 max|d4F/dx4| / 384 for |x| >~ 1: 4.9e-6 at 64, 8e-7 at 35) and
-    exactly beyond: several times faster than `fresnel`, for the searches and the fits (the
-    final fit's cost and its Fisher information use the exact F)."""
+    h^4 max|d4F/dx4| / 384 for |x| >~ 1: 4.9e-6 at 64, 8e-7 at 35) and exactly beyond:
+    several times faster than `fresnel`, for the searches and the fits (the final fit's
+    cost and its Fisher information use the exact F)."""
     return _interp(0, x)
 
 
 def _dF_fast(x):
     """dF/dx = E(x) = exp(-j pi x^2 / 2) from the same table (Hermite with E' = -j pi x E;
     error below 1e-4 for |x| < 35, 1e-3 at 64): for the searches' chirp template and the
-    intermediate fits' Jacobian only."""
+    fits' Jacobian only."""
     return _interp(1, x)
 
 
@@ -300,17 +301,22 @@ def _G_fast(xa, xis):
 # replaced in session 12, bitwise on 60 random cases), with fewer operations.
 
 
-def _hermite_F_py(tab, h, inv_h, z):
-    """(Re F, Im F) at z (|z| < 64) by cubic Hermite interpolation in `_tables`' rows n and
-    n + 1 around |z| (F' = E); F is odd."""
+def _hermite_basis_py(h, inv_h, z):
+    """(n, h00, h01, h10, h11) at z (|z| < 64): the node n = floor(|z| / h) of `_tables`
+    below |z| and the cubic Hermite basis at the fraction t = |z| / h - n, the derivative
+    weights h10, h11 already times h."""
     u = abs(z) * inv_h
     n = int(u)
     t = u - n
     om = 1.0 - t
-    h00 = (1.0 + 2.0 * t) * om * om
-    h01 = t * t * (3.0 - 2.0 * t)
-    h10 = h * t * om * om
-    h11 = -h * t * t * om
+    return (n, (1.0 + 2.0 * t) * om * om, t * t * (3.0 - 2.0 * t), h * t * om * om,
+            -h * t * t * om)
+
+
+def _hermite_F_py(tab, h, inv_h, z):
+    """(Re F, Im F) at z (|z| < 64) by cubic Hermite interpolation in `_tables`' rows n and
+    n + 1 around |z| (F' = E); F is odd."""
+    n, h00, h01, h10, h11 = _hermite_basis(h, inv_h, z)
     fr = h00 * tab[n, 0] + h10 * tab[n, 2] + h01 * tab[n + 1, 0] + h11 * tab[n + 1, 2]
     fi = h00 * tab[n, 1] + h10 * tab[n, 3] + h01 * tab[n + 1, 1] + h11 * tab[n + 1, 3]
     if z < 0.0:
@@ -321,14 +327,7 @@ def _hermite_F_py(tab, h, inv_h, z):
 def _hermite_FE_py(tab, h, inv_h, z):
     """(Re F, Im F, Re E, Im E) at z (|z| < 64): `_hermite_F` and E = dF/dx (even) by the
     same interpolation with E' = -j pi x E at the two nodes."""
-    u = abs(z) * inv_h
-    n = int(u)
-    t = u - n
-    om = 1.0 - t
-    h00 = (1.0 + 2.0 * t) * om * om
-    h01 = t * t * (3.0 - 2.0 * t)
-    h10 = h * t * om * om
-    h11 = -h * t * t * om
+    n, h00, h01, h10, h11 = _hermite_basis(h, inv_h, z)
     e0r = tab[n, 2]
     e0i = tab[n, 3]
     e1r = tab[n + 1, 2]
@@ -345,9 +344,12 @@ def _hermite_FE_py(tab, h, inv_h, z):
 
 
 if HAVE_NUMBA:
+    _hermite_basis = numba.njit(cache=True, error_model="numpy",
+                                inline="always")(_hermite_basis_py)
     _hermite_F = numba.njit(cache=True, error_model="numpy", inline="always")(_hermite_F_py)
     _hermite_FE = numba.njit(cache=True, error_model="numpy", inline="always")(_hermite_FE_py)
 else:  # pragma: no cover
+    _hermite_basis = _hermite_basis_py
     _hermite_F = _hermite_F_py
     _hermite_FE = _hermite_FE_py
 
