@@ -29,7 +29,6 @@ are checked equal. The plain run ends with this line for ``--workers 0`` (the de
 two lines.
 """
 
-
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
