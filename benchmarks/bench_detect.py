@@ -66,13 +66,15 @@ def channel(rng, rects, sig, d_m, cn0, target=True):
                 t0=t0)
 
 
+def detect_channel(c, mod=D):
+    """mod's detect on one `channel` dict (its code taper where it has one)."""
+    taper = {} if c.get("ratio") is None else dict(code_chip_ratio=c["ratio"])
+    return mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
+                      secondary=c["secondary"], **taper)
+
+
 def run(chans, mod=D):
-    out = []
-    for c in chans:
-        taper = {} if c.get("ratio") is None else dict(code_chip_ratio=c["ratio"])
-        out.append(mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
-                              secondary=c["secondary"], **taper))
-    return out
+    return [detect_channel(c, mod) for c in chans]
 
 
 def load(path):

@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_detect import T_INT, load, paper_channels  # noqa: E402
+from bench_detect import detect_channel, load, paper_channels  # noqa: E402
 from fsrsim import detection as D  # noqa: E402
 
 
@@ -56,8 +56,7 @@ def run(mods, chans):
     for c in chans:
         for k, mod in mods.items():
             c0 = time.process_time()
-            d = mod.detect(c["t"], c["y"], c["lam"], T_INT, bit_period=20,
-                           code_chip_ratio=c["ratio"])
+            d = detect_channel(c, mod)
             cpu, err, sig, sig_f, side = acc[k]
             cpu[0] += time.process_time() - c0
             if d.detected and math.isfinite(d.time_s):

@@ -2170,9 +2170,9 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
     `_xi_scan`; K = 2 is kept when it lowers the chi-square by more than chi2_sel;
     (3) `_xi_scan`, then `_alpha_scan` with the chosen model over +-3 % on 0.4 W and over +-2
     of those steps on W (half-cycle steps), and Levenberg-Marquardt from the best point;
-    (4) the final Levenberg-Marquardt fit on the samples themselves (on the tabulated F:
-    the cost returned is its; `_detect` takes the cost and the information with the exact
-    F); with the slope (an along-track acceleration), the best of the fit from (3)'s
+    (4) the final Levenberg-Marquardt fit on the samples themselves, on the tabulated F
+    (`_detect` takes the cost and the information at its solution with the exact F); with
+    the slope (an along-track acceleration), the best of the fit from (3)'s
     constant-speed solution and of continuations in the window (windows growing by 1.5,
     the slope free) from the model's fit on t0 +- W_b (faint ridge or none, or a window
     clipped by the record) and, for a clear ridge, from the joint scans of (1c); where
@@ -2403,13 +2403,12 @@ def _refine(t, x, dt, real, t0_i, alpha_i, xi_i, half_w, deg, max_terms, chi2_se
             if r_s[1].K == 2 and max(b_f) - min(b_f) > 1.0 / (r_s[2][1] * W ** 3):
                 r_s = _beta_profile(r_s)
         cost, fit, th, conv, tw, yw = r_s
-    # the solution's model with the exact F: `_detect` takes its cost and its Fisher
-    # information there (the cost returned is the tabulated F's). No polish: the tabulated
-    # F's error, below 8e-7 for |x| < 35 and 5e-6 at 64, is 1e-5 of the noise at 45 dB-Hz;
-    # a polish with the exact F moved t0 by 0.5 % of its sigma (median, 1.3 % at most, 24
-    # channels of paper_run.toml), the fit's own stop.
-    exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, deg, real, slope=fit.slope)
-    return (cost, exact, th, conv), tw, yw
+    # the fit on the tabulated F; `_detect` takes the cost and the Fisher information at
+    # its solution with the exact F. No polish: the tabulated F's error, below 8e-7 for
+    # |x| < 35 and 5e-6 at 64, is 1e-5 of the noise at 45 dB-Hz; a polish with the exact F
+    # moved t0 by 0.5 % of its sigma (median, 1.3 % at most, 24 channels of
+    # paper_run.toml), the fit's own stop.
+    return (cost, fit, th, conv), tw, yw
 
 
 _RICE = {}
@@ -2732,8 +2731,9 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     try:
         if best is None:
             raise ValueError("no hypothesis could be fitted")
-        _, ((_, fit, th, conv), tw, yw), t0_m, alpha_m = best
-        m, J, S, Pd = fit.eval(th)  # the exact F
+        _, ((_, fit, th, conv), tw, yw), t0_m, alpha_m = best  # fit: the tabulated F's
+        exact = _Fit(tw, fit.t_ref, fit.scale, fit.K, fit.deg, real, slope=fit.slope)
+        m, J, S, Pd = exact.eval(th)
         r = yw - m
         cost = float(np.vdot(r, r).real)
         at_limit = bool(fit.slope and math.isfinite(fit.g_max)
@@ -2776,8 +2776,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     var_side = 0.0
     if fit.slope and SIDE_MINIMA:
         # the likelihood's side minima along beta, in the sigma (`_side_minima`)
-        fast = _Fit(tw, fit.t_ref, fit.scale, fit.K, fit.deg, real, fast=True, slope=True)
-        t_k, w_k = _side_minima(fast, yw, th, sig2_c, det.sigma_fisher_s, dt)
+        t_k, w_k = _side_minima(fit, yw, th, sig2_c, det.sigma_fisher_s, dt)
         var_side = float(np.sum(w_k * (t_k - t0) ** 2))
         det.side_minima_weight = float(1.0 - w_k[0])
         det.minima_time_s, det.minima_weight = t_k, w_k
