@@ -17,7 +17,7 @@ threaded BLAS only adds overhead on a shared machine.
 same channels, interleaved round by round, and prints the ratios (same machine state).
 
 ``python benchmarks/bench_detect.py --prior``: the same, the detector without and with the
-stated prior of docs/detection.md "Session 9" (max_accel_mps2=3, speed_range_mps=(150,
+stated prior of docs/detection_history.md "Session 9" (max_accel_mps2=3, speed_range_mps=(150,
 350)) on the same channels.
 
 ``python benchmarks/bench_detect.py --workers N``: the paper's six channels as `fsr detect`

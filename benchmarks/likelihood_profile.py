@@ -8,7 +8,7 @@ by Gauss-Newton, the chirp-rate slope beta taken from a lattice of steps of 1 u 
 kept. In noise variances of the stated C/N0, against the bound's quadratic h^2 / 2 (h in
 units of the bound on t0 +- 2 s with the acceleration a nuisance, `detect_oracle.bound`).
 Where the profile grows more slowly than the quadratic, the noise's own fluctuations make
-minima there nearly as likely as the truth's (docs/detection.md, "Session 5").
+minima there nearly as likely as the truth's (docs/detection_history.md, "Session 5").
 
     python benchmarks/likelihood_profile.py --signal gps-l1ca --target A320 --d-km 2 --cn0 35
 """

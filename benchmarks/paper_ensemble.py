@@ -13,7 +13,7 @@ thread. It prints, over all the channels:
   RMSE / RMS(sigma_s), the fraction within 1 and 2 sigma_s, mean(err^2 / sigma_s^2), and
   the mean side-minima weight. That is the sigma's calibration in the threshold region,
   the check a change to the side minima (`_side_minima`) or to the walks along beta needs
-  (docs/detection.md "Speed", session 11).
+  (docs/detection_history.md "Speed, session by session", session 11).
 
 ``--compare OLD.py`` runs another ``fsrsim/detection.py`` on the same channels too (as
 `bench_detect.py --compare`), the two interleaved channel by channel so that the time

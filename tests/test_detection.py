@@ -431,14 +431,14 @@ def test_faint_plate_chirp_rate_is_not_an_alias_of_the_half_length_grid():
 
 
 def test_whole_range_bank_reaches_the_chirp_rate_of_a_faint_a320():
-    # The A320 at 2 km, L1, 35 dB-Hz: five records (seed 2350, trials 116, 135, 157, 180
-    # and 313 of the 400 of docs/detection.md) whose ridge was faint or short, so that the
+    # The A320 at 2 km, L1, 35 dB-Hz: five records (seed 2350, trials 116, 135, 157, 180 and
+    # 313 of the 400 of docs/detection_history.md) whose ridge was faint or short, so that the
     # whole-range bank started the fit. Its alpha (steps of exp(0.4)) landed at 1.5 to 2.5 x
     # the truth, and the joint scan of alpha and the half-lengths over exp(+-0.2) could not
-    # reach the truth: all five ended at alpha x 1.35 to 2.3 (mu +0.8 to +3.7 x), 3 to 11
-    # CRLB off. Over exp(+-0.6) (`PAIR_SCAN_WHOLE`) four of the five end within 4 % of the
-    # true alpha. Truth: the chirp rate of the simulation; allowed: 1 of 5 off by more than
-    # 15 % in alpha (the previous scan: 5).
+    # reach the truth: all five ended at alpha x 1.35 to 2.3 (mu +0.8 to +3.7 x), 3 to 11 CRLB
+    # off. Over exp(+-0.6) (`PAIR_SCAN_WHOLE`) four of the five end within 4 % of the true
+    # alpha. Truth: the chirp rate of the simulation; allowed: 1 of 5 off by more than 15 % in
+    # alpha (the previous scan: 5).
     lam, d, cn0 = L1, 2e3, 35.0
     rng = np.random.default_rng(2350)
     alpha = math.sqrt(2.0 / (lam * d)) * V
@@ -455,7 +455,7 @@ def test_whole_range_bank_reaches_the_chirp_rate_of_a_faint_a320():
 
 def test_whole_range_bank_second_start_where_the_bank_is_flat():
     # The A320 at 2 km, L1, 35 dB-Hz, with the stated prior (|acc| <= 3 m/s^2 from 150 m/s):
-    # trials 180 and 296 of seed 2350 (docs/detection.md "Session 9"), where the
+    # trials 180 and 296 of seed 2350 (docs/detection_history.md "Session 9"), where the
     # whole-range bank's one-term objective is flat over the chirp rate (9.5 to 10.8 from
     # 0.83 to 2.47 x the true alpha) and its best, the top of the grid, is out of the joint
     # scan's reach: one start ended 9.7 and -10.9 CRLB off, one-term fits 40 and 34 noise
@@ -839,9 +839,10 @@ def _bench_tool(name):
                                                   ("gps-l1ca", "plate", 7.0, 45.0),
                                                   ("bds-b3i", "plate", 7.0, 45.0)])
 def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
-    # where the criterion is unmet (the likelihood's threshold region; docs/detection.md,
-    # "Session 4"): the fit from the truth is efficient (the bound is right locally: 0.99 to
-    # 1.12 measured; allowed 1.3, over 2.5 standard errors of 100 trials above), and the
+    # where the criterion is unmet (the likelihood's threshold region;
+    # docs/detection_history.md, "Session 4"): the fit from the truth is efficient (the
+    # bound is right locally: 0.99 to 1.12 measured; allowed 1.3, over 2.5 standard errors
+    # of 100 trials above), and the
     # detector is within 1.35 x the oracle, the more likely of its minimum and the truth's
     # (measured 1.14 to 1.24: the search's loss on top of the likelihood's threshold).
     # The reported sigma takes the side minima in (session 5): RMSE / RMS(sigma_s) within
@@ -865,7 +866,7 @@ def test_search_close_to_the_likelihood_oracle(sig, name, d_km, cn0):
 def test_stated_acceleration_prior_at_the_a320_threshold_points(sig):
     # The A320 at 2 km, 35 dB-Hz (pd >= 0.9, the criterion unmet without a prior): with an
     # airliner's stated prior, |acc| <= 3 m/s^2 from 150 m/s (`detect`'s max_accel_mps2;
-    # docs/detection.md "Session 9"), on the slow test's records (acc = 0, inside it):
+    # docs/detection_history.md "Session 9"), on the slow test's records (acc = 0, inside it):
     # the fit from the truth, with the same limit, is still efficient (allowed 1.3 as in
     # `test_search_close_to_the_likelihood_oracle`); the oracle (the more likely of the
     # detector's minimum and the truth's) meets the criterion, RMSE <= 1.5 CRLB (measured
