@@ -48,7 +48,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import stats
 
 from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
 
@@ -933,6 +932,8 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
     ca = _IMPL[method](cr, "ca", covariance)
     cv = _IMPL[method](cr, "cv", covariance)
     dp = _n_par("ca", DIM[method]) - _n_par("cv", DIM[method])
+    from scipy import stats  # here: scipy.stats costs 0.8 s to import, every command paid it
+
     crit = stats.chi2.ppf(1.0 - alpha, dp)
     keep_cv = (cv.chi2 - ca.chi2) < crit
     out = replace(ca)
