@@ -17,8 +17,8 @@ threaded BLAS only adds overhead on a shared machine.
 same channels, interleaved round by round, and prints the ratios (same machine state).
 
 ``python benchmarks/bench_detect.py --prior``: the same, the detector without and with the
-stated prior of docs/detection_history.md "Session 9" (max_accel_mps2=3, speed_range_mps=(150,
-350)) on the same channels.
+stated prior of docs/detection_history.md "Session 9" (max_accel_mps2=3,
+speed_range_mps=(150, 350)) on the same channels.
 
 ``python benchmarks/bench_detect.py --workers N``: the paper's six channels as `fsr detect`
 runs them (`data/scenarios/paper_run.toml` simulated to a correlations file, then
