@@ -27,6 +27,10 @@ core; the pool's start included), wall clock, interleaved round by round; the de
 are checked equal. The plain run ends with this line for ``--workers 0`` (the default of
 `fsr detect`): the speed criterion of docs/detection.md ("Speed") is read from its last
 two lines.
+
+``python benchmarks/bench_detect.py --profile``: where the time goes on the paper's six
+channels in one process (cProfile; each stage's share, calls included, and its time a
+call).
 """
 
 import os
@@ -178,6 +182,38 @@ def bench_workers(workers, rounds=3):
           f"{wn / w1:.2f}; detections the same: {same}")
 
 
+# the stages `--profile` reports, each with its share of the detections' time
+PROFILE_STAGES = ("_detect", "_ridge", "_matched_filter", "_alpha_scan", "_pair_scan",
+                  "_refine", "_fit_at", "_beta_profile", "_side_minima", "_beta_walk", "_lm",
+                  "linearise", "residual", "_eval_kernel_py", "_gram", "_G_kernel_py")
+
+
+def profile_paper(rounds=3):
+    """cProfile of the paper's six channels in one process: each stage's cumulative time
+    (its calls included) as a share of the whole, and the time per call."""
+    import cProfile
+    import pstats
+
+    chans = paper_channels()
+    run(chans)  # warm-up: the compiled kernels and the tables
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(rounds):
+        run(chans)
+    pr.disable()
+    stats = pstats.Stats(pr).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    total = sum(v[3] for k, v in stats.items() if k[2] == "_detect")
+    print(f"paper_run.toml, six channels, one process: {total / rounds:.3f} s a run under "
+          f"the profiler ({rounds} runs)")
+    for name in PROFILE_STAGES:
+        rows = [v for k, v in stats.items() if k[2] == name and "detection" in k[0]]
+        if not rows:
+            continue
+        n, ct = sum(v[1] for v in rows), sum(v[3] for v in rows)
+        print(f"  {name:<16} {100 * ct / total:5.1f} %  {n / rounds:7.1f} calls a run  "
+              f"{1e3 * ct / max(n, 1):7.3f} ms a call")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     which = ap.add_mutually_exclusive_group()
@@ -187,7 +223,12 @@ def main():
     which.add_argument("--workers", type=int, default=None,
                        help="time fsr detect's pool of N processes (0: one per core) "
                        "against one process on the paper's scenario")
+    which.add_argument("--profile", action="store_true",
+                       help="where the time goes: cProfile of the paper's six channels in "
+                       "one process (3 rounds after a warm-up), the detector's stages")
     args = ap.parse_args()
+    if args.profile:
+        return profile_paper()
     if args.workers is not None:
         if args.workers < 0 or args.workers == 1:
             ap.error("--workers: 0 (one per core) or 2 and more (one process is the baseline)")

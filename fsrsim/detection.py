@@ -1866,7 +1866,8 @@ RIDGE_SHORT_Z = 4.0
 # `Detection.ambiguity_index` (sigma_fisher_s mu (t2 - t1)) above which the likelihood's
 # threshold region begins and sigma_fisher_s understates the error (2 to 4 x beyond it, 1.2
 # to 1.5 x below; measured over the slow suite's 2626 detections in session 4:
-# docs/detection.md "Where the bound is not reached, and why", docs/detection_history.md)
+# docs/detection.md "Where the bound is not reached, and why"; docs/detection_history.md
+# "Session 4")
 AMBIGUITY_THRESHOLD = 0.18
 # the final fit's profile along beta (`_beta_profile`): +- BETA_PROFILE_U units u =
 # 1 / (alpha W^3) (0: none) in steps of BETA_PROFILE_STEP u, a walk ended
