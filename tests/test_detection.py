@@ -300,8 +300,9 @@ def test_clipped_matched_filter_equals_the_projection_inside_the_record():
 
 
 def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
-                 chirp_slope=True, v=V, accel=0.0):
-    """(errors, reported sigma_s, pd, sigma_fisher_s) over the detected trials."""
+                 chirp_slope=True, v=V, accel=0.0, index=None):
+    """(errors, reported sigma_s, pd, sigma_fisher_s) over the detected trials; index: a
+    list that takes each detection's ambiguity index."""
     rng = np.random.default_rng(seed)
     err, sig, sig_f, hits = [], [], [], 0
     for _ in range(n):
@@ -314,6 +315,8 @@ def _monte_carlo(rects, lam, d, cn0, n, seed, amplitude_only=False, phase=None,
             err.append(det.time_s - t0)
             sig.append(det.sigma_s)
             sig_f.append(det.sigma_fisher_s)
+            if index is not None:
+                index.append(det.ambiguity_index)
     return np.array(err), np.array(sig), hits / n, np.array(sig_f)
 
 
@@ -744,7 +747,9 @@ def test_efficiency_thorough(sig, name, d):
     claimed = CLAIMED_FROM[(sig, name, d)]
     n = 100
     for cn0 in (30.0, 35.0, 40.0, 45.0, 50.0):
-        err, sig_s, pd, sig_f = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + d))
+        amb = []
+        err, sig_s, pd, sig_f = _monte_carlo(rects, lam, d, cn0, n, int(cn0 * 10 + d),
+                                             index=amb)
         crlb = bound(rects, lam, d, cn0)
         if err.size:
             rmse = np.sqrt(np.mean(err ** 2))
@@ -754,7 +759,8 @@ def test_efficiency_thorough(sig, name, d):
                   f"{np.mean(err) / crlb:+.2f} sigma_fisher/CRLB "
                   f"{np.sqrt(np.mean(sig_f ** 2)) / crlb:.2f} RMSE/RMS(sigma_s) "
                   f"{rmse / np.sqrt(np.mean(sig_s ** 2)):.2f} |err| <= 2 sigma_s "
-                  f"{np.mean(np.abs(err) <= 2 * sig_s):.2f} |err| > 5 CRLB: {n_out}")
+                  f"{np.mean(np.abs(err) <= 2 * sig_s):.2f} |err| > 5 CRLB: {n_out} "
+                  f"median ambiguity index {np.median(amb):.3f}")
         else:
             print(f"\n{sig} {name} {d / 1e3:.0f} km {cn0:.0f} dB-Hz: pd {pd:.2f}")
         if claimed is not None and cn0 >= claimed and pd >= 0.9:
