@@ -470,21 +470,33 @@ def _residual_chi2(r, C, w, Sigma):
     """Chi-square of the residuals r = F - C X of a fit with diagonal weights w (B, P):
     r^T pinv(S_r) r, S_r = (I - H) Sigma (I - H)^T, H = C (C^T W C)^-1 C^T W, of rank
     P - n_par. (r^T Sigma^-1 r is a chi-square only for the generalised fit, whose weights
-    are Sigma^-1.)"""
+    are Sigma^-1.)
+
+    Computed on the weighted rows, where the same form is r_w^T pinv(M Sigma_w M) r_w with
+    r_w = W^1/2 r, Sigma_w = W^1/2 Sigma W^1/2 and M = I - Q Q^T the orthogonal projector off
+    the columns of W^1/2 C (Q from its QR): the quadratic form of a vector in the range of
+    S_r is unchanged by an invertible transform of the rows. Forming (C^T W C)^-1 directly
+    loses the projector where the weights span 1e12 (the reference crossing's near-zero
+    variance with exact stations, `_floor_var`), and its pseudo-inverse then cut off columns
+    (H of too low a rank, S_r of too high: chi2 / dof 1e4 to 1e6 on a coplanar network)."""
     P, n = C.shape[-2], C.shape[-1]
     rank = P - n
     if rank <= 0:  # as many rows as unknowns: an exact solve, nothing to test
         return np.zeros(r.shape[0])
-    CW = C * w[..., None]
-    H = C @ np.linalg.pinv(np.swapaxes(CW, -1, -2) @ C) @ np.swapaxes(CW, -1, -2)
-    IH = np.eye(P) - H
-    Sr = IH @ Sigma @ np.swapaxes(IH, -1, -2)
+    sw = np.sqrt(w)
+    Q = np.linalg.qr(C * sw[..., None])[0]  # (B, P, n)
+    M = np.eye(P) - Q @ np.swapaxes(Q, -1, -2)
+    Sr = M @ (Sigma * sw[..., :, None] * sw[..., None, :]) @ M
     scale = np.sqrt(np.maximum(np.diagonal(Sr, axis1=-2, axis2=-1), 0.0))
     scale = np.where(scale > 0, scale, 1.0)
-    rs = r / scale
-    inv = np.linalg.pinv(Sr / scale[..., :, None] / scale[..., None, :], rcond=1e-10,
-                         hermitian=True)
-    return np.einsum("bi,bij,bj->b", rs, inv, rs)
+    rs = r * sw / scale
+    # the pseudo-inverse on S_r's P - n_par largest eigenvalues (those above 1e-10 of the
+    # largest): S_r has that rank, whatever rounding leaves in the others
+    lam, U = np.linalg.eigh(Sr / scale[..., :, None] / scale[..., None, :])
+    lam, U = lam[..., ::-1][..., :rank], U[..., ::-1][..., :rank]
+    keep = lam > 1e-10 * lam[..., :1]
+    z = np.einsum("bij,bi->bj", U, rs)
+    return np.sum(np.where(keep, z * z / np.where(keep, lam, 1.0), 0.0), axis=-1)
 
 
 def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = True):

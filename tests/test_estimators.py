@@ -361,6 +361,30 @@ def test_unweighted_fit_chi_square_is_a_chi_square(method):
     assert abs(frac_cv - (1 - alpha)) < 4 * np.sqrt(alpha * (1 - alpha) / n), frac_cv
 
 
+@pytest.mark.parametrize("method", ["wls", "gls"])
+def test_weighted_fit_chi_square_on_another_coplanar_network(method):
+    """The same on a coplanar 3 x 3 network with exact stations where the reference row's
+    near-zero variance (weighted 1e12 x the others) left two rounding eigenvalues of the
+    residuals' covariance above pinv's cut-off: wls's chi-square per degree of freedom was
+    9.7e4 (ca) and 5.1e6 (cv), and 'auto' kept 'cv' in 8 % of the trials. Truth: chi2 of
+    dof degrees of freedom, mean 1 within 0.1 (4 standard errors of 1000 trials for dof 3);
+    'cv' kept in 1 - alpha within 4 binomial sigmas."""
+    el = np.radians([60.0, 75.0, 95.0])
+    tx = 2.02e7 * np.stack([np.cos(el), np.zeros(3), np.sin(el)], 1)
+    rx = np.array([[0.0, 0.0, 0.0], [600.0, 0.0, 0.0], [1500.0, 0.0, 0.0]])
+    p, v = np.array([-3000.0, 0.0, 3000.0]), np.array([220.0, 0.0, 3.0])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, np.zeros(3), 0.0,
+                          0.0, 60.0)
+    n, alpha = 1000, 0.05
+    cr = _batch(tx, rx, tc, 1e-3, 0.0, 0.0, n, 1)
+    for model in ("ca", "cv"):
+        e = estimate(cr, method, model, covariance=False)
+        assert np.mean(e.chi2) / e.dof == pytest.approx(1.0, abs=0.1), model
+    frac_cv = np.mean(estimate(cr, method, "auto", alpha=alpha, covariance=False).model
+                      == "cv")
+    assert abs(frac_cv - (1 - alpha)) < 4 * np.sqrt(alpha * (1 - alpha) / n), frac_cv
+
+
 @pytest.mark.parametrize("method", ["paper", "mlplane", "line3d"])
 def test_non_finite_station_is_named(table3, method):
     """A NaN station coordinate is a GeometryError naming the station, not a LinAlgError."""
