@@ -164,6 +164,41 @@ def _pairs(cr: Crossings):
     return used, n_idx, k_idx
 
 
+def check_crossings(cr: Crossings):
+    """Refuse inputs of the wrong shape, and stated sigmas that are negative or not finite
+    where they are used, naming the field (ValueError)."""
+    def arr(name):
+        return np.asarray(getattr(cr, name))
+
+    tx, rx, t = arr("tx_pos_m"), arr("rx_pos_m"), arr("time_s")
+    for name, a in (("tx_pos_m", tx), ("rx_pos_m", rx)):
+        if a.ndim != 3 or a.shape[-1] != 3:
+            raise ValueError(f"Crossings.{name}: shape {a.shape}, expected (B, n, 3)")
+    B, n_tx, n_rx = tx.shape[0], tx.shape[1], rx.shape[1]
+    if rx.shape[0] != B:
+        raise ValueError(f"Crossings.rx_pos_m: {rx.shape[0]} batch rows, tx_pos_m has {B}")
+    if t.shape != (B, n_tx, n_rx):
+        raise ValueError(f"Crossings.time_s: shape {t.shape}, expected (B, n_tx, n_rx) = "
+                         f"{(B, n_tx, n_rx)}")
+    vel = arr("tx_vel_mps")
+    if vel.shape not in ((n_tx, 3), (B, n_tx, 3)):
+        raise ValueError(f"Crossings.tx_vel_mps: shape {vel.shape}, expected {(n_tx, 3)} or "
+                         f"{(B, n_tx, 3)}")
+    used = cr.used
+    n_idx, k_idx = np.nonzero(used)
+    for name, shape, idx in (("sigma_s", (n_tx, n_rx), (n_idx, k_idx)),
+                             ("rx_sigma_m", (n_rx,), (np.unique(k_idx),)),
+                             ("tx_sigma_m", (n_tx,), (np.unique(n_idx),))):
+        a = arr(name)
+        if a.shape != shape:
+            raise ValueError(f"Crossings.{name}: shape {a.shape}, expected {shape}")
+        v = a[idx]
+        if not np.all(np.isfinite(v)) or np.any(v < 0):
+            bad = v[~(np.isfinite(v) & (v >= 0))][0]
+            raise ValueError(f"Crossings.{name}: a stated sigma is {bad} where it is used; "
+                             "sigmas are finite and non-negative")
+
+
 def check_geometry(cr: Crossings, n_unknown: int, what: str):
     """Refuse configurations that cannot be solved, saying why (paper appendix A)."""
     used, n_idx, k_idx = _pairs(cr)
@@ -939,6 +974,10 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
         raise ValueError(f"unknown method '{method}'; known: {', '.join(METHODS)}")
     if model not in MODELS:
         raise ValueError(f"unknown model '{model}'; known: {', '.join(MODELS)}")
+    if model == "auto" and not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha (the model test's false-alarm rate) must be in (0, 1), got "
+                         f"{alpha}")
+    check_crossings(cr)
     if model != "auto":
         return _IMPL[method](cr, model, covariance)
     ca = _IMPL[method](cr, "ca", covariance)

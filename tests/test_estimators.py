@@ -1,5 +1,7 @@
 """Estimators: noiseless recovery, the paper's appendix A, refusals, model selection."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -383,6 +385,43 @@ def test_weighted_fit_chi_square_on_another_coplanar_network(method):
     frac_cv = np.mean(estimate(cr, method, "auto", alpha=alpha, covariance=False).model
                       == "cv")
     assert abs(frac_cv - (1 - alpha)) < 4 * np.sqrt(alpha * (1 - alpha) / n), frac_cv
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda cr: replace(cr, sigma_s=np.where(np.eye(3) > 0, np.nan, cr.sigma_s)),
+     "Crossings.sigma_s: a stated sigma is nan"),
+    (lambda cr: replace(cr, sigma_s=-cr.sigma_s), "Crossings.sigma_s: a stated sigma is -"),
+    (lambda cr: replace(cr, rx_sigma_m=np.full(3, -5.0)), "Crossings.rx_sigma_m"),
+    (lambda cr: replace(cr, time_s=np.swapaxes(cr.time_s, 1, 2)[:, :2]),
+     "Crossings.time_s: shape"),
+    (lambda cr: replace(cr, rx_pos_m=cr.rx_pos_m[..., :2]), "Crossings.rx_pos_m: shape"),
+])
+@pytest.mark.parametrize("method", ["wls", "gls", "mlplane"])
+def test_bad_crossings_are_named(edit, words, method):
+    """A NaN or negative stated sigma where a crossing uses it, and arrays of the wrong
+    shape, are a ValueError naming the field (they were a LinAlgError, a silent NaN estimate,
+    scipy's bounds error, or accepted); a NaN sigma on a pair without a crossing is not."""
+    el = np.radians([60.0, 75.0, 95.0])
+    tx = 2.02e7 * np.stack([np.cos(el), np.zeros(3), np.sin(el)], 1)
+    rx = np.array([[0.0, 0.0, 0.0], [600.0, 0.0, 0.0], [1500.0, 0.0, 0.0]])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), np.array([-3000.0, 0, 3000]),
+                          np.array([220.0, 0, 3.0]), np.zeros(3), 0.0, 0.0, 60.0)
+    cr = _batch(tx, rx, tc, 1e-3, 0.0, 0.0, 2, 1)
+    with pytest.raises(ValueError, match=words.replace("(", r"\(")):
+        estimate(edit(cr), method, "ca", covariance=False)
+    t = cr.time_s.copy()
+    t[:, 0, 0] = np.nan  # T1-R1 not crossed: its sigma is not used
+    sig = cr.sigma_s.copy()
+    sig[0, 0] = np.nan
+    assert np.all(np.isfinite(estimate(replace(cr, time_s=t, sigma_s=sig), method, "ca",
+                                       covariance=False).pos_m))
+
+
+def test_auto_refuses_alpha_outside_the_unit_interval():
+    cr = _batch(np.eye(3) * 2e7, np.zeros((3, 3)), np.ones((3, 3)), 1e-3, 0.0, 0.0, 1, 1)
+    for alpha in (0.0, 1.0, 2.0, np.nan):
+        with pytest.raises(ValueError, match="alpha"):
+            estimate(cr, "wls", "auto", alpha=alpha)
 
 
 @pytest.mark.parametrize("method", ["paper", "mlplane", "line3d"])
