@@ -401,11 +401,13 @@ def write_estimate(path, det, est, summary, overwrite=False, parent_path=None,
             put(g, "used", est.used, "1", "baselines used by the estimator", ["tx", "rx"])
             if det.get("truth") is not None:
                 _write_truth(f, det["truth"])
-                put(f["truth"], "theta_at_t_ref", summary["truth_theta"], "see param_units",
-                    "true position and velocity at the first true crossing, acceleration",
-                    ["p"])
-                put(f["truth"], "error", summary["error_theta"], "see param_units",
-                    "estimate minus truth", ["p"])
+                if "truth_theta" in summary:  # not when no pair used was truly crossed
+                    put(f["truth"], "theta_at_t_ref", summary["truth_theta"],
+                        "see param_units",
+                        "true position and velocity at the first true crossing, "
+                        "acceleration", ["p"])
+                    put(f["truth"], "error", summary["error_theta"], "see param_units",
+                        "estimate minus truth", ["p"])
             put(f, "summary_json", json.dumps(summary), "1", "the command's JSON summary")
 
 

@@ -499,3 +499,21 @@ def test_signal_level_with_nothing_solved_says_so(tmp_path, capsys):
     s = json.loads(o)
     assert s["methods"]["paper"][0]["success_fraction"] == 0.0
     assert any("paper solved no trial" in n for n in s["notes"])
+
+
+def test_estimate_where_no_used_pair_was_truly_crossed(tmp_path, capsys, a320_t3):
+    """Detections whose truth has no crossing on the pairs used (false alarms, or a truth
+    without crossings): the estimate is written with the truth but no error against it
+    (it was a KeyError, exit 1, and `fsr run` kept nothing)."""
+    out = tmp_path / "run"
+    assert run(capsys, "run", a320_t3, "--out", out, "--quiet")[0] == 0
+    p = tmp_path / "det.h5"
+    p.write_bytes((out / "detections.h5").read_bytes())
+    with h5py.File(p, "r+") as f:
+        f["truth/crossing_time_s"][...] = np.nan
+    rc, o, err = run(capsys, "estimate", p, "-o", tmp_path / "est.h5", "--json")
+    assert rc == 0, err
+    s = json.loads(o)
+    assert "error_pos_m" not in s and "truth" not in s
+    with h5py.File(tmp_path / "est.h5") as f:
+        assert "truth" in f and "error" not in f["truth"] and "theta_at_t_ref" not in f["truth"]
