@@ -90,6 +90,10 @@ def check_spec(spec: SimSpec):
         if abs(r - round(r)) > 1e-9 * r or round(r) < 1:
             raise ValueError(f"t_int_s {spec.t_int_s!r}: must divide the {bp * 1e3:g} ms data "
                              f"bit of {spec.signal} PRN {p} (the data bits stay in the prompt)")
+    if not (math.isfinite(spec.sample_rate_hz) and round(spec.sample_rate_hz * Tc) >= 1):
+        # (at correlator fidelity too: the direct path's sampled-code correlation)
+        raise ValueError(f"sample_rate_hz {spec.sample_rate_hz:g}: expected at least one "
+                         f"sample per {Tc * 1e3:g} ms code period")
     if spec.fidelity == "sample":
         n = spec.sample_rate_hz * Tc
         if spec.sample_rate_hz < sig.chip_rate_hz:

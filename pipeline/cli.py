@@ -241,9 +241,7 @@ def cmd_estimate(args):
     from . import estimate as eststage
 
     _check_outputs(args, [args.output], [args.detections])
-    if not 0 < args.alpha < 1:
-        raise cfgmod.ConfigError(f"--alpha: expected a probability between 0 and 1, found "
-                                 f"{args.alpha}")
+    _check_alpha(args.alpha)
     d = h5io.read_detections(args.detections)
     est = eststage.from_detections(d, args.method, args.model, args.alpha)
     s = eststage.summary(d, est)
@@ -549,12 +547,20 @@ def cmd_detect(args):
     return 0
 
 
+def _check_alpha(alpha):
+    """--alpha (or [estimate] alpha), the model test's false-alarm level, in (0, 1)."""
+    if not 0 < alpha < 1:
+        raise cfgmod.ConfigError(f"--alpha: expected a probability between 0 and 1, found "
+                                 f"{alpha}")
+    return alpha
+
+
 def _chain_common(args, folder, corr, with_corr, prior):
     from . import chain, plots
 
     method = args.method
     model = args.model
-    c, d, det, s, why = chain.detect_and_estimate(corr, folder, method, model, 0.01,
+    c, d, det, s, why = chain.detect_and_estimate(corr, folder, method, model, args.alpha,
                                                   args.p_fa, args.overwrite,
                                                   progress=not args.quiet,
                                                   constant_speed=args.constant_speed,
@@ -591,6 +597,7 @@ def cmd_run(args):
     chain.check_outputs(args.out, args.overwrite)
     args.method = args.method or sc.estimate["method"]
     args.model = args.model or sc.estimate["model"]
+    args.alpha = _check_alpha(sc.estimate["alpha"] if args.alpha is None else args.alpha)
     with chain.staging(args.out, with_correlations=True) as stage:
         c, truth = simstage.run(sc, args.fidelity, truth_field=False, progress=not args.quiet)
         corr = stage / "correlations.h5"
@@ -612,6 +619,7 @@ def cmd_replay(args):
     prior = _check_prior(args)
     args.method = args.method or "paper"
     args.model = args.model or "ca"
+    args.alpha = _check_alpha(0.01 if args.alpha is None else args.alpha)
     with chain.staging(args.out, with_correlations=False) as stage:
         return _chain_common(args, stage, args.correlations, False, prior)
 
@@ -909,6 +917,9 @@ def build_parser():
                        help="estimator (default: the scenario's [estimate] method; replay: "
                        "paper)")
         r.add_argument("--model", choices=MODELS, default=None)
+        r.add_argument("--alpha", type=float, default=None,
+                       help="false-alarm level of the model-selection test (--model auto; "
+                       "default: the scenario's [estimate] alpha; replay: 0.01)")
         _p_fa_argument(r)
         r.add_argument("--constant-speed", action="store_true",
                        help="fit the constant-speed signature (default: the along-track "

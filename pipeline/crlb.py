@@ -194,5 +194,5 @@ def figure(out, path, title=""):
                  f"{out['trials']} trials a point, window {out['window_s'][0]:.2f}-"
                  f"{out['window_s'][1]:.2f} s", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110, format="png")
+    fig.savefig(path, dpi=110)  # the format from the suffix
     plt.close(fig)

@@ -137,8 +137,8 @@ def prior_attrs(max_accel_mps2=None, min_speed_mps=None):
 def truth_of(c):
     """The detections file's /truth from a simulated correlations file (None otherwise)."""
     tr = c.get("truth")
-    if not tr or "crossing_time_s" not in tr:
-        return None
+    if not tr or "crossing_time_s" not in tr or "target_pos_m" not in tr:
+        return None  # (a truth of crossing times alone: in the JSON, not in the file)
     return dict(crossing_time_s=tr["crossing_time_s"], target_pos_m=tr["target_pos_m"],
                 target_vel_mps=tr["target_vel_mps"], target_acc_mps2=tr["target_acc_mps2"],
                 tx_pos_m=c["tx_pos_m"], rx_pos_m=c["rx_pos_m"])

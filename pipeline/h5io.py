@@ -511,10 +511,31 @@ def read_correlations(path):
         d["tx_vel_mps"] = (need(f, "geometry/tx_vel_mps", "m/s", (n_tx, 3))
                            if "geometry/tx_vel_mps" in f else np.zeros((n_tx, 3)))
         d["truth"] = None
-        if "truth" in f:
-            d["truth"] = {k: f["truth"][k][()] for k in f["truth"]}
+        if "truth" in f:  # optional; its datasets (a subgroup is not read)
+            d["truth"] = {k: v[()] for k, v in f["truth"].items()
+                          if isinstance(v, h5py.Dataset)}
             if "crossing_time_s" in d["truth"]:
                 need(f, "truth/crossing_time_s", "s", (n_tx, n_rx))
+            state = ("target_pos_m", "m"), ("target_vel_mps", "m/s"), ("target_acc_mps2",
+                                                                        "m/s^2")
+            if any(k in d["truth"] for k, _ in state):  # the target's state: all of it
+                for k, unit in state:
+                    d["truth"][k] = need(f, f"truth/{k}", unit, (3,))
+    for name, ids in (("tx_id", d["tx_id"]), ("rx_id", d["rx_id"])):
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise InputError(f"{path}:/geometry/{name} names {', '.join(dup)} more than once")
+    if "bit_period_s" in d:
+        bp = np.asarray(d["bit_period_s"], float)
+        bad = ~np.isnan(bp) & ~(np.isfinite(bp) & (bp > 0))
+        if np.any(bad):
+            raise InputError(f"{path}:/correlations/bit_period_s is {float(bp[bad][0])!r} for "
+                             f"{d['tx_id'][int(np.flatnonzero(bad)[0])]}: a bit period is "
+                             "positive (s), or NaN where unknown")
+    known = np.all(np.isfinite(d["tx_pos_m"]), axis=1)
+    if not np.all(np.isfinite(d["tx_vel_mps"][known])):
+        raise InputError(f"{path}:/geometry/tx_vel_mps has NaN or infinite values for a "
+                         "transmitter whose position is known")
     if t.size > 1:
         dt = np.diff(t)
         if not np.all(np.isfinite(t)) or np.max(np.abs(dt - dt[0])) > 1e-6 * abs(dt[0]):

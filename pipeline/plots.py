@@ -230,7 +230,7 @@ def signature_figure(arg, path, title=""):
     sub = f"{c['attrs'].get('signal', '')}, {c['attrs'].get('fidelity', '')}"
     ax[0].set_title(title or f"{_pair_label(c, n, k)} ({sub})")
     fig.tight_layout()
-    fig.savefig(path, dpi=120, format="png")
+    fig.savefig(path, dpi=120)  # the format from the suffix
     plt.close(fig)
 
 
@@ -297,7 +297,7 @@ def geometry_figure(c, path, title=""):
     ax[0].set_title(title or "scene (baselines drawn up to the target's height; red: "
                     "crossings)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120, format="png")
+    fig.savefig(path, dpi=120)  # the format from the suffix
     plt.close(fig)
 
 
@@ -416,7 +416,7 @@ def report_figure(arg, path, title=""):
                          + (f"   (Mahalanobis {s['error_mahalanobis_pos']:.2f})"
                             if s.get("error_mahalanobis_pos") is not None else ""))
     a4.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=8)
-    fig.savefig(path, dpi=100, format="png")
+    fig.savefig(path, dpi=100)  # the format from the suffix
     plt.close(fig)
 
 
@@ -457,5 +457,5 @@ def tfmap_figure(arg, path, title=""):
                  f"({'detected' if d.detected else 'not detected'}, p = {d.p_value:.2g})",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110, format="png")
+    fig.savefig(path, dpi=110)  # the format from the suffix
     plt.close(fig)

@@ -517,3 +517,42 @@ def test_estimate_where_no_used_pair_was_truly_crossed(tmp_path, capsys, a320_t3
     assert "error_pos_m" not in s and "truth" not in s
     with h5py.File(tmp_path / "est.h5") as f:
         assert "truth" in f and "error" not in f["truth"] and "theta_at_t_ref" not in f["truth"]
+
+
+def test_run_takes_the_scenarios_alpha(tmp_path, capsys, monkeypatch, a320_t3):
+    """fsr run passes [estimate] alpha (or --alpha) to the model test; replay 0.01 or
+    --alpha (it had passed 0.01 whatever the scenario said)."""
+    from pipeline import chain
+
+    seen = []
+    real = chain.detect_and_estimate
+
+    def spy(corr, folder, method, model, alpha, *a, **k):
+        seen.append(alpha)
+        return real(corr, folder, method, model, alpha, *a, **k)
+
+    monkeypatch.setattr(chain, "detect_and_estimate", spy)
+    out = tmp_path / "run"
+    assert run(capsys, "run", a320_t3, "--out", out, "--quiet", "--set",
+               "estimate.alpha=0.2", "--model", "auto")[0] == 0
+    assert run(capsys, "replay", out / "correlations.h5", "--out", tmp_path / "r1",
+               "--quiet")[0] == 0
+    assert run(capsys, "replay", out / "correlations.h5", "--out", tmp_path / "r2",
+               "--quiet", "--alpha", "0.3")[0] == 0
+    rc, _, err = run(capsys, "replay", out / "correlations.h5", "--out", tmp_path / "r3",
+                     "--quiet", "--alpha", "1.5")
+    assert seen == [0.2, 0.01, 0.3] and rc == 2 and "--alpha" in err
+
+
+@pytest.mark.parametrize("suffix, magic", [(".pdf", b"%PDF"), (".svg", b"<?xml"),
+                                           (".png", b"\x89PNG")])
+def test_figures_in_the_format_of_their_suffix(tmp_path, capsys, suffix, magic):
+    """fsr plot and fsr crlb --figure write the format the name says (they wrote PNG
+    bytes under any name)."""
+    c = tmp_path / "c.h5"
+    assert run(capsys, "simulate", BENCH, "-o", c, "--quiet", "--set",
+               "scenario.duration_s=2.0")[0] == 0
+    for kind in ("signature", "geometry"):
+        fig = tmp_path / f"{kind}{suffix}"
+        assert run(capsys, "plot", c, "--kind", kind, "-o", fig)[0] == 0
+        assert fig.read_bytes()[:len(magic)] == magic, kind

@@ -172,6 +172,70 @@ def test_odd_correlations_content_named(edit, rc, words, corr_file, tmp_path, ca
     assert not out.exists()
 
 
+def _set(path, value):
+    def edit(f):
+        f[path][...] = value
+    return edit
+
+
+def _dup_tx_id(f):
+    a = dict(f["geometry/tx_id"].attrs)
+    n = f["geometry/tx_id"].shape[0]
+    del f["geometry/tx_id"]
+    f.create_dataset("geometry/tx_id", data=np.array(["T1"] * n, dtype=h5py.string_dtype()))
+    f["geometry/tx_id"].attrs.update(a)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (_set("correlations/bit_period_s", 0.0), "/correlations/bit_period_s is 0.0"),
+    (_set("correlations/bit_period_s", -0.02), "/correlations/bit_period_s is -0.02"),
+    (_set("geometry/tx_vel_mps", np.nan), "/geometry/tx_vel_mps has NaN"),
+    (_dup_tx_id, "/geometry/tx_id names T1 more than once"),
+])
+def test_bad_correlations_values_named(edit, words, corr_file, tmp_path, capsys):
+    """Values a detection would go wrong on without a word (a bit period of zero or less:
+    no bits wiped, every crossing seconds off at exit 0; a NaN satellite velocity: refused
+    only by the estimate, after the detections were written; one id twice: maps written
+    over each other): exit 2 naming the file and the path, nothing written."""
+    p = _edit_copy(corr_file, tmp_path / "e.h5", edit)
+    out = tmp_path / "d.h5"
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(p) in err and words in err, err
+    assert not out.exists()
+
+
+def _truth_crossings_only(f):
+    for k in list(f["truth"]):
+        if k != "crossing_time_s":
+            del f["truth"][k]
+
+
+@pytest.fixture(scope="module")
+def corr_file_2s(tmp_path_factory):
+    p = tmp_path_factory.mktemp("rob") / "corr2.h5"
+    assert cli.main(["simulate", str(T3), "-o", str(p), "--quiet", "--set",
+                     "scenario.duration_s=2.0"]) == 0
+    return p
+
+
+@pytest.mark.parametrize("edit", [_truth_crossings_only,
+                                  lambda f: f["truth"].create_group("sub")])
+def test_partial_truth_is_read(edit, corr_file_2s, tmp_path, capsys):
+    """A /truth of crossing times alone (all the detector's JSON needs), or with a subgroup
+    in it: detected, the true times in the JSON (it was a KeyError or a TypeError, exit 1)."""
+    import json
+
+    p = _edit_copy(corr_file_2s, tmp_path / "e.h5", edit)
+    rc = cli.main(["detect", str(p), "-o", str(tmp_path / "d.h5"), "--quiet", "--json",
+                   "--workers", "1"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    rows = json.loads(out.out)["crossings"]
+    assert any(r.get("true_time_s") is not None for r in rows)
+    assert cli.main(["inspect", str(p)]) == 0
+
+
 def test_negative_detected_time_refused(det_file, tmp_path, capsys):
     """FORMAT.md: a detected pair with a negative time is refused (exit 2)."""
     def neg(f):

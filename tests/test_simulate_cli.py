@@ -82,6 +82,7 @@ def test_bad_scene_inputs_exit_2_nothing_written(tmp_path, capsys):
         (["--set", "signal.t_int_s=3e-3"], "data bit"),
         (["--set", "signal.t_int_s=1.5e-3"], "whole number of code periods"),
         (["--fidelity", "sample", "--set", "signal.sample_rate_hz=4e6"], "below the chip rate"),
+        (["--set", "signal.sample_rate_hz=1.5"], "at least one sample per 1 ms code period"),
         (["--set", "target.vel_mps=[0.0, 0.0, 0.0]"], "velocity is zero"),
         (["--set", "transmitter.0.prn=99"], "PRN"),
         (["--set", "target.planform=\"a320\""], "not both"),
