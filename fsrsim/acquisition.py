@@ -78,6 +78,13 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
         raise ValueError(f"doppler_max_hz must be in [0, 1e5] Hz, found {doppler_max_hz!r}")
     if int(chunk) != chunk or chunk < 1:
         raise ValueError(f"chunk must be a whole number >= 1, found {chunk!r}")
+    for name, v in (("n_coh", n_coh), ("n_noncoh", 1 if n_noncoh is None else n_noncoh)):
+        if int(v) != v or v < 1:
+            raise ValueError(f"{name} must be a whole number >= 1, found {v!r}")
+    if doppler_step_hz is not None and not (np.isfinite(doppler_step_hz)
+                                            and doppler_step_hz > 0):
+        raise ValueError(f"doppler_step_hz must be a positive number of Hz, found "
+                         f"{doppler_step_hz!r}")
     chunk = int(chunk)
     sig = get(signal)
     n_per = int(round(fs_hz * sig.code_period_s))
@@ -101,8 +108,14 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     for i, r in enumerate(frac):
         groups.setdefault(float(r), []).append(i)
     wipes = {r: np.exp(-2j * np.pi * r * t) for r in groups}
-    # code drift (samples) of block j at Doppler fd: fd / f_carrier * j * blk
-    drift = dopplers / sig.carrier_hz * blk if code_doppler else np.zeros(dopplers.size)
+    # code drift (samples) of block j at Doppler fd: fd / f_carrier * j * blk, and where
+    # fs * T_code is not a whole number the blocks' own slip against the code, blk - n_coh
+    # fs T_code a block (16.3676 MHz for GPS: 0.4 samples, which had smeared 100 blocks' sum
+    # over 40 samples: -3.9 dB and the code phase 1.9 chips off)
+    slip = blk - n_coh * fs_hz * sig.code_period_s
+    slip = slip if abs(slip) > 1e-6 else 0.0
+    drift = (dopplers / sig.carrier_hz * blk if code_doppler else np.zeros(dopplers.size)) \
+        + slip
     power = np.zeros((dopplers.size, n_per))
     for j0 in range(0, n_noncoh, chunk):
         x = np.asarray(samples[j0 * blk: min(n_noncoh, j0 + chunk) * blk],

@@ -63,6 +63,17 @@ BLOCK_FIELDS = ("code0_d", "rate_d", "ph0_d", "f_d", "fdot_d", "bit", "amp_s_re"
 GAMMA64 = 0x9E3779B97F4A7C15  # the golden-ratio Weyl increment of SplitMix64
 
 
+def _noise_sigma(name, fs_hz, cn0_dbhz):
+    """The noise's 1-sigma per complex sample for a unit direct amplitude, sqrt(fs / 10^(cn0 /
+    10)) (0 without cn0_dbhz); a cn0_dbhz that is not a finite number is refused (a NaN
+    sigma fails the kernels' `sigma > 0` and gave noise-free samples)."""
+    if cn0_dbhz is None:
+        return 0.0
+    if not math.isfinite(cn0_dbhz):
+        raise ValueError(f"{name}: cn0_dbhz {cn0_dbhz!r}: expected a finite C/N0 (dB-Hz)")
+    return math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+
+
 def mix64_numpy(z):
     """SplitMix64's finaliser (Steele, Lea & Flood 2014), uint64 -> uint64, vectorised."""
     z = np.asarray(z, np.uint64).copy()
@@ -106,7 +117,7 @@ def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbh
     """
     L = code.size
     t = np.arange(n_per_block) / fs_hz
-    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    sigma = _noise_sigma("correlate_numpy", fs_hz, cn0_dbhz)
     out = np.empty((blocks.shape[0], 3), np.complex128)
     for m, p in enumerate(blocks):
         (c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_, c0r, rr, p0r, fr) = p
@@ -135,7 +146,7 @@ def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, ch
     complex64 of the model above (direct + scattered path + noise; no replica)."""
     L = code.size
     t = np.arange(n_per_block) / fs_hz
-    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    sigma = _noise_sigma("synthesize_numpy", fs_hz, cn0_dbhz)
     out = np.empty(blocks.shape[0] * n_per_block, np.complex64)
     for m, p in enumerate(blocks):
         c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_ = p[:12]
@@ -466,6 +477,9 @@ def _check_blocks(name, code, fs_hz, n_per_block, blocks, rate_cols):
     """The kernels index their code table without bounds checks: refuse what would leave
     it (non-finite parameters, a code rate <= 0, a block longer than a period plus a chip)."""
     b = np.asarray(blocks, np.float64)
+    if int(n_per_block) != n_per_block or n_per_block < 1:
+        raise ValueError(f"{name}: n_per_block {n_per_block!r}: expected a whole number of "
+                         "samples, at least 1")
     if b.ndim != 2 or b.shape[1] != 16:
         raise ValueError(f"{name}: blocks must be (n_blocks, 16), found {b.shape}")
     if not np.all(np.isfinite(b)):
@@ -491,7 +505,7 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
     if not HAVE_NUMBA:
         return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
                                seed, channel, block0)
-    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    sigma = _noise_sigma("correlate", fs_hz, cn0_dbhz)
     if not 0.0 <= spacing_chips <= 1.5:
         raise ValueError(f"correlate: spacing_chips {spacing_chips} outside [0, 1.5]")
     blocks = _check_blocks("correlate", code, fs_hz, n_per_block, blocks, [1, 9, 13])
@@ -550,7 +564,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
         x = synthesize_numpy(code, fs_hz, n_per_block, blocks, None, seed, channel, block0)
         x *= np.complex64(amplitude)
         if cn0_dbhz is not None:  # the noise alone (the signal scaled without it)
-            sigma = math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+            sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
             n = int(n_per_block)
             for m in range(blocks.shape[0]):
                 x[m * n:(m + 1) * n] += _noise_numpy(seed, channel, block0 + m, n,
@@ -559,7 +573,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
             return x
         out += x
         return out
-    sigma = 0.0 if cn0_dbhz is None else math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
+    sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
     code = np.asarray(code)
     blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
     acc = out is not None

@@ -329,3 +329,55 @@ def test_ingest_refines_the_doppler_of_a_strong_signal(tmp_path, capsys):
     with h5py.File(out) as f:
         P = f["correlations/prompt"][0, 0]
     assert abs(np.angle(P[1] / P[0])) < 0.2
+
+
+def _gps_record(fs, n_ms, k0_s=3e-4, fd=1500.0, cn0=38.0, prn=7, seed=0):
+    """GPS C/A sampled at fs from the chip index of each sample's time (any rate: no whole
+    number of samples per code period needed), code Doppler included, unit noise."""
+    from fsrsim import codes
+
+    c = codes.bipolar("gps-l1ca", prn)
+    t = np.arange(int(fs * n_ms * 1e-3)) / fs
+    chip = np.floor((t - k0_s) * 1.023e6 * (1 + fd / 1575.42e6)).astype(np.int64) % 1023
+    rng = np.random.default_rng(seed)
+    a = np.sqrt(10 ** (cn0 / 10) / fs)
+    return (a * c[chip] * np.exp(2j * np.pi * fd * t) + (rng.standard_normal(t.size) + 1j *
+            rng.standard_normal(t.size)) / np.sqrt(2)).astype(np.complex64)
+
+
+def test_fractional_samples_per_code_period():
+    """At 16.3676 MHz (16367.6 samples a code period, a common front-end rate) the blocks
+    slip 0.4 samples a period against the code; uncompensated, 100 non-coherent blocks
+    smeared the peak (-3.9 dB, the code phase 31 samples, 1.9 chips, off). Truth: the code
+    phase 3e-4 s x fs = 4910.3 samples, to 2 samples; the metric within 1 dB of the same
+    signal at 16.368 MHz (a whole 16368 samples a period)."""
+    r = {fs: search(_gps_record(fs, 100), fs, "gps-l1ca", 7, doppler_max_hz=3000.0,
+                    n_noncoh=100) for fs in (16.368e6, 16.3676e6)}
+    frac = r[16.3676e6]
+    assert frac.detected and abs(frac.code_phase_samples - 3e-4 * 16.3676e6) <= 2
+    assert abs(frac.doppler_hz - 1500.0) <= 250.0
+    assert 10 * np.log10(frac.metric / r[16.368e6].metric) > -1.0
+
+
+@pytest.mark.parametrize("kw, words", [(dict(n_coh=0), "n_coh"), (dict(n_noncoh=0), "n_noncoh"),
+                                       (dict(doppler_step_hz=-500.0), "doppler_step_hz"),
+                                       (dict(n_coh=1.5), "n_coh")])
+def test_search_refuses_bad_parameters(kw, words):
+    with pytest.raises(ValueError, match=words):
+        search(np.ones(8184, np.complex64), 4.092e6, "gps-l1ca", 1, **kw)
+
+
+def test_synth_refuses_a_non_finite_cn0_and_empty_blocks():
+    """A NaN C/N0 gave noise-free samples from the compiled kernels (NaN from the twins);
+    n_per_block 0, all-zero correlations."""
+    from fsrsim import codes, synth
+
+    code = codes.bipolar("bds-b3i", 30).astype(float)
+    b = _b3i_blocks(2, 100.0, 0.0, 0.0, np.ones(2))
+    for fn in (synth.correlate, synth.synthesize, synth.correlate_numpy,
+               synth.synthesize_numpy):
+        with pytest.raises(ValueError, match="cn0_dbhz nan"):
+            fn(code, 20.46e6, 20460, b, cn0_dbhz=float("nan"))
+    for fn in (synth.correlate, synth.synthesize):
+        with pytest.raises(ValueError, match="n_per_block"):
+            fn(code, 20.46e6, 0, b, cn0_dbhz=40.0)
