@@ -47,10 +47,10 @@ def _check_seed(args):
         raise cfgmod.ConfigError(f"--seed: expected a value >= 0, found {args.seed}")
 
 
-def _p_fa_argument(p, when=""):
+def _p_fa_argument(p, when="", default=1e-3):
     """The detector's --p-fa (checked by `_check_p_fa`); when: the option's condition, as
-    "--level signal", named in its help."""
-    p.add_argument("--p-fa", type=float, default=1e-3,
+    "--level signal", named in its help; default None: given or not (1e-3 where used)."""
+    p.add_argument("--p-fa", type=float, default=default,
                    help="detector false-alarm probability per channel, in (0, 0.5] "
                    + (f"({when}; " if when else "(") + "default 1e-3)")
 
@@ -105,11 +105,18 @@ def cmd_montecarlo(args):
                 raise cfgmod.ConfigError(f"--checkpoint {args.checkpoint}: the output {p} is "
                                          "inside it (the folder is emptied at the end)")
     if args.level == "signal":
+        args.p_fa = 1e-3 if args.p_fa is None else args.p_fa
         _check_p_fa(args.p_fa)
         prior = _check_prior(args)
-    elif args.max_accel is not None or args.min_speed is not None:
-        raise cfgmod.ConfigError("--max-accel / --min-speed: the detector's prior, for "
-                                 "--level signal only (the crossing level runs no detector)")
+    else:
+        given = [o for o, v in (("--max-accel", args.max_accel is not None),
+                                ("--min-speed", args.min_speed is not None),
+                                ("--p-fa", args.p_fa is not None),
+                                ("--constant-speed", args.constant_speed)) if v]
+        if given:
+            raise cfgmod.ConfigError(f"{' / '.join(given)}: the detector's options, for "
+                                     "--level signal only (the crossing level runs no "
+                                     "detector)")
     trials = sc.montecarlo["trials"] if args.trials is None else args.trials
     _check_trials_workers(trials, args.workers)
     seed = sc.seed if args.seed is None else args.seed
@@ -609,7 +616,8 @@ def cmd_replay(args):
     from . import chain
 
     if not Path(args.correlations).is_file():
-        raise h5io.InputError(f"{args.correlations}: no such file")
+        raise h5io.InputError(f"{args.correlations}: " + ("is a folder, not a file" if Path(
+            args.correlations).is_dir() else "no such file"))
     chain.check_outputs(args.out, args.overwrite, with_correlations=False)
     if Path(args.correlations).resolve().parent == Path(args.out).resolve() and \
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
@@ -697,6 +705,7 @@ def cmd_inspect(args):
     path = Path(args.file)
     if not path.is_file():
         raise h5io.InputError(f"{path}: no such file" if not path.exists() else
+                              f"{path}: is a folder, not a file" if path.is_dir() else
                               f"{path}: is not a file")
     try:
         f = h5py.File(path, "r")
@@ -769,7 +778,7 @@ def build_parser():
     m.add_argument("--level", choices=("crossing", "signal"), default="crossing",
                    help="crossing: Gaussian crossing-time errors from [errors]; signal: every "
                    "trial simulates (correlator fidelity), detects and estimates")
-    _p_fa_argument(m, "--level signal")
+    _p_fa_argument(m, "--level signal", default=None)
     m.add_argument("--constant-speed", action="store_true", help="(--level signal) the "
                    "constant-speed detector")
     _prior_arguments(m)

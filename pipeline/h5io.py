@@ -164,6 +164,8 @@ def open_checked(path, schema):
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a file")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:

@@ -129,6 +129,28 @@ def test_montecarlo_json_and_file(tmp_path, capsys):
         assert "config_toml" in f["provenance"]
 
 
+@pytest.mark.parametrize("opt", [["--p-fa", "7"], ["--p-fa", "0.01"], ["--constant-speed"],
+                                 ["--max-accel", "3"]])
+def test_crossing_level_montecarlo_refuses_the_detectors_options(tmp_path, capsys, opt):
+    """The crossing level runs no detector: its options are refused, naming them (--p-fa
+    and --constant-speed had been accepted and ignored, --p-fa 7 too)."""
+    out = tmp_path / "mc.h5"
+    rc, _, err = run(capsys, "montecarlo", T3, "--trials", "10", "-o", out, "--quiet", *opt)
+    assert rc == 2 and opt[0] in err and "--level signal only" in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("cmd", [["detect", "{d}", "-o", "{d}/x.h5"],
+                                 ["estimate", "{d}", "-o", "{d}/x.h5"],
+                                 ["replay", "{d}", "--out", "{d}/r"], ["inspect", "{d}"]])
+def test_a_folder_given_as_the_input_file(tmp_path, capsys, cmd):
+    """The same exit (2) and message for every command (detect and estimate said exit 3,
+    'not a readable HDF5 file'; replay 'no such file')."""
+    rc, _, err = run(capsys, *[c.format(d=tmp_path) for c in cmd])
+    assert rc == 2 and "is a folder, not a file" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_same_seed_any_workers(tmp_path):
     """Chunks are keyed by index: one process and two processes give identical trials."""
     from pipeline.config import load
