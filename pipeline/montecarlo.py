@@ -345,14 +345,23 @@ def _points(out, m):
             for i in range(len(out["values"]))]
 
 
+def _provenance_rng(out, base: Scenario):
+    """The provenance's chunk size and random streams, of the level that ran."""
+    if out["summary"].get("level") == "signal":
+        return dict(chunk_trials=int(base.montecarlo["signal_chunk_trials"]),
+                    rng="trial i simulated with seed fsrsim.montecarlo.trial_seed(seed, i) "
+                    "= SeedSequence(seed, spawn_key=(0x516, i)), whatever its chunk")
+    return dict(chunk_trials=int(base.montecarlo["chunk_trials"]),
+                rng="numpy PCG64, SeedSequence(seed, spawn_key=(chunk,))")
+
+
 def write(path, out, base: Scenario, overwrite=False, store_trials=True):
     import json
 
     with h5io.atomic_h5(path, overwrite) as f:
         h5io.write_header(f, "fsrsim/montecarlo", "montecarlo", "simulation", base,
                           out["summary"]["seed"],
-                          extra=dict(chunk_trials=int(base.montecarlo["chunk_trials"]),
-                                     rng="numpy PCG64, SeedSequence(seed, spawn_key=(chunk,))"))
+                          extra=_provenance_rng(out, base))
         sw = f.create_group("sweep")
         sw.attrs["key"] = out["summary"]["sweep"] or ""
         sw.attrs["model"] = out["summary"]["model"]

@@ -314,6 +314,9 @@ def test_signal_level_montecarlo_same_for_any_workers(tmp_path, capsys, a320_t3)
         with np.errstate(invalid="ignore"):
             want = np.sum(np.where(has, det_s, 0.0), 1) / np.sum(has, 1)
         np.testing.assert_allclose(fa["signal/mean_sigma_s"][()], want, rtol=1e-12)
+        # the provenance names the level's chunks and streams (it said the crossing level's)
+        assert fa["provenance"].attrs["chunk_trials"] == 2
+        assert "trial_seed" in fa["provenance"].attrs["rng"]
     s = json.loads(o1)
     assert s["level"] == "signal" and s["methods"]["gls"][0]["success_fraction"] == 1.0
     assert all("sigma_missing" in q for d in s["detection"] for q in d["pairs"])
