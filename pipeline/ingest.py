@@ -45,7 +45,9 @@ def sat_id(signal, prn):
     return f"{PREFIX[signal]}{int(prn):02d}"
 
 
-def read_stations(path, n_files):
+def read_stations(path, n_files, signal=None):
+    """(receivers, {satellite id: (pos_m, vel_mps)}) of a stations file. signal: the ids
+    must be its satellites' (`sat_id`: G05, C30)."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -60,12 +62,26 @@ def read_stations(path, n_files):
         if t not in ("receiver", "transmitter"):
             raise cfgmod.ConfigError(f"{path}: unknown table [{t}] (known: receiver, "
                                      "transmitter)")
+    for i, t in enumerate(raw.get("transmitter", [])):
+        unused = [k for k in ("prn", "cn0_dbhz") if isinstance(t, dict) and k in t]
+        if unused:  # a scenario's keys, which a recording's satellites do not take
+            raise cfgmod.ConfigError(f"{path}: [transmitter {i}] key '{unused[0]}': not used "
+                                     "by ingest (a satellite is named by its id, its C/N0 "
+                                     "measured)")
     rx = cfgmod.station_tables(str(path), raw, "receiver", required=False)
     tx = cfgmod.station_tables(str(path), raw, "transmitter", required=False)
     if len(rx) != n_files:
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
-    return rx, {t["id"]: t["pos_m"] for t in tx}
+    if signal is not None:
+        ids = {sat_id(signal, p) for p in signals.get(signal).prns}
+        for i, t in enumerate(tx):
+            if t["id"] not in ids:
+                raise cfgmod.ConfigError(
+                    f"{path}: [transmitter {i}] id {t['id']!r} names no {signal} satellite "
+                    f"(ids as ingest gives them: {sat_id(signal, 1)} .. "
+                    f"{sat_id(signal, signals.get(signal).prns[-1])})")
+    return rx, {t["id"]: (t["pos_m"], t["vel_mps"]) for t in tx}
 
 
 SETTLE_MS = 100
@@ -95,7 +111,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     acquisition of `prns` (None: all of the signal's) on its first 10 code periods, then
     tracking of every satellite found; returns the correlations dict of `write`."""
     sig = signals.get(signal)
-    rx, tx_known = read_stations(stations, len(files))
+    rx, tx_known = read_stations(stations, len(files), signal)
     n_per = int(round(fs_hz * sig.code_period_s))
     per_rx = []
     for f in files:
@@ -169,9 +185,12 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             late[n, k] = r.late[start:n_t] * rot / scale
             valid[n, k] = True
             cn0[n, k] = c
-    tx_pos = np.array([tx_known.get(t, (np.nan,) * 3) for t in tx_id], float).reshape(-1, 3)
+    none = ((np.nan,) * 3, (np.nan,) * 3)  # a satellite the stations file does not give
+    tx_pos = np.array([tx_known.get(t, none)[0] for t in tx_id], float).reshape(-1, 3)
+    tx_vel = np.array([tx_known.get(t, none)[1] for t in tx_id], float).reshape(-1, 3)
     return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
                 rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
+                tx_vel_mps=tx_vel,
                 t_s=(np.arange(start, n_t) + 0.5) * (n_per / fs_hz), prompt=prompt, early=early, late=late,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(

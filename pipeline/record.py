@@ -51,9 +51,9 @@ def stations_toml(sc, spec):
     lines = ["# written by fsr record: receivers in the order of the recordings"]
     for rid, p in zip(sc.rx_id, sc.rx_pos_m):
         lines += ["", "[[receiver]]", f"id = {json.dumps(rid)}", f"pos_m = {_toml_vec(p)}"]
-    for prn, p in zip(spec.prn, sc.tx_pos_m):
+    for prn, p, v in zip(spec.prn, sc.tx_pos_m, sc.tx_vel_mps):
         lines += ["", "[[transmitter]]", f'id = "{sat_id(spec.signal, prn)}"',
-                  f"pos_m = {_toml_vec(p)}  # at t = 0"]
+                  f"pos_m = {_toml_vec(p)}  # at t = 0", f"vel_mps = {_toml_vec(v)}"]
     return "\n".join(lines) + "\n"
 
 

@@ -111,6 +111,24 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
                                   c["prompt"])
     rc, _, err = run(capsys, "ingest", *args, "--prn", "19,38", "-o", recorded / "c38.h5")
     assert rc == 2 and "no PRN 38" in err and not (recorded / "c38.h5").exists()
+    # the satellites' velocities (fsr record writes them) reach the correlations file; a
+    # satellite id of no such form, and a scenario's key ingest does not use, are refused
+    # before any work (they had been dropped without a word: replay took the satellites
+    # as fixed, and an id 'G1' for G01 left its position NaN)
+    text = (rec / "stations.toml").read_text()
+    assert "vel_mps = [0.0, 0.0, 0.0]" in text
+    st = recorded / "st_vel.toml"
+    st.write_text(text.replace("vel_mps = [0.0, 0.0, 0.0]", "vel_mps = [3000.0, -500.0, 0.0]"))
+    args_v = args[:-1] + (st,)
+    rc, out, _ = run(capsys, "ingest", *args_v, "--prn", "19", "-o", recorded / "cv.h5")
+    assert rc == 0, out
+    np.testing.assert_array_equal(h5io.read_correlations(recorded / "cv.h5")["tx_vel_mps"],
+                                  [[3000.0, -500.0, 0.0]])
+    for edit, words in (('id = "G1"', "id 'G1' names no gps-l1ca satellite"),
+                        ('id = "G19"\nprn = 19', "key 'prn': not used by ingest")):
+        st.write_text(text.replace('id = "G19"', edit))
+        rc, _, err = run(capsys, "ingest", *args_v, "-o", recorded / "cx.h5")
+        assert rc == 2 and words in err and not (recorded / "cx.h5").exists(), err
     rc, out, _ = run(capsys, "detect", corr, "-o", recorded / "det.h5", "--json")
     assert rc == 0
     truth = {c_["rx"]: c_["time_s"] for c_ in
