@@ -14,8 +14,8 @@ and the outputs E, P, L = (1/N) sum_n s[n] c(tau_r(t) + {+d, 0, -d}) e^{-j theta
 Block parameters are float64 arrays over blocks (the trajectory reduced to one row per
 code period); phases are re-anchored at each block start in float64.
 
-Noise is counter-based: a 64-bit block key (SplitMix64 of seed, channel, absolute block
-index) starts a Weyl sequence of counters, key + (k + 1) gamma for sample k, and each
+Noise is counter-based: a 64-bit block key (SplitMix64 of the 32-bit seed and channel and the
+absolute block index) starts a Weyl sequence of counters, key + (k + 1) gamma for sample k, and each
 counter's SplitMix64 hash gives four 16-bit uniforms; each component is the sum of two,
 scaled to the variance. No two blocks' counters meet (a test checks a minute of two
 channels exactly), and the noise is the same for any thread count or chunking.
@@ -74,6 +74,15 @@ def _noise_sigma(name, fs_hz, cn0_dbhz):
     return math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
 
 
+def _check_key(name, seed, channel):
+    """The noise key's seed and channel are 32-bit: refuse others (they were taken modulo
+    2^32, so that seed 0 and 2^32 gave the same noise)."""
+    for what, v in (("seed", seed), ("channel", channel)):
+        if int(v) != v or not 0 <= int(v) < 2 ** 32:
+            raise ValueError(f"{name}: {what} {v!r}: expected an integer in [0, 2^32) (hash a "
+                             "wider seed first, as fsrsim.simulate.sample_noise_seed does)")
+
+
 def mix64_numpy(z):
     """SplitMix64's finaliser (Steele, Lea & Flood 2014), uint64 -> uint64, vectorised."""
     z = np.asarray(z, np.uint64).copy()
@@ -90,8 +99,8 @@ def _block_key_numpy(seed, channel, block):
     """The 64-bit noise key of one block: SplitMix64 of (seed, channel, absolute block)."""
     g = np.uint64(GAMMA64)
     with np.errstate(over="ignore"):
-        k = mix64_numpy(np.uint64(seed & 0xFFFFFFFF) + g)
-        k = mix64_numpy(k ^ (np.uint64(channel & 0xFFFFFFFF) + g + g))
+        k = mix64_numpy(np.uint64(seed) + g)
+        k = mix64_numpy(k ^ (np.uint64(channel) + g + g))
         return mix64_numpy(k ^ (np.asarray(block, np.uint64) * g))
 
 
@@ -118,6 +127,7 @@ def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbh
     L = code.size
     t = np.arange(n_per_block) / fs_hz
     sigma = _noise_sigma("correlate_numpy", fs_hz, cn0_dbhz)
+    _check_key("correlate_numpy", seed, channel)
     out = np.empty((blocks.shape[0], 3), np.complex128)
     for m, p in enumerate(blocks):
         (c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_, c0r, rr, p0r, fr) = p
@@ -147,6 +157,7 @@ def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, ch
     L = code.size
     t = np.arange(n_per_block) / fs_hz
     sigma = _noise_sigma("synthesize_numpy", fs_hz, cn0_dbhz)
+    _check_key("synthesize_numpy", seed, channel)
     out = np.empty(blocks.shape[0] * n_per_block, np.complex64)
     for m, p in enumerate(blocks):
         c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_ = p[:12]
@@ -506,6 +517,7 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
         return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
                                seed, channel, block0)
     sigma = _noise_sigma("correlate", fs_hz, cn0_dbhz)
+    _check_key("correlate", seed, channel)
     if not 0.0 <= spacing_chips <= 1.5:
         raise ValueError(f"correlate: spacing_chips {spacing_chips} outside [0, 1.5]")
     blocks = _check_blocks("correlate", code, fs_hz, n_per_block, blocks, [1, 9, 13])
@@ -514,7 +526,7 @@ def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None
     _correlate_kernel(code_table(code), float(code.size), float(fs_hz),
                       int(n_per_block),
                       np.ascontiguousarray(blocks, np.float64), float(spacing_chips), sigma,
-                      int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0), out)
+                      int(seed), int(channel), int(block0), out)
     return out
 
 
@@ -574,6 +586,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
         out += x
         return out
     sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
+    _check_key("synthesize", seed, channel)
     code = np.asarray(code)
     blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
     acc = out is not None
@@ -581,7 +594,7 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
         out = np.empty(n_out, np.complex64)
     _synth_kernel(code_table(code), float(code.size), float(fs_hz),
                   int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
-                  int(seed) & 0xFFFFFFFF, int(channel) & 0xFFFFFFFF, int(block0),
+                  int(seed), int(channel), int(block0),
                   float(amplitude), acc, out)
     return out
 

@@ -381,3 +381,9 @@ def test_synth_refuses_a_non_finite_cn0_and_empty_blocks():
     for fn in (synth.correlate, synth.synthesize):
         with pytest.raises(ValueError, match="n_per_block"):
             fn(code, 20.46e6, 0, b, cn0_dbhz=40.0)
+    # the noise key is 32-bit (seed 2^32 had given seed 0's noise, -1 that of 2^32 - 1)
+    for fn in (synth.correlate, synth.synthesize, synth.correlate_numpy,
+               synth.synthesize_numpy):
+        for kw in (dict(seed=2 ** 32), dict(seed=-1), dict(channel=2 ** 32 + 5)):
+            with pytest.raises(ValueError, match="expected an integer in"):
+                fn(code, 20.46e6, 20460, b, cn0_dbhz=40.0, **kw)
