@@ -389,16 +389,21 @@ def _plane_setup(cr: Crossings, n_idx, k_idx):
     B = cr.time_s.shape[0]
     t = cr.time_s[:, n_idx, k_idx]  # (B, P)
     t_mid = np.mean(t, axis=-1)
-    tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * t_mid[:, None, None]
+    vel = np.broadcast_to(np.asarray(cr.tx_vel_mps, float), cr.tx_pos_m.shape)
+    tx_now = cr.tx_pos_m + vel * t_mid[:, None, None]
     # the plane of the crossed baselines: stations without a used crossing take no part
     origin, ex, ey = plane_basis(cr.rx_pos_m[:, np.unique(k_idx)], tx_now[:, np.unique(n_idx)])
-    xt, yt = to_plane(tx_now, origin, ex, ey)
+    # each row's satellite where it was at that row's crossing (PHYSICS.md 6), in the plane
+    # of the mean crossing time (until session 13 every row took the satellite at the mean
+    # time: 3.2 m of bias with no noise for satellites at 3 km/s)
+    tx_row = cr.tx_pos_m[:, n_idx] + vel[:, n_idx] * t[..., None]
+    xt, yt = to_plane(tx_row, origin, ex, ey)
     xr, yr = to_plane(cr.rx_pos_m, origin, ex, ey)
     iref = _ref_index(t)
     t_ref = t[np.arange(B), iref]
     tau = t - t_ref[:, None]
     return dict(t=t, tau=tau, iref=iref, t_ref=t_ref, origin=origin, ex=ex, ey=ey,
-                xt=xt[:, n_idx], yt=yt[:, n_idx], xr=xr[:, k_idx], yr=yr[:, k_idx])
+                xt=xt, yt=yt, xr=xr[:, k_idx], yr=yr[:, k_idx])
 
 
 def _paper_design(s, n_par):

@@ -112,7 +112,8 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha=0.01):
     cr = perturbed(net, tr, err, *z)
     out = {}
     for m in methods:
-        if m == "paper" and model in ("ca", "cv"):
+        if m == "paper" and model in ("ca", "cv") and not np.any(np.asarray(cr.tx_vel_mps)):
+            # (the kernel takes each satellite at one position: static satellites only)
             out[m] = (_paper_fast(cr, model), np.full(n, model == "cv"))
             continue
         e = estimate(cr, m, model, alpha, covariance=False)

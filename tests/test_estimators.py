@@ -363,6 +363,30 @@ def test_unweighted_fit_chi_square_is_a_chi_square(method):
     assert abs(frac_cv - (1 - alpha)) < 4 * np.sqrt(alpha * (1 - alpha) / n), frac_cv
 
 
+@pytest.mark.parametrize("method", ["paper", "wls", "gls", "mlplane", "line3d"])
+def test_noiseless_recovery_with_moving_satellites(method):
+    """Satellites moving at 3 km/s within the network's plane (so that the target meets
+    every baseline at every time): each crossing's satellite where it was then (PHYSICS.md
+    6). Truth: the simulated trajectory, to 1e-9 m (the plane's methods took every
+    satellite at the mean crossing time: 3.2 m, 0.49 m/s and 0.033 m/s^2 off with no
+    noise; the Monte Carlo's compiled path, which takes each satellite at one position, now
+    runs for static satellites only)."""
+    from fsrsim.estimators import single
+
+    el = np.radians([60.0, 75.0, 95.0])
+    tx = 2.02e7 * np.stack([np.cos(el), np.zeros(3), np.sin(el)], 1)
+    txv = 3000.0 * np.stack([np.sin(el), np.zeros(3), -np.cos(el)], 1)
+    rx = np.array([[0.0, 0.0, 0.0], [600.0, 0.0, 0.0], [1500.0, 0.0, 0.0]])
+    p, v = np.array([-3000.0, 0.0, 3000.0]), np.array([220.0, 0.0, 3.0])
+    a = np.array([2.0, 0.0, -0.5])
+    tc = crossing_times_s(PairGeometry(tx, txv, rx), p, v, a, 0.0, 0.0, 60.0)
+    P, V = target_state(p, v, a, np.nanmin(tc))
+    e = estimate(single(tx, rx, tc, 1e-3, 0.1, 10.0, txv), method, "ca")
+    np.testing.assert_allclose(e.pos_m[0], P, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(e.vel_mps[0], V, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(e.acc_mps2[0], a, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("method", ["wls", "gls"])
 def test_weighted_fit_chi_square_on_another_coplanar_network(method):
     """The same on a coplanar 3 x 3 network with exact stations where the reference row's
