@@ -65,12 +65,13 @@ GAMMA64 = 0x9E3779B97F4A7C15  # the golden-ratio Weyl increment of SplitMix64
 
 def _noise_sigma(name, fs_hz, cn0_dbhz):
     """The noise's 1-sigma per complex sample for a unit direct amplitude, sqrt(fs / 10^(cn0 /
-    10)) (0 without cn0_dbhz); a cn0_dbhz that is not a finite number is refused (a NaN
-    sigma fails the kernels' `sigma > 0` and gave noise-free samples)."""
+    10)) (0 without cn0_dbhz, or at +inf: no noise); NaN and -inf are refused (a NaN sigma
+    fails the kernels' `sigma > 0` and gave noise-free samples)."""
     if cn0_dbhz is None:
         return 0.0
-    if not math.isfinite(cn0_dbhz):
-        raise ValueError(f"{name}: cn0_dbhz {cn0_dbhz!r}: expected a finite C/N0 (dB-Hz)")
+    if not (math.isfinite(cn0_dbhz) or cn0_dbhz == math.inf):
+        raise ValueError(f"{name}: cn0_dbhz {cn0_dbhz!r}: expected a C/N0 in dB-Hz (a number, "
+                         "or +inf for no noise)")
     return math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
 
 
