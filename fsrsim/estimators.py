@@ -512,31 +512,29 @@ def _residual_chi2(r, C, w, Sigma):
     P - n_par. (r^T Sigma^-1 r is a chi-square only for the generalised fit, whose weights
     are Sigma^-1.)
 
-    Computed on the weighted rows, where the same form is r_w^T pinv(M Sigma_w M) r_w with
-    r_w = W^1/2 r, Sigma_w = W^1/2 Sigma W^1/2 and M = I - Q Q^T the orthogonal projector off
-    the columns of W^1/2 C (Q from its QR): the quadratic form of a vector in the range of
-    S_r is unchanged by an invertible transform of the rows. Forming (C^T W C)^-1 directly
-    loses the projector where the weights span 1e12 (the reference crossing's near-zero
-    variance with exact stations, `_floor_var`), and its pseudo-inverse then cut off columns
-    (H of too low a rank, S_r of too high: chi2 / dof 1e4 to 1e6 on a coplanar network)."""
+    Computed on the weighted rows, in the basis N of the complement of W^1/2 C (from its
+    complete QR): with r_w = W^1/2 r = N z and Sigma_w = W^1/2 Sigma W^1/2 the form is
+    z^T pinv(N^T Sigma_w N) z, (P - n) x (P - n), scaled by its own diagonal (the quadratic
+    form of a vector in the range of S_r is unchanged by an invertible transform of the
+    rows). Forming (C^T W C)^-1 directly loses the projector where the weights span 1e12 (the
+    reference crossing's near-zero variance with exact stations, `_floor_var`), and its
+    pseudo-inverse then cut off columns (chi2 / dof 1e4 to 1e6 on a coplanar network);
+    scaling the P x P form by its diagonal, whose reference entry is at rounding level, put
+    it 10 % off per trial (median)."""
     P, n = C.shape[-2], C.shape[-1]
     rank = P - n
     if rank <= 0:  # as many rows as unknowns: an exact solve, nothing to test
         return np.zeros(r.shape[0])
     sw = np.sqrt(w)
-    Q = np.linalg.qr(C * sw[..., None])[0]  # (B, P, n)
-    M = np.eye(P) - Q @ np.swapaxes(Q, -1, -2)
-    Sr = M @ (Sigma * sw[..., :, None] * sw[..., None, :]) @ M
-    scale = np.sqrt(np.maximum(np.diagonal(Sr, axis1=-2, axis2=-1), 0.0))
-    scale = np.where(scale > 0, scale, 1.0)
-    rs = r * sw / scale
-    # the pseudo-inverse on S_r's P - n_par largest eigenvalues (those above 1e-10 of the
-    # largest): S_r has that rank, whatever rounding leaves in the others
-    lam, U = np.linalg.eigh(Sr / scale[..., :, None] / scale[..., None, :])
-    lam, U = lam[..., ::-1][..., :rank], U[..., ::-1][..., :rank]
-    keep = lam > 1e-10 * lam[..., :1]
-    z = np.einsum("bij,bi->bj", U, rs)
-    return np.sum(np.where(keep, z * z / np.where(keep, lam, 1.0), 0.0), axis=-1)
+    N = np.linalg.qr(C * sw[..., None], mode="complete")[0][..., n:]  # (B, P, P - n)
+    A = np.swapaxes(N, -1, -2) @ (Sigma * sw[..., :, None] * sw[..., None, :]) @ N
+    z = np.einsum("bpi,bp->bi", N, r * sw)
+    d = np.sqrt(np.maximum(np.diagonal(A, axis1=-2, axis2=-1), 0.0))
+    d = np.where(d > 0, d, 1.0)
+    lam, U = np.linalg.eigh(A / d[..., :, None] / d[..., None, :])
+    y = np.einsum("bij,bi->bj", U, z / d)
+    keep = lam > 1e-10 * lam[..., -1:]
+    return np.sum(np.where(keep, y * y / np.where(keep, lam, 1.0), 0.0), axis=-1)
 
 
 def _plane_family(cr: Crossings, model: str, weighting: str, covariance: bool = True):

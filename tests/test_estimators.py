@@ -387,6 +387,82 @@ def test_noiseless_recovery_with_moving_satellites(method):
     np.testing.assert_allclose(e.acc_mps2[0], a, rtol=0, atol=1e-9)
 
 
+def _exact_residual_chi2(r, C, w, Sigma):
+    """r^T pinv(S_r) r in rational arithmetic on the same float inputs: S_r = (I - H) Sigma
+    (I - H)^T, H = C (C^T W C)^-1 C^T W, r projected exactly by I - H; for r in the range of
+    S_r, r^T x is the same for every solution x of S_r x = r."""
+    from fractions import Fraction as Fr
+
+    P, n = C.shape
+    Cf = [[Fr(float(v)) for v in row] for row in C]
+    wf = [Fr(float(v)) for v in w]
+    Sf = [[Fr(float(v)) for v in row] for row in Sigma]
+
+    def solve(A, b):  # Gauss-Jordan on a consistent system, free unknowns 0
+        m = [row[:] + [bb] for row, bb in zip(A, b)]
+        rows, cols = len(m), len(A[0])
+        piv, i = [], 0
+        for j in range(cols):
+            k = next((k for k in range(i, rows) if m[k][j] != 0), None)
+            if k is None:
+                continue
+            m[i], m[k] = m[k], m[i]
+            for k in range(rows):
+                if k != i and m[k][j] != 0:
+                    f = m[k][j] / m[i][j]
+                    m[k] = [a - f * c for a, c in zip(m[k], m[i])]
+            piv.append(j)
+            i += 1
+        x = [Fr(0)] * cols
+        for i, j in enumerate(piv):
+            x[j] = m[i][-1] / m[i][j]
+        return x
+
+    G = [[sum(Cf[p][a] * wf[p] * Cf[p][b] for p in range(P)) for b in range(n)]
+         for a in range(n)]
+    Ginv_cols = [solve(G, [Fr(int(a == b)) for a in range(n)]) for b in range(n)]
+    IH = [[Fr(int(p == q)) - sum(Cf[p][a] * Ginv_cols[b][a] * Cf[q][b] * wf[q]
+                                 for a in range(n) for b in range(n))
+           for q in range(P)] for p in range(P)]
+    re = [sum(IH[p][q] * Fr(float(r[q])) for q in range(P)) for p in range(P)]
+    T = [[sum(IH[p][k] * Sf[k][q] for k in range(P)) for q in range(P)] for p in range(P)]
+    S = [[sum(T[p][k] * IH[q][k] for k in range(P)) for q in range(P)] for p in range(P)]
+    x = solve(S, re)
+    return float(sum(a * b for a, b in zip(re, x)))
+
+
+def test_residual_chi2_trial_by_trial_against_exact_rationals(monkeypatch):
+    """wls with exact stations (the reference row's weight 1e12 x the others): each trial's
+    chi-square against the same form in exact rational arithmetic, to 1e-6 relative (the
+    P x P form scaled by its own diagonal was 10 % off per trial, median, and 18 x at
+    worst over 1000 trials, though its mean was right)."""
+    import fsrsim.estimators as E
+
+    el = np.radians([60.0, 75.0, 95.0])
+    tx = 2.02e7 * np.stack([np.cos(el), np.zeros(3), np.sin(el)], 1)
+    rx = np.array([[0.0, 0.0, 0.0], [600.0, 0.0, 0.0], [1500.0, 0.0, 0.0]])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), np.array([-3000.0, 0, 3000]),
+                          np.array([220.0, 0, 3.0]), np.zeros(3), 0.0, 0.0, 60.0)
+    cr = _batch(tx, rx, tc, 1e-3, 0.0, 0.0, 4, 5)
+    seen = []
+    real = E._residual_chi2
+
+    def spy(r, C, w, Sigma):
+        out = real(r, C, w, Sigma)
+        seen.append((r, C, w, Sigma, out))
+        return out
+
+    monkeypatch.setattr(E, "_residual_chi2", spy)
+    for model in ("ca", "cv"):
+        estimate(cr, "wls", model, covariance=False)
+    # the last iteration's call of each model (cv, and ca before it: GLS_ITER calls each)
+    for r, C, w, Sigma, got in (seen[-1], seen[len(seen) // 2 - 1]):
+        assert np.ptp(np.log10(w), axis=-1).min() > 10  # the weights span 1e10 and more
+        for b in range(r.shape[0]):
+            want = _exact_residual_chi2(r[b], C[b], w[b], Sigma[b])
+            assert got[b] == pytest.approx(want, rel=1e-6), (b, got[b], want)
+
+
 @pytest.mark.parametrize("method", ["wls", "gls"])
 def test_weighted_fit_chi_square_on_another_coplanar_network(method):
     """The same on a coplanar 3 x 3 network with exact stations where the reference row's
