@@ -81,6 +81,8 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     for name, v in (("n_coh", n_coh), ("n_noncoh", 1 if n_noncoh is None else n_noncoh)):
         if int(v) != v or v < 1:
             raise ValueError(f"{name} must be a whole number >= 1, found {v!r}")
+    n_coh = int(n_coh)
+    n_noncoh = None if n_noncoh is None else int(n_noncoh)
     if doppler_step_hz is not None and not (np.isfinite(doppler_step_hz)
                                             and doppler_step_hz > 0):
         raise ValueError(f"doppler_step_hz must be a positive number of Hz, found "
@@ -97,8 +99,9 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     step = doppler_step_hz or 0.5 / (n_coh * sig.code_period_s)
     dopplers = doppler_center_hz + np.arange(-doppler_max_hz, doppler_max_hz + 0.5 * step,
                                              step)
-    code = sampled_code(signal, prn, fs_hz, n_per)
-    code_f = np.conj(np.fft.fft(np.tile(code, n_coh)))
+    # the replica sampled over the whole coherent block (the same as n_coh periods tiled
+    # where fs T_code is whole; elsewhere the tiled one slipped 0.4 samples a period)
+    code_f = np.conj(np.fft.fft(sampled_code(signal, prn, fs_hz, blk)))
     t = np.arange(blk) / fs_hz
     # each Doppler = whole FFT bins (a rotation of the spectrum) + a fraction (a wipe-off)
     bin_hz = fs_hz / blk

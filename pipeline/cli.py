@@ -422,7 +422,8 @@ def cmd_plot(args):
 
     path = Path(args.file)
     if not path.is_file():
-        raise h5io.InputError(f"{path}: no such file")
+        raise h5io.InputError(f"{path}: " + ("is a folder, not a file" if path.is_dir() else
+                                             "no such file"))
     _check_outputs(args, [args.output], [path])
     plots.check_figure_path(args.output)
     c = h5io.read_correlations(path)

@@ -520,9 +520,12 @@ def read_correlations(path):
                 need(f, "truth/crossing_time_s", "s", (n_tx, n_rx))
             state = ("target_pos_m", "m"), ("target_vel_mps", "m/s"), ("target_acc_mps2",
                                                                         "m/s^2")
-            if any(k in d["truth"] for k, _ in state):  # the target's state: all of it
+            if all(k in d["truth"] for k, _ in state):  # the target's state, checked
                 for k, unit in state:
                     d["truth"][k] = need(f, f"truth/{k}", unit, (3,))
+            else:  # a part of it is no state: left out (each /truth dataset is optional)
+                for k, _ in state:
+                    d["truth"].pop(k, None)
     for name, ids in (("tx_id", d["tx_id"]), ("rx_id", d["rx_id"])):
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:

@@ -49,6 +49,8 @@ def read_stations(path, n_files, signal=None):
     """(receivers, {satellite id: (pos_m, vel_mps)}) of a stations file. signal: the ids
     must be its satellites' (`sat_id`: G05, C30)."""
     path = Path(path)
+    if path.is_dir():
+        raise cfgmod.ConfigError(f"{path}: is a folder, not a stations file")
     try:
         raw = tomllib.loads(path.read_text())
     except OSError as exc:
@@ -73,10 +75,10 @@ def read_stations(path, n_files, signal=None):
     if len(rx) != n_files:
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
-    if signal is not None:
-        ids = {sat_id(signal, p) for p in signals.get(signal).prns}
+    if signal is not None:  # (another constellation's satellites are left alone: a shared
+        ids = {sat_id(signal, p) for p in signals.get(signal).prns}  # stations file)
         for i, t in enumerate(tx):
-            if t["id"] not in ids:
+            if t["id"].startswith(PREFIX[signal]) and t["id"] not in ids:
                 raise cfgmod.ConfigError(
                     f"{path}: [transmitter {i}] id {t['id']!r} names no {signal} satellite "
                     f"(ids as ingest gives them: {sat_id(signal, 1)} .. "

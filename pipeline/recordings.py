@@ -54,7 +54,8 @@ def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
     check_format(fmt)
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: no such recording")
+        raise ConfigError(f"{path}: " + ("is a folder, not a file" if path.is_dir() else
+                                         "no such recording"))
     dtype, size = FORMATS[fmt]
     n_bytes = path.stat().st_size
     if n_bytes == 0:

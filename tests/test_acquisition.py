@@ -349,14 +349,24 @@ def test_fractional_samples_per_code_period():
     """At 16.3676 MHz (16367.6 samples a code period, a common front-end rate) the blocks
     slip 0.4 samples a period against the code; uncompensated, 100 non-coherent blocks
     smeared the peak (-3.9 dB, the code phase 31 samples, 1.9 chips, off). Truth: the code
-    phase 3e-4 s x fs = 4910.3 samples, to 2 samples; the metric within 1 dB of the same
-    signal at 16.368 MHz (a whole 16368 samples a period)."""
-    r = {fs: search(_gps_record(fs, 100), fs, "gps-l1ca", 7, doppler_max_hz=3000.0,
-                    n_noncoh=100) for fs in (16.368e6, 16.3676e6)}
-    frac = r[16.3676e6]
-    assert frac.detected and abs(frac.code_phase_samples - 3e-4 * 16.3676e6) <= 2
-    assert abs(frac.doppler_hz - 1500.0) <= 250.0
-    assert 10 * np.log10(frac.metric / r[16.368e6].metric) > -1.0
+    phase 3e-4 s x fs = 4910.3 samples, to 1.5 samples; the metric within 0.5 dB of the
+    same signal at 16.368 MHz (a whole 16368 samples a period)."""
+    for n_coh, n_noncoh in ((1, 100), (20, 5)):  # (within a coherent block of 20 periods
+        # the replica tiled period by period slipped too, -1.07 dB and 2.3 samples off:
+        # sampled over the block now)
+        r = {fs: search(_gps_record(fs, 100), fs, "gps-l1ca", 7, doppler_max_hz=3000.0,
+                        n_coh=n_coh, n_noncoh=n_noncoh) for fs in (16.368e6, 16.3676e6)}
+        frac = r[16.3676e6]
+        assert frac.detected and abs(frac.code_phase_samples - 3e-4 * 16.3676e6) <= 1.5, n_coh
+        assert abs(frac.doppler_hz - 1500.0) <= 250.0 / n_coh
+        assert 10 * np.log10(frac.metric / r[16.368e6].metric) > -0.5, n_coh
+
+
+def test_search_takes_whole_floats_as_counts():
+    x = _gps_record(4.092e6, 4)
+    a, b = (search(x, 4.092e6, "gps-l1ca", 7, n_coh=k, n_noncoh=2) for k in (2, 2.0))
+    assert (a.code_phase_samples, a.doppler_hz, a.metric) == (b.code_phase_samples,
+                                                              b.doppler_hz, b.metric)
 
 
 @pytest.mark.parametrize("kw, words", [(dict(n_coh=0), "n_coh"), (dict(n_noncoh=0), "n_noncoh"),

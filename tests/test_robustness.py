@@ -219,11 +219,16 @@ def corr_file_2s(tmp_path_factory):
     return p
 
 
-@pytest.mark.parametrize("edit", [_truth_crossings_only,
+def _truth_position_only(f):
+    del f["truth/target_vel_mps"], f["truth/target_acc_mps2"]
+
+
+@pytest.mark.parametrize("edit", [_truth_crossings_only, _truth_position_only,
                                   lambda f: f["truth"].create_group("sub")])
 def test_partial_truth_is_read(edit, corr_file_2s, tmp_path, capsys):
-    """A /truth of crossing times alone (all the detector's JSON needs), or with a subgroup
-    in it: detected, the true times in the JSON (it was a KeyError or a TypeError, exit 1)."""
+    """A /truth of crossing times alone (all the detector's JSON needs), with a part of the
+    target's state (left out: each /truth dataset is optional), or with a subgroup in it:
+    detected, the true times in the JSON (it was a KeyError or a TypeError, exit 1)."""
     import json
 
     p = _edit_copy(corr_file_2s, tmp_path / "e.h5", edit)
