@@ -142,7 +142,8 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     """Crossing time of every baseline inside [t_start_s, t_end_s].
 
     Returns (..., n_tx, n_rx) float64 seconds, NaN where the excess path has its minimum
-    at an end of the window (the target does not cross that baseline in the window).
+    at an end of the window (the target does not cross that baseline in the window): a
+    crossing is where the excess path's rate changes sign inside the window.
     """
     T0, U, R = geom.expanded()
     shape = np.broadcast_shapes(T0.shape[:-1], R.shape[:-1], np.shape(p)[:-1] + (1, 1))
@@ -159,14 +160,16 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     ff = excess_path_m(geom_g, pg, vg, ag, rg, tg)  # (..., n_grid, n_tx, n_rx)
     ff = np.broadcast_to(ff, shape[:-2] + (n_grid,) + shape[-2:])
     i = np.argmin(ff, axis=-3)
-    interior = (i > 0) & (i < n_grid - 1)
+    # the bracket of the grid's minimum, one step each side (at an end of the grid: the end
+    # and two steps in); a minimum inside the span is where the rate changes sign in it, so
+    # that one within a step of an end counts too (it was NaN: 20 ms of a 10 s span)
     ic = np.clip(i, 1, n_grid - 2)
     lo = grid[ic - 1]
     hi = grid[ic + 1]
     t = _newton(geom, p, v, a, t_ref_s, grid[ic], lo, hi)
     f1_lo, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, lo)
     f1_hi, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, hi)
-    ok = interior & (f1_lo < 0) & (f1_hi > 0)
+    ok = (f1_lo < 0) & (f1_hi > 0)
     return np.where(ok, t, np.nan)
 
 

@@ -452,6 +452,10 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
             shown = f"[[{t}]]" if t in ARRAY_TABLES else f"[{t}]"
             raise ConfigError(f"{src}: missing table {shown}")
     sc = _table(src, "scenario", SPEC["scenario"], raw["scenario"])
+    if sc["origin_lla"] is not None and not -90 <= sc["origin_lla"][0] <= 90:
+        # (checked where a geodetic station uses it too; here whether one does or not)
+        raise ConfigError(f"{src}: [scenario] key 'origin_lla': latitude "
+                          f"{sc['origin_lla'][0]} outside [-90, 90] degrees")
     tabs = {t: _table(src, t, SPEC[t], raw.get(t, {})) for t in OPTIONAL_TABLES}
     stations = {t: tuple(Station(**it) for it in station_tables(
         src, raw, t, required=True, origin=sc["origin_lla"])) for t in ARRAY_TABLES}

@@ -143,3 +143,17 @@ def test_partials_match_finite_differences(table3, moving):
                     tm = refine_crossing_times_s(PairGeometry(T0, txv, R), p, v, a, t_ref, tc)
                     fd = (tp - tm)[n, k] / (2 * h)
                     assert abs(d[which][n, k, i] - fd) <= 2e-5 * abs(fd) + 1e-13
+
+
+def test_crossing_within_a_grid_step_of_the_span_ends():
+    """A zenith baseline crossed at 200 m/s: a crossing 4 ms after the start or before the
+    end of a 10 s span (inside the grid's first or last step, span / 511 = 20 ms) is found
+    at its hand-computed time (it was NaN); one 4 ms outside the span is none."""
+    from fsrsim.geometry import PairGeometry, crossing_times_s
+
+    geom = PairGeometry(np.array([[0.0, 0.0, 2.02e7]]), np.zeros((1, 3)), np.zeros((1, 3)))
+    v = np.array([200.0, 0.0, 0.0])
+    for tc, want in ((0.004, 0.004), (9.996, 9.996), (-0.004, np.nan), (10.004, np.nan)):
+        p = np.array([-200.0 * tc, 0.0, 5000.0])  # over the receiver at t = tc
+        got = crossing_times_s(geom, p, v, np.zeros(3), 0.0, 0.0, 10.0)[0, 0]
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=str(tc))

@@ -83,6 +83,7 @@ def test_bad_scene_inputs_exit_2_nothing_written(tmp_path, capsys):
         (["--set", "signal.t_int_s=1.5e-3"], "whole number of code periods"),
         (["--fidelity", "sample", "--set", "signal.sample_rate_hz=4e6"], "below the chip rate"),
         (["--set", "signal.sample_rate_hz=1.5"], "at least one sample per 1 ms code period"),
+        (["--set", "scenario.origin_lla=[100.0, 0.0, 0.0]"], "key 'origin_lla': latitude 100.0"),
         (["--set", "target.vel_mps=[0.0, 0.0, 0.0]"], "velocity is zero"),
         (["--set", "transmitter.0.prn=99"], "PRN"),
         (["--set", "target.planform=\"a320\""], "not both"),
