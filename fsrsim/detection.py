@@ -766,9 +766,11 @@ def max_cell_p_value(statistic, n_cells):
 
     With g = statistic / n_cells (Fisher's g = max / sum), Fisher (1929):
         P(g > x) = sum_{j=1}^{floor(1/x)} (-1)^(j-1) C(M, j) (1 - j x)^(M-1).
-    The series is summed in logs while its terms fall (they go about as p^j / j!); where
-    the first term exceeds 1/2 (far from any useful threshold) the independent-cells form
-    1 - (1 - exp(-statistic))^M is returned instead.
+    The series is summed in logs while its terms fall (they go about as p^j / j!); only
+    where its terms grow past 1e8 (a small statistic over many cells, p near 1, where the
+    alternating sum would cancel) is the independent-cells form 1 - (1 - exp(-statistic))^M
+    returned instead (until session 13 wherever the first term exceeded 1/2: at p_fa 0.5 the
+    threshold was then 0.77 for M = 2, 0.60 for M = 5).
     """
     M = int(n_cells)
     x = float(statistic) / M
@@ -779,11 +781,13 @@ def max_cell_p_value(statistic, n_cells):
     lg = gammaln(M + 1)
     terms = []
     for j in range(1, int(math.floor(1.0 / x)) + 1):
+        if j * x >= 1.0:  # (1 - j x)^(M - 1) = 0: the series ends
+            break
         lt = lg - gammaln(j + 1) - gammaln(M - j + 1) + (M - 1) * math.log1p(-j * x)
         terms.append(lt)
-        if j == 1 and lt > math.log(0.5):
+        if lt > math.log(1e8):  # cancellation: the independent-cells form, p near 1
             return float(-np.expm1(M * np.log1p(-math.exp(-float(statistic)))))
-        if lt < terms[0] - 40.0:
+        if lt < max(terms) - 40.0:
             break
     t = np.exp(np.array(terms))
     sgn = (-1.0) ** np.arange(len(terms))
@@ -801,7 +805,10 @@ def max_cell_threshold(p_fa, n_cells):
     lo = max(eta0 - 2.0, 1e-6)
     while f(lo) < 0:
         lo *= 0.5
-    return float(brentq(f, lo, eta0 + 1e-9, xtol=1e-10))
+    hi = eta0 + 1e-9
+    if f(hi) > 0:  # (few cells and a large p_fa: the statistic's ceiling, M, bounds it)
+        hi = M * (1.0 - 1e-12)
+    return float(brentq(f, lo, hi, xtol=1e-10))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -929,7 +936,9 @@ def _check_inputs(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only):
     if np.any(d <= 0):
         raise ValueError("t_s is not strictly increasing")
     dt = (t[-1] - t[0]) / (t.size - 1)
-    if np.max(np.abs(d - dt)) > 1e-6 * dt + 1e-12 * max(abs(t[0]), abs(t[-1])):
+    # (a few ulps of |t| beside 1e-6 dt: 1e-12 |t| was a whole millisecond at GPS times of
+    # 1e9 s, where a dropped sample passed)
+    if np.max(np.abs(d - dt)) > 1e-6 * dt + 8 * np.spacing(max(abs(t[0]), abs(t[-1]))):
         raise ValueError("t_s is not uniform (the detector needs a uniform time axis)")
     for name, v in (("wavelength_m", wavelength_m), ("t_int_s", t_int_s)):
         if not (np.ndim(v) == 0 and np.isfinite(v) and v > 0):
@@ -2525,6 +2534,41 @@ def accel_over_v_limit(max_accel_mps2, speed_range_mps=SPEED_RANGE_MPS):
     return float(max_accel_mps2) / float(speed_range_mps[0])
 
 
+def _real(v):
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distance_range_m,
+                      chirp_rate_range_hzps, bit_period, model_select_chi2, ridge_min_z,
+                      ridge_weak_z):
+    """`detect`'s parameters, checked before any data is looked at (so that a channel of
+    noise alone refuses them as a crossing's would), each ValueError naming the parameter."""
+    if not (_real(p_fa) and 0.0 < p_fa <= 0.5):
+        raise ValueError(f"p_fa must be a number in (0, 0.5], got {p_fa!r}")
+    for name, v in (("window_s", window_s), ("fit_half_window_s", fit_half_window_s),
+                    ("model_select_chi2", model_select_chi2), ("ridge_min_z", ridge_min_z),
+                    ("ridge_weak_z", ridge_weak_z)):
+        if not (_real(v) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+    if fit_half_window_s < 0.1:  # (the fit needs the signature's chirp: 0.01 s was 67 sigma off)
+        raise ValueError(f"fit_half_window_s {fit_half_window_s!r} s: expected at least 0.1 s")
+    pairs = [("speed_range_mps", speed_range_mps), ("distance_range_m", distance_range_m)]
+    if chirp_rate_range_hzps is not None:
+        pairs.append(("chirp_rate_range_hzps", chirp_rate_range_hzps))
+    for name, v in pairs:
+        try:
+            lo, hi = (float(x) for x in v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be (low, high), got {v!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+            raise ValueError(f"{name} must be (low, high) with 0 < low < high, finite, got "
+                             f"{v!r}")
+    if bit_period is not None and not (_real(bit_period) and int(bit_period) == bit_period
+                                       and bit_period >= 1):
+        raise ValueError(f"bit_period must be a whole number of samples >= 1, got "
+                         f"{bit_period!r}")
+
+
 def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, *,
            bit_period=None, secondary=None, window_s=0.256, dc_degree=2,
            chirp_rate_range_hzps=None, speed_range_mps=SPEED_RANGE_MPS,
@@ -2571,6 +2615,9 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     (shapes, NaN, non-uniform or non-increasing times, real prompt without amplitude_only,
     parameters out of range).
     """
+    _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distance_range_m,
+                      chirp_rate_range_hzps, bit_period, model_select_chi2, ridge_min_z,
+                      ridge_weak_z)
     if code_chip_ratio is not None and not (0.0 <= float(code_chip_ratio) < 1.0):
         raise ValueError(f"code_chip_ratio must be in [0, 1), got {code_chip_ratio!r}")
     if max_accel_mps2 is not None and not chirp_slope:

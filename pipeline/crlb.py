@@ -98,8 +98,10 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
         # the noise of a point is keyed by its C/N0 (milli-dB-Hz), not by its place in the
         # --cn0 list: 45 dB-Hz draws the same trials in "--cn0 45" and "--cn0 40,45"
         key = int(round(1000 * float(cn0)))
+        # (spawn keys are non-negative: a C/N0 below 0 dB-Hz keys its own branch, 0xC71C)
+        branch = (0xC71B, key) if key >= 0 else (0xC71C, -key)
         for j in range(trials):
-            ts = int(np.random.SeedSequence(seed, spawn_key=(0xC71B, key, j)).generate_state(1)[0])
+            ts = int(np.random.SeedSequence(seed, spawn_key=branch + (j,)).generate_state(1)[0])
             prompt, _ = simmod.correlator_realisation(Sm, s_i, (sc.tx_id[n],), (sc.rx_id[k],),
                                                       seed=ts)
             y = np.abs(prompt[0, 0]) if amplitude_only else prompt[0, 0]

@@ -559,3 +559,18 @@ def test_figures_in_the_format_of_their_suffix(tmp_path, capsys, suffix, magic):
         fig = tmp_path / f"{kind}{suffix}"
         assert run(capsys, "plot", c, "--kind", kind, "-o", fig)[0] == 0
         assert fig.read_bytes()[:len(magic)] == magic, kind
+
+
+def test_crlb_below_zero_db_hz(tmp_path, capsys):
+    """A C/N0 the command accepts below 0 dB-Hz runs (its trials keyed in a branch of their
+    own; a negative spawn key had failed with exit 1): nothing detected there, and 45 dB-Hz
+    in the same call draws the trials it draws alone."""
+    rc, out, err = run(capsys, "crlb", BENCH, "--cn0=-1,45", "--trials", "2", "-o",
+                       tmp_path / "c.h5", "--json", "--quiet")
+    assert rc == 0, err
+    pts = json.loads(out)["points"]
+    assert pts[0]["cn0_dbhz"] == -1.0 and pts[0]["pd"] == 0.0
+    rc, out2, err = run(capsys, "crlb", BENCH, "--cn0", "45", "--trials", "2", "-o",
+                        tmp_path / "d.h5", "--json", "--quiet")
+    assert rc == 0, err
+    assert json.loads(out2)["points"][0]["rmse_s"] == pts[1]["rmse_s"]

@@ -142,6 +142,22 @@ def test_max_cell_p_value_is_fishers_exact_law():
     assert 1 - (1 - np.exp(-eta)) ** M == pytest.approx(1e-3, rel=0.02)
 
 
+def test_max_cell_law_at_half_and_few_cells():
+    """Closed form for M = 2: g = max / sum of two exponentials is uniform on [1/2, 1], so
+    P(max / mean > s) = 2 - s for s in [1, 2] (threshold 1.5 at p_fa 0.5); and p_fa 0.5 for
+    M = 5 and 39 against a Monte Carlo (4 binomial sigmas). Above a first series term of
+    1/2 the independent-cells form had been used: 0.77, 0.60 and 0.51 there."""
+    assert D.max_cell_threshold(0.5, 2) == pytest.approx(1.5, abs=1e-9)
+    for s_ in (1.0, 1.2, 1.7, 1.99):
+        assert D.max_cell_p_value(s_, 2) == pytest.approx(2.0 - s_, abs=1e-12)
+    rng = np.random.default_rng(12)
+    n = 40000
+    for M in (5, 39):
+        e = rng.exponential(size=(n, M))
+        rate = np.mean(e.max(axis=1) / e.mean(axis=1) > D.max_cell_threshold(0.5, M))
+        assert abs(rate - 0.5) < 4 * np.sqrt(0.25 / n), (M, rate)
+
+
 def _noise_channel(rng, cn0, bits, nh, amplitude_only):
     t = np.arange(10000) * T_INT
     b = np.ones(t.size)
@@ -617,6 +633,43 @@ def test_bad_parameters_raise():
         D.detect(t, y, -1.0, T_INT)
     with pytest.raises(ValueError, match="t_int_s"):
         D.detect(t, y, L1, 2e-3)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(window_s=math.inf), "window_s"), (dict(window_s=math.nan), "window_s"),
+    (dict(p_fa="0.01"), "p_fa"), (dict(fit_half_window_s=0.0), "fit_half_window_s"),
+    (dict(fit_half_window_s=0.01), "fit_half_window_s"),
+    (dict(fit_half_window_s=math.nan), "fit_half_window_s"),
+    (dict(distance_range_m=(0.0, 3e4)), "distance_range_m"),
+    (dict(distance_range_m=(1e3, -3e4)), "distance_range_m"),
+    (dict(speed_range_mps=(350.0, 30.0)), "speed_range_mps"),
+    (dict(speed_range_mps=(math.nan, 350.0)), "speed_range_mps"),
+    (dict(chirp_rate_range_hzps=(math.nan, 100.0)), "chirp_rate_range_hzps"),
+    (dict(bit_period=20.7), "bit_period"), (dict(ridge_weak_z=-1.0), "ridge_weak_z"),
+])
+def test_bad_parameters_are_named_on_any_channel(kw, match):
+    """Refused before the data is looked at, on a channel of noise alone too (these had
+    given an OverflowError, a ZeroDivisionError or a TypeError, a message naming no
+    parameter, a silent wrong answer (fit_half_window_s 0.01: 67 sigma off; bit_period 20.7
+    cut to 20), or nothing at all where the test did not fire)."""
+    rng = np.random.default_rng(0)
+    t, y = _noise_channel(rng, 45.0, False, False, False)
+    with pytest.raises(ValueError, match=match):
+        D.detect(t, y, L1, T_INT, **kw)
+
+
+def test_uniform_time_axis_checked_at_gps_times():
+    """A dropped sample (one 2 ms step) is refused on a time axis at 1e9 s as at 0 (the
+    tolerance had been 1e-12 |t|, a whole millisecond there); the axis itself passes."""
+    rng = np.random.default_rng(0)
+    t, y = _noise_channel(rng, 45.0, False, False, False)
+    for t0 in (0.0, 1e9):
+        tt = t + t0
+        D.detect(tt, y, L1, T_INT, estimate=False)
+        tt = tt.copy()
+        tt[500:] += T_INT
+        with pytest.raises(ValueError, match="uniform"):
+            D.detect(tt, y, L1, T_INT, estimate=False)
 
 
 def test_bad_acceleration_limit_raises():
