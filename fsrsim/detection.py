@@ -109,7 +109,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import fft as sp_fft
 from scipy.optimize import brentq
-from scipy.special import gammaln, i0e, i1e
+from scipy.special import i0e, i1e
 
 from .kernels import HAVE_NUMBA
 from .scatter import fresnel_F as _F, rect_field
@@ -767,7 +767,7 @@ def max_cell_p_value(statistic, n_cells):
     With g = statistic / n_cells (Fisher's g = max / sum), Fisher (1929):
         P(g > x) = sum_{j=1}^{floor(1/x)} (-1)^(j-1) C(M, j) (1 - j x)^(M-1).
     The series is summed in logs while its terms fall (they go about as p^j / j!); only
-    where its terms grow past 1e8 (a small statistic over many cells, p near 1, where the
+    where its terms grow past 1e5 (a small statistic over many cells, p near 1, where the
     alternating sum would cancel) is the independent-cells form 1 - (1 - exp(-statistic))^M
     returned instead (until session 13 wherever the first term exceeded 1/2: at p_fa 0.5 the
     threshold was then 0.77 for M = 2, 0.60 for M = 5).
@@ -778,14 +778,15 @@ def max_cell_p_value(statistic, n_cells):
         return 0.0
     if x <= 0.0:
         return 1.0
-    lg = gammaln(M + 1)
     terms = []
+    lc = 0.0  # log C(M, j), built term by term (gammaln of M + 1 loses digits for large M)
     for j in range(1, int(math.floor(1.0 / x)) + 1):
-        if j * x >= 1.0:  # (1 - j x)^(M - 1) = 0: the series ends
+        if j * x >= 1.0 or j > M:  # (1 - j x)^(M - 1) = 0, or C(M, j) = 0: the series ends
             break
-        lt = lg - gammaln(j + 1) - gammaln(M - j + 1) + (M - 1) * math.log1p(-j * x)
+        lc += math.log((M - j + 1) / j)
+        lt = lc + (M - 1) * math.log1p(-j * x)
         terms.append(lt)
-        if lt > math.log(1e8):  # cancellation: the independent-cells form, p near 1
+        if lt > math.log(1e5):  # cancellation: the independent-cells form, p near 1
             return float(-np.expm1(M * np.log1p(-math.exp(-float(statistic)))))
         if lt < max(terms) - 40.0:
             break
@@ -800,6 +801,8 @@ def max_cell_threshold(p_fa, n_cells):
     if not 0.0 < p_fa <= 0.5:
         raise ValueError(f"p_fa must be in (0, 0.5], got {p_fa}")
     M = int(n_cells)
+    if M < 2:  # (one cell: max / mean is 1 whatever the data)
+        raise ValueError(f"n_cells must be at least 2, got {n_cells!r}")
     eta0 = -math.log(p_fa / M)  # first-order (Bonferroni) threshold: an upper bound
     f = lambda eta: math.log(max(max_cell_p_value(eta, M), 1e-300)) - math.log(p_fa)  # noqa
     lo = max(eta0 - 2.0, 1e-6)
@@ -2535,7 +2538,10 @@ def accel_over_v_limit(max_accel_mps2, speed_range_mps=SPEED_RANGE_MPS):
 
 
 def _real(v):
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+    """A real number: Python's or numpy's, a 0-d numpy array too (not a bool)."""
+    if isinstance(v, np.ndarray) and v.ndim == 0:
+        return v.dtype.kind in "iuf"
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distance_range_m,
@@ -2545,11 +2551,13 @@ def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distan
     noise alone refuses them as a crossing's would), each ValueError naming the parameter."""
     if not (_real(p_fa) and 0.0 < p_fa <= 0.5):
         raise ValueError(f"p_fa must be a number in (0, 0.5], got {p_fa!r}")
-    for name, v in (("window_s", window_s), ("fit_half_window_s", fit_half_window_s),
-                    ("model_select_chi2", model_select_chi2), ("ridge_min_z", ridge_min_z),
-                    ("ridge_weak_z", ridge_weak_z)):
-        if not (_real(v) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+    for name, v, low in (("window_s", window_s, 0), ("fit_half_window_s", fit_half_window_s, 0),
+                         ("ridge_min_z", ridge_min_z, 0), ("model_select_chi2",
+                                                           model_select_chi2, None),
+                         ("ridge_weak_z", ridge_weak_z, None)):
+        if not (_real(v) and math.isfinite(v) and (v > 0 if low == 0 else v >= 0)):
+            raise ValueError(f"{name} must be a {'positive' if low == 0 else 'non-negative'} "
+                             f"finite number, got {v!r}")
     if fit_half_window_s < 0.1:  # (the fit needs the signature's chirp: 0.01 s was 67 sigma off)
         raise ValueError(f"fit_half_window_s {fit_half_window_s!r} s: expected at least 0.1 s")
     pairs = [("speed_range_mps", speed_range_mps), ("distance_range_m", distance_range_m)]

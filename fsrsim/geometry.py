@@ -139,7 +139,7 @@ def _newton(geom, p, v, a, t_ref_s, t, lo, hi):
 
 
 def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n_grid=512):
-    """Crossing time of every baseline inside [t_start_s, t_end_s].
+    """Crossing time of every baseline inside (t_start_s, t_end_s).
 
     Returns (..., n_tx, n_rx) float64 seconds, NaN where the excess path has its minimum
     at an end of the window (the target does not cross that baseline in the window): a

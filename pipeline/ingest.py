@@ -25,6 +25,7 @@ and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 
@@ -78,7 +79,8 @@ def read_stations(path, n_files, signal=None):
     if signal is not None:  # (another constellation's satellites are left alone: a shared
         ids = {sat_id(signal, p) for p in signals.get(signal).prns}  # stations file)
         for i, t in enumerate(tx):
-            if t["id"].startswith(PREFIX[signal]) and t["id"] not in ids:
+            if re.fullmatch(PREFIX[signal] + r"\d+", t["id"], re.IGNORECASE) and \
+                    t["id"] not in ids:  # (G1, G38, c30; GAL11 is another system's)
                 raise cfgmod.ConfigError(
                     f"{path}: [transmitter {i}] id {t['id']!r} names no {signal} satellite "
                     f"(ids as ingest gives them: {sat_id(signal, 1)} .. "

@@ -658,6 +658,17 @@ def test_bad_parameters_are_named_on_any_channel(kw, match):
         D.detect(t, y, L1, T_INT, **kw)
 
 
+def test_parameters_as_numpy_scalars_and_zero_thresholds_pass():
+    """0-d numpy arrays and numpy scalars are numbers; a model-selection drop of 0 and a
+    weak-ridge z of 0 are meaningful (always two terms, always the faint hypothesis)."""
+    rng = np.random.default_rng(0)
+    t, y = _noise_channel(rng, 45.0, False, False, False)
+    for kw in (dict(p_fa=np.array(1e-3), window_s=np.array(0.256),
+                    fit_half_window_s=np.float32(2.0), ridge_min_z=np.array(8.0)),
+               dict(model_select_chi2=0.0, ridge_weak_z=0.0)):
+        assert not D.detect(t, y, L1, T_INT, **kw).detected
+
+
 def test_uniform_time_axis_checked_at_gps_times():
     """A dropped sample (one 2 ms step) is refused on a time axis at 1e9 s as at 0 (the
     tolerance had been 1e-12 |t|, a whole millisecond there); the axis itself passes."""

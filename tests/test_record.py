@@ -125,11 +125,13 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
     np.testing.assert_array_equal(h5io.read_correlations(recorded / "cv.h5")["tx_vel_mps"],
                                   [[3000.0, -500.0, 0.0]])
     # another constellation's satellite in a shared stations file is left alone
-    st.write_text(text + '\n[[transmitter]]\nid = "C30"\npos_m = [1.0, 2.0, 3.0e7]\n')
+    st.write_text(text + '\n[[transmitter]]\nid = "C30"\npos_m = [1.0, 2.0, 3.0e7]\n'
+                  '\n[[transmitter]]\nid = "GAL11"\npos_m = [1.0, 2.0, 2.3e7]\n')
     rc, out, _ = run(capsys, "ingest", *args_v, "--prn", "19", "-o", recorded / "cc.h5")
     assert rc == 0, out
     assert list(h5io.read_correlations(recorded / "cc.h5")["tx_id"]) == ["G19"]
     for edit, words in (('id = "G1"', "id 'G1' names no gps-l1ca satellite"),
+                        ('id = "g019"', "id 'g019' names no gps-l1ca satellite"),
                         ('id = "G19"\nprn = 19', "key 'prn': not used by ingest")):
         st.write_text(text.replace('id = "G19"', edit))
         rc, _, err = run(capsys, "ingest", *args_v, "-o", recorded / "cx.h5")
