@@ -872,6 +872,11 @@ class Detection:
     within about 1.1 to 1.3 of it (docs/detection.md, measured).
     minima_time_s, minima_weight: the minima along the slope (the reported one first) and
     their normalised likelihood weights (empty with chirp_slope=False).
+    direct_phase_span_rad: the direct path's phase excursion over the record, the span of
+    the unwrapped phase of the detection windows' sums (NaN for amplitude-only input).
+    Above DIRECT_PHASE_SPAN_RAD (1 rad) the record-wide quadratic no longer follows the
+    direct path and the false-alarm law fails (a residual Doppler of 0.03 Hz on 10 s, 1.9
+    rad: 40 of 40 noise-only channels detected at p_fa 0.01): derotate the prompt first.
     accel_at_limit: the fit ended on the stated acceleration limit (`detect`'s
     max_accel_mps2): its acc / v is the limit's, the time is then biased unless the target
     really accelerates at the limit, and the sigma is that of the fit with beta tied there.
@@ -909,6 +914,21 @@ class Detection:
     minima_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     minima_weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
     accel_at_limit: bool = False
+    direct_phase_span_rad: float = math.nan
+
+
+# the direct path's phase excursion over the record above which the detection map's
+# record-wide quadratic no longer removes it (measured, session 13: 1.3 rad over 10 s gave
+# 1 false alarm in 40 at p_fa 0.01, 1.9 rad 40 in 40; 1.9 rad over 30 s 4 in 20)
+DIRECT_PHASE_SPAN_RAD = 1.0
+
+
+def direct_phase_span_rad(x, n_w):
+    """The span (rad) of the unwrapped phase of the sums of x over consecutive windows of
+    n_w samples: the direct path's phase excursion over the record (x complex)."""
+    n_seg = x.size // n_w
+    s0 = x[:n_seg * n_w].reshape(n_seg, n_w).sum(axis=1)
+    return float(np.ptp(np.unwrap(np.angle(s0)))) if n_seg else math.nan
 
 
 # ---------------------------------------------------------------------------------------------
@@ -2679,7 +2699,8 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
         used[(n_w + 1) // 2:] = False
     tf = TFMap(tc, f, P / mean if mean > 0 else P, used) if return_map else None
     det = Detection(detected=bool(p_val <= p_fa), statistic=stat, threshold=eta,
-                    p_value=p_val, p_fa=float(p_fa), n_cells=int(M), tf_map=tf)
+                    p_value=p_val, p_fa=float(p_fa), n_cells=int(M), tf_map=tf,
+                    direct_phase_span_rad=math.nan if real else direct_phase_span_rad(x, n_w))
     if not det.detected or not estimate:
         return det
 

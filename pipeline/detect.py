@@ -76,6 +76,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                crossing_time_sigma_fisher_s=np.full(shape, np.nan),
                side_minima_weight=np.full(shape, np.nan),
                accel_at_limit=np.zeros(shape, bool))
+    phase_span = np.full(shape, np.nan)  # the direct path's phase excursion (JSON only)
     tasks = []
     for n in range(n_tx):
         per = None
@@ -119,12 +120,14 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             if out["detected"][n, k]:
                 out[key][n, k] = val
         out["accel_at_limit"][n, k] = bool(out["detected"][n, k] and d.accel_at_limit)
+        phase_span[n, k] = d.direct_phase_span_rad
         out["p_value"][n, k] = d.p_value
         out["statistic"][n, k] = d.statistic
         out["threshold"][n, k] = d.threshold
     det = dict(tx_id=c["tx_id"], rx_id=c["rx_id"], tx_pos_m=c["tx_pos_m"],
                tx_vel_mps=c.get("tx_vel_mps", np.zeros((n_tx, 3))), rx_pos_m=c["rx_pos_m"],
                rx_pos_sigma_m=np.zeros(n_rx), tx_pos_sigma_m=np.zeros(n_tx), **out)
+    det["direct_phase_span_rad"] = phase_span
     return det, results
 
 
@@ -142,6 +145,23 @@ def truth_of(c):
     return dict(crossing_time_s=tr["crossing_time_s"], target_pos_m=tr["target_pos_m"],
                 target_vel_mps=tr["target_vel_mps"], target_acc_mps2=tr["target_acc_mps2"],
                 tx_pos_m=c["tx_pos_m"], rx_pos_m=c["rx_pos_m"])
+
+
+def _finite(a, n, k):
+    return float(a[n, k]) if a is not None and math.isfinite(a[n, k]) else None
+
+
+def phase_warnings(c, det):
+    """Lines naming the pairs whose direct path's phase drifts by more than
+    `detection.DIRECT_PHASE_SPAN_RAD` over the record (the false-alarm law fails there)."""
+    a = det.get("direct_phase_span_rad")
+    if a is None:
+        return []
+    bad = [(n, k) for n, k in np.argwhere(np.isfinite(a) & (a > detection.DIRECT_PHASE_SPAN_RAD))]
+    return [f"warning: {c['tx_id'][n]}-{c['rx_id'][k]}: the direct path's phase drifts by "
+            f"{a[n, k]:.2f} rad over the record (above {detection.DIRECT_PHASE_SPAN_RAD:g}: the "
+            "detection test's false-alarm rate no longer holds; derotate the prompt, e.g. "
+            "remove a residual Doppler)" for n, k in bad]
 
 
 def summary(c, det):
@@ -166,6 +186,7 @@ def summary(c, det):
                        sigma_fisher_s=f(det["crossing_time_sigma_fisher_s"][n, k]),
                        side_minima_weight=f(det["side_minima_weight"][n, k]),
                        accel_at_limit=bool(det["accel_at_limit"][n, k]),
+                       direct_phase_span_rad=_finite(det.get("direct_phase_span_rad"), n, k),
                        p_value=(float(det["p_value"][n, k])
                                 if math.isfinite(det["p_value"][n, k]) else None))
             if tc is not None:

@@ -574,3 +574,27 @@ def test_crlb_below_zero_db_hz(tmp_path, capsys):
                         tmp_path / "d.h5", "--json", "--quiet")
     assert rc == 0, err
     assert json.loads(out2)["points"][0]["rmse_s"] == pts[1]["rmse_s"]
+
+
+def test_detect_warns_of_a_drifting_direct_phase(tmp_path, capsys):
+    """fsr detect names the pairs whose direct path's phase turns by more than 1 rad over
+    the record (a residual Doppler of 0.2 Hz here: 0.2 x 2 pi x 1.5 s between the first and
+    the last of its 7 windows' centres), on stderr, and the
+    JSON gives every pair's span; without the drift, no warning."""
+    c = tmp_path / "c.h5"
+    assert run(capsys, "simulate", BENCH, "-o", c, "--quiet", "--set",
+               "scenario.duration_s=2.0")[0] == 0
+    rc, out, err = run(capsys, "detect", c, "-o", tmp_path / "d0.h5", "--json", "--quiet")
+    assert rc == 0 and "phase drifts" not in err
+    assert all(r["direct_phase_span_rad"] < 0.5 for r in json.loads(out)["crossings"])
+    p = tmp_path / "drift.h5"
+    p.write_bytes(c.read_bytes())
+    with h5py.File(p, "r+") as f:
+        t = f["correlations/t_s"][()]
+        f["correlations/prompt"][...] = f["correlations/prompt"][()] * np.exp(
+            2j * np.pi * 0.2 * t)
+    rc, out, err = run(capsys, "detect", p, "-o", tmp_path / "d1.h5", "--json", "--quiet")
+    assert rc == 0 and "the direct path's phase drifts by" in err, err
+    rows = json.loads(out)["crossings"]
+    assert all(r["direct_phase_span_rad"] > 1.0 for r in rows)
+    assert err.count("warning:") == len(rows)

@@ -669,6 +669,22 @@ def test_parameters_as_numpy_scalars_and_zero_thresholds_pass():
         assert not D.detect(t, y, L1, T_INT, **kw).detected
 
 
+def test_direct_phase_span_flags_a_residual_doppler():
+    """A residual Doppler fd on the direct path turns its phase by 2 pi fd T over the
+    record's detection windows (T = 9.984 s here): reported within 0.1 rad of that at
+    45 dB-Hz, above DIRECT_PHASE_SPAN_RAD from 0.03 Hz (where noise alone is detected at
+    p_fa 0.01 in 20 of 20 channels, measured), below it without one; NaN for |y|."""
+    rng = np.random.default_rng(4)
+    t, y = _noise_channel(rng, 45.0, False, False, False)
+    T = 39 * 256 * T_INT
+    for fd in (0.0, 0.03, 0.05):
+        d = D.detect(t, y * np.exp(2j * np.pi * fd * t), L1, T_INT, estimate=False)
+        assert abs(d.direct_phase_span_rad - 2 * np.pi * fd * (T - 256 * T_INT)) < 0.1, fd
+        assert (d.direct_phase_span_rad > D.DIRECT_PHASE_SPAN_RAD) == (fd > 0), fd
+    d = D.detect(t, np.abs(y), L1, T_INT, amplitude_only=True, estimate=False)
+    assert np.isnan(d.direct_phase_span_rad)
+
+
 def test_uniform_time_axis_checked_at_gps_times():
     """A dropped sample (one 2 ms step) is refused on a time axis at 1e9 s as at 0 (the
     tolerance had been 1e-12 |t|, a whole millisecond there); the axis itself passes."""
