@@ -420,10 +420,7 @@ def _pair_index(c, spec):
 def cmd_plot(args):
     from . import plots
 
-    path = Path(args.file)
-    if not path.is_file():
-        raise h5io.InputError(f"{path}: " + ("is a folder, not a file" if path.is_dir() else
-                                             "no such file"))
+    path = h5io.check_input_file(args.file)
     _check_outputs(args, [args.output], [path])
     plots.check_figure_path(args.output)
     c = h5io.read_correlations(path)
@@ -621,9 +618,7 @@ def cmd_run(args):
 def cmd_replay(args):
     from . import chain
 
-    if not Path(args.correlations).is_file():
-        raise h5io.InputError(f"{args.correlations}: " + ("is a folder, not a file" if Path(
-            args.correlations).is_dir() else "no such file"))
+    h5io.check_input_file(args.correlations)
     chain.check_outputs(args.out, args.overwrite, with_correlations=False)
     if Path(args.correlations).resolve().parent == Path(args.out).resolve() and \
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
@@ -708,11 +703,7 @@ def cmd_config(args):
 def cmd_inspect(args):
     import h5py
 
-    path = Path(args.file)
-    if not path.is_file():
-        raise h5io.InputError(f"{path}: no such file" if not path.exists() else
-                              f"{path}: is a folder, not a file" if path.is_dir() else
-                              f"{path}: is not a file")
+    path = h5io.check_input_file(args.file)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:

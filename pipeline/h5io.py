@@ -156,16 +156,25 @@ def _sha256(path):
 # --------------------------------------------------------------------------- reading
 
 
-def open_checked(path, schema):
-    """Open one of our files read-only after checking schema and major version.
-
-    Raises SchemaError (exit 3) naming the path and both schemas/versions.
-    """
+def check_input_file(path):
+    """Refuse (InputError, exit 2) an input path that is not an existing plain file, saying
+    which: no such file, a folder, or something else."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a folder, not a file")
+    if not path.is_file():
+        raise InputError(f"{path}: is not a file")
+    return path
+
+
+def open_checked(path, schema):
+    """Open one of our files read-only after checking schema and major version.
+
+    Raises SchemaError (exit 3) naming the path and both schemas/versions.
+    """
+    path = check_input_file(path)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
