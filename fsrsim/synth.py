@@ -15,8 +15,8 @@ Block parameters are float64 arrays over blocks (the trajectory reduced to one r
 code period); phases are re-anchored at each block start in float64.
 
 Noise is counter-based: a 64-bit block key (SplitMix64 of the 32-bit seed and channel and the
-absolute block index) starts a Weyl sequence of counters, key + (k + 1) gamma for sample k, and each
-counter's SplitMix64 hash gives four 16-bit uniforms; each component is the sum of two,
+absolute block index) starts a Weyl sequence of counters, key + (k + 1) gamma for sample k,
+and each counter's SplitMix64 hash gives four 16-bit uniforms; each component is the sum of two,
 scaled to the variance. No two blocks' counters meet (a test checks a minute of two
 channels exactly), and the noise is the same for any thread count or chunking.
 ``correlate_numpy`` is the plain-numpy twin of ``correlate``; tests hold them together.
