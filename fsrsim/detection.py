@@ -935,7 +935,7 @@ def direct_phase_span_rad(x, n_w):
 # input checks
 
 
-def _check_inputs(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only):
+def _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only):
     t = np.asarray(t_s)
     y = np.asarray(prompt)
     if t.ndim != 1:
@@ -968,8 +968,6 @@ def _check_inputs(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only):
             raise ValueError(f"{name} must be a positive finite number, got {v!r}")
     if t_int_s > dt * (1 + 1e-6):
         raise ValueError(f"t_int_s {t_int_s} exceeds the sample spacing {dt}")
-    if not (np.ndim(p_fa) == 0 and 0.0 < p_fa <= 0.5):
-        raise ValueError(f"p_fa must be in (0, 0.5], got {p_fa!r}")
     if amplitude_only:
         x = np.abs(y).astype(float) if np.iscomplexobj(y) else y.astype(float)
     else:
@@ -2571,12 +2569,13 @@ def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distan
     noise alone refuses them as a crossing's would), each ValueError naming the parameter."""
     if not (_real(p_fa) and 0.0 < p_fa <= 0.5):
         raise ValueError(f"p_fa must be a number in (0, 0.5], got {p_fa!r}")
-    for name, v, low in (("window_s", window_s, 0), ("fit_half_window_s", fit_half_window_s, 0),
-                         ("ridge_min_z", ridge_min_z, 0), ("model_select_chi2",
-                                                           model_select_chi2, None),
-                         ("ridge_weak_z", ridge_weak_z, None)):
-        if not (_real(v) and math.isfinite(v) and (v > 0 if low == 0 else v >= 0)):
-            raise ValueError(f"{name} must be a {'positive' if low == 0 else 'non-negative'} "
+    for name, v, zero_ok in (("window_s", window_s, False),
+                             ("fit_half_window_s", fit_half_window_s, False),
+                             ("ridge_min_z", ridge_min_z, False),
+                             ("model_select_chi2", model_select_chi2, True),  # 0: always K = 2
+                             ("ridge_weak_z", ridge_weak_z, True)):  # 0: always the faint one
+        if not (_real(v) and math.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+            raise ValueError(f"{name} must be a {'non-negative' if zero_ok else 'positive'} "
                              f"finite number, got {v!r}")
     if fit_half_window_s < 0.1:  # (the fit needs the signature's chirp: 0.01 s was 67 sigma off)
         raise ValueError(f"fit_half_window_s {fit_half_window_s!r} s: expected at least 0.1 s")
@@ -2672,7 +2671,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
             secondary, window_s, dc_degree, chirp_rate_range_hzps, speed_range_mps,
             distance_range_m, fit_half_window_s, direct_degree, max_terms, model_select_chi2,
             ridge_min_z, ridge_weak_z, estimate, return_map, chirp_slope):
-    t, x, dt = _check_inputs(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only)
+    t, x, dt = _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only)
     if max_terms not in (1, 2):
         raise ValueError(f"max_terms must be 1 or 2, got {max_terms!r}")
     if int(direct_degree) < 0 or int(dc_degree) < 0:
