@@ -1885,6 +1885,7 @@ PAIR_SCAN_BAND = 0.4  # `_pair_scan`'s bands of log alpha, each on its own block
 PAIR_SCAN_CLEAR = (0.03, 3, 2, 0.2, 6, 2.0)
 PAIR_SCAN_CLEAR_CS = (0.03, 5, 2, 0.0, 0, 1.0)  # the same at constant speed
 EDGE_S = 0.6  # a ridge this close to the record's ends (s) is also treated as faint
+EDGE_S_REAL = 1.5  # |y|: a test's cell this close to an end (s) also starts the whole range
 # a ridge followed over at least 4 cells starts a hypothesis of its own, and since session
 # 6 one of 3 cells too when its z is at least RIDGE_SHORT_Z (the whole-range bank is tried
 # as well while it has fewer than 4): at 3 cells the B3I A320 at 2 km, 35 dB-Hz had its
@@ -2746,7 +2747,11 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
             hyps.append((alpha_r * np.array([0.9, 1.0, 1.1]), XI_PAIRS, search, t0_r,
                          ((0.2, 0.015, 1.0, (0.9, 1.0, 1.1)), (0.04, None, 1.0, (1.0,))),
                          None))
-    if z_r < ridge_min_z or n_r < RIDGE_MIN_CELLS:
+    # |y| near the record's ends: the one arm of the ridge's V that the record holds fits a
+    # mirrored V of several times the chirp rate a second from the crossing (|f| has no sign);
+    # the whole-range bank, about the test's strongest cell, is tried as well
+    edge_real = real and min(t_centre - t[0], t[-1] - t_centre) < EDGE_S_REAL
+    if z_r < ridge_min_z or n_r < RIDGE_MIN_CELLS or edge_real:
         # alpha steps of exp(0.4): the first scan of `_refine` covers exp(+-0.45)
         alphas = np.geomspace(math.sqrt(2 * mu_lo), math.sqrt(2 * mu_hi),
                               max(int(math.ceil(math.log(mu_hi / mu_lo) / 0.8)) + 1, 2))

@@ -275,6 +275,20 @@ def test_noiseless_crossing_near_the_record_edge(off, at_end):
     assert abs(det.time_s - t0) < 1e-3 * crlb
 
 
+@pytest.mark.parametrize("d, off, at_end", [(2e3, 0.1, True), (2e3, 0.1, False),
+                                            (7e3, 0.5, True), (7e3, 0.0, False)])
+def test_noiseless_amplitude_only_crossing_near_the_record_edge(d, off, at_end):
+    # |y| (amplitude_only): with the record holding one arm of the ridge's V, a mirrored V
+    # of 3 to 5 x the chirp rate about 1 s inwards matched it (|f| has no sign) at z 47 to
+    # 57, and only the clear ridge's hypothesis ran: about 1 s off (A320 L1, 2 km 0.1 s and
+    # 7 km 0.5 s from an end). The whole-range bank now runs too where the test's strongest
+    # cell is within EDGE_S_REAL of an end. Truth: the noiseless t0, to 1e-6 s
+    t0 = 10.0 - off if at_end else off
+    t, y, _ = simulate(np.random.default_rng(3), D.A320_RECTS, L1, d, 50.0, t0, noise=False)
+    det = D.detect(t, np.abs(y), L1, T_INT, amplitude_only=True)
+    assert det.detected and abs(det.time_s - t0) < 1e-6, det.time_s - t0
+
+
 def test_crossing_near_the_record_edge_has_an_honest_sigma():
     # 20 records, the crossing 0.2 s from the start or the end (A320, 7 km, L1, 45 dB-Hz).
     # On a one-sided window the speed, the gains and the direct path no longer decouple
