@@ -384,20 +384,24 @@ def to_plane(Q, origin, ex, ey):
     return x, side * dist
 
 
+def _tx_at_crossings(cr: Crossings, n_idx, t):
+    """(B, P, 3) each used pair's transmitter where it was at that pair's crossing time t
+    (B, P): straight-line motion from t = 0."""
+    return cr.tx_pos_m[:, n_idx] + np.asarray(cr.tx_vel_mps)[..., n_idx, :] * t[..., None]
+
+
 def _plane_setup(cr: Crossings, n_idx, k_idx):
     """Times, 2-D station coordinates of the used pairs, and the basis."""
     B = cr.time_s.shape[0]
     t = cr.time_s[:, n_idx, k_idx]  # (B, P)
     t_mid = np.mean(t, axis=-1)
-    vel = np.broadcast_to(np.asarray(cr.tx_vel_mps, float), cr.tx_pos_m.shape)
-    tx_now = cr.tx_pos_m + vel * t_mid[:, None, None]
+    tx_now = cr.tx_pos_m + np.asarray(cr.tx_vel_mps) * t_mid[:, None, None]
     # the plane of the crossed baselines: stations without a used crossing take no part
     origin, ex, ey = plane_basis(cr.rx_pos_m[:, np.unique(k_idx)], tx_now[:, np.unique(n_idx)])
     # each row's satellite where it was at that row's crossing (PHYSICS.md 6), in the plane
     # of the mean crossing time (until session 13 every row took the satellite at the mean
     # time: 3.2 m of bias with no noise for satellites at 3 km/s)
-    tx_row = cr.tx_pos_m[:, n_idx] + vel[:, n_idx] * t[..., None]
-    xt, yt = to_plane(tx_row, origin, ex, ey)
+    xt, yt = to_plane(_tx_at_crossings(cr, n_idx, t), origin, ex, ey)
     xr, yr = to_plane(cr.rx_pos_m, origin, ex, ey)
     iref = _ref_index(t)
     t_ref = t[np.arange(B), iref]
@@ -633,7 +637,7 @@ def _line3d(cr: Crossings, model: str):
     iref = _ref_index(t)
     t_ref = t[np.arange(B), iref]
     tau = t - t_ref[:, None]
-    T = cr.tx_pos_m[:, n_idx] + np.asarray(cr.tx_vel_mps)[..., n_idx, :] * t[..., None]
+    T = _tx_at_crossings(cr, n_idx, t)
     R = cr.rx_pos_m[:, k_idx]
     u = _unit(T - R)
     e1, e2 = _perp_basis(u)
