@@ -191,6 +191,25 @@ def trial_seed(seed: int, trial: int) -> int:
     return int(np.random.SeedSequence(seed, spawn_key=(0x516, trial)).generate_state(1)[0])
 
 
+def surveyed_stations(seed: int, trial: int, rx_pos_m, tx_pos_m, rx_sigma_m, tx_sigma_m):
+    """The station positions as measured (surveyed receivers, broadcast-ephemeris
+    satellites) in trial `trial` of a run seeded `seed`: every coordinate of the true
+    positions plus its station's 1-sigma times a standard normal, drawn from
+    ``default_rng(SeedSequence(seed, spawn_key=(0x57A, trial)))``, receivers (n_rx, 3) first,
+    then transmitters (n_tx, 3). Returns (rx (n_rx, 3), tx (n_tx, 3)). The signal-level
+    Monte Carlo's trials and ``fsr simulate`` / ``run`` / ``record`` (trial 0) draw their
+    stations here. A sigma of 0 leaves a position exact (the draws are taken all the same,
+    so one station's sigma does not change another's draw)."""
+    rx_pos_m = np.asarray(rx_pos_m, float)
+    tx_pos_m = np.asarray(tx_pos_m, float)
+    rx_s = np.broadcast_to(np.asarray(rx_sigma_m, float), rx_pos_m.shape[:1])[:, None]
+    tx_s = np.broadcast_to(np.asarray(tx_sigma_m, float), tx_pos_m.shape[:1])[:, None]
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x57A, trial)))
+    rx = rx_pos_m + rx_s * rng.standard_normal(rx_pos_m.shape)
+    tx = tx_pos_m + tx_s * rng.standard_normal(tx_pos_m.shape)
+    return rx, tx
+
+
 def signal_chunk(payload):
     """One chunk of the signal-level Monte Carlo: for each trial a new noise and bit
     realisation of the correlator fidelity over the scene's noiseless signal, the detector
@@ -227,10 +246,8 @@ def signal_chunk(payload):
                 if d.detected and np.isfinite(d.time_s) and np.isfinite(d.sigma_s):
                     times[j, a, b] = d.time_s
                     sigmas[j, a, b] = d.sigma_s
-        rng = np.random.default_rng(np.random.SeedSequence(p["seed"],
-                                                           spawn_key=(0x57A, i0 + j)))
-        rx = p["rx_pos_m"] + p["rx_sigma_m"] * rng.standard_normal(p["rx_pos_m"].shape)
-        tx = p["tx_pos_m"] + p["tx_sigma_m"] * rng.standard_normal(p["tx_pos_m"].shape)
+        rx, tx = surveyed_stations(p["seed"], i0 + j, p["rx_pos_m"], p["tx_pos_m"],
+                                   p["rx_sigma_m"], p["tx_sigma_m"])
         ok = np.isfinite(times[j])
         cr = single(tx, rx, np.where(ok, times[j], np.nan), np.where(ok, sigmas[j], 1.0),
                     p["rx_sigma_m"], p["tx_sigma_m"], p["tx_vel_mps"], tx_id, rx_id)

@@ -117,6 +117,26 @@ def data_bits(spec: SimSpec, tx_id, n, n_blocks):
     return np.repeat(bits, per)[:n_blocks].astype(float), bits
 
 
+def transmit_period_signs(spec: SimSpec, tx_id, n, j):
+    """The data-bit times secondary-code sign (+-1, float) of satellite n's code periods
+    numbered j (any int array; period 0 is transmitted from t = 0, negative ones before):
+    bit floor(j / per) of the satellite's stream (per code periods a bit, the bit edges on
+    multiples of per), the secondary code's chip j mod its length (aligned with the bits)."""
+    sig = signals.get(spec.signal)
+    per = int(round(sig.bit_period_s(spec.prn[n]) / sig.code_period_s))
+    j = np.asarray(j, np.int64)
+    b = np.floor_divide(j, per)
+    b0 = int(b.min()) if b.size else 0
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed,
+                                                        spawn_key=(stable_key(tx_id), 0xB17)))
+    bits = np.where(rng.random(int(b.max()) - b0 + 1 if b.size else 0) < 0.5, -1.0, 1.0)
+    out = bits[b - b0] if b.size else np.zeros(j.shape)
+    sec = np.asarray(sig.secondary_code(spec.prn[n]), float)
+    if sec.size:
+        out = out * (1.0 - 2.0 * sec[np.mod(j, sec.size)])
+    return out
+
+
 def code_autocorrelation(chips_pm):
     """Periodic autocorrelation rho(s) = (1/L) sum_j c_j c_{j+s} (L,) of a +-1 code."""
     c = np.asarray(chips_pm, float)
@@ -287,20 +307,26 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
     sats = []
     t_blk = (np.arange(n_blocks) + 0.5) * Tc
     for n in range(len(tx_id)):  # the block parameters (128 B a code period) at once
-        b_blk, _ = data_bits(spec, tx_id[n], n, n_blocks)
-        nh = _secondary_signs(sig, spec.prn[n], n_blocks)
-        blocks, _ = pair_blocks(sc, sig, n, k, t_blk, b_blk * nh)
+        blocks, _ = pair_blocks(sc, sig, n, k, t_blk, np.ones(n_blocks))
+        # the bits and the secondary code ride on the satellite's code periods: each path's
+        # samples change sign at its own code epoch, inside the receiver's blocks
+        t0 = t_blk - 0.5 * Tc
+        code0 = sig.chip_rate_hz * (t0 - _direct_terms(sc, n, k, t0)[0] / signals.C_MPS)
+        j = np.floor(code0 / sig.code_length).astype(np.int64)
+        signs = transmit_period_signs(spec, tx_id[n], n, j[:, None] + np.arange(-1, 2))
+        blocks[:, 5] = signs[:, 1]
         sats.append((codes.bipolar(spec.signal, spec.prn[n]).astype(float), blocks,
-                     amps[n]))
+                     amps[n], signs))
     noise_db = 10 * math.log10(fs)  # the C/N0 at which unit amplitude has unit noise
     rx_key = stable_key(f"rx:{rx_id[k]}")
     for b0 in range(0, n_blocks, chunk_blocks):
         b1 = min(n_blocks, b0 + chunk_blocks)
         x = None
-        for i, (chips_pm, blocks, amp) in enumerate(sats):  # the noise with the first
+        for i, (chips_pm, blocks, amp, signs) in enumerate(sats):  # the noise with the first
             x = synth.synthesize(chips_pm, fs, n_per, blocks[b0:b1],
                                  noise_db if i == 0 else None, seed=seed32,
-                                 channel=rx_key, block0=b0, amplitude=amp, out=x)
+                                 channel=rx_key, block0=b0, amplitude=amp, out=x,
+                                 period_signs=signs[b0:b1])
         yield x
 
 

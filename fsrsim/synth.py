@@ -152,13 +152,14 @@ def correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbh
 
 
 def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0,
-                     block0=0):
+                     block0=0, period_signs=None):
     """The twin of ``synthesize``: complex baseband samples (n_blocks * n_per_block,)
     complex64 of the model above (direct + scattered path + noise; no replica)."""
     L = code.size
     t = np.arange(n_per_block) / fs_hz
     sigma = _noise_sigma("synthesize_numpy", fs_hz, cn0_dbhz)
     _check_key("synthesize_numpy", seed, channel)
+    signs = _period_signs("synthesize_numpy", blocks, period_signs)
     out = np.empty(blocks.shape[0] * n_per_block, np.complex64)
     for m, p in enumerate(blocks):
         c0d, rd, p0d, fd, fdd, bit, ar, ai, c0s, rs, p0s, fs_ = p[:12]
@@ -166,10 +167,15 @@ def synthesize_numpy(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, ch
         def c(tau):
             return code[np.floor(tau).astype(np.int64) % L]
 
+        def sign(tau):  # the sign of the code period tau lies in (relative to c0d's)
+            rel = np.floor(tau / L) - np.floor(c0d / L)
+            return signs[m][np.clip(rel, -1, 1).astype(np.int64) + 1]
+
         th_d = 2 * np.pi * (p0d + fd * t + 0.5 * fdd * t * t)
         th_s = 2 * np.pi * (p0s + fs_ * t + 0.5 * fdd * t * t)
-        x = bit * (c(c0d + rd * t) * np.exp(1j * th_d)
-                   + (ar + 1j * ai) * c(c0s + rs * t) * np.exp(1j * th_s))
+        td, ts = c0d + rd * t, c0s + rs * t
+        x = (sign(td) * c(td) * np.exp(1j * th_d)
+             + (ar + 1j * ai) * sign(ts) * c(ts) * np.exp(1j * th_s))
         if sigma:
             x = x + _noise_numpy(seed, channel, block0 + m, n_per_block, sigma)
         out[m * n_per_block:(m + 1) * n_per_block] = x
@@ -357,18 +363,28 @@ if HAVE_NUMBA:
             out[m, 2] = complex(L_re * inv_n, L_im * inv_n)
 
     @numba.njit(**_par)
-    def _synth_kernel(code3, L, fs_hz, n, blocks, sigma, seed, channel, block0, amp,
+    def _synth_kernel(code3, L, fs_hz, n, blocks, signs, sigma, seed, channel, block0, amp,
                       accumulate, out):
         """The samples of _correlate_kernel's signal (absolute phases, no replica), with the
         same sub-blocks, anchors and rotation table; the signal times amp (the noise not),
-        added to out when accumulate, else written."""
+        added to out when accumulate, else written. signs (n_blocks, 3): the sign of the
+        code period before, of and after the direct path's at the block's start; each
+        path's sample takes that of the period its code phase is in (the code table's
+        index: [L, 2 L) the start's period, from 2 L the next)."""
         s3 = _f32(sigma * math.sqrt(3.0))
         dt = 1.0 / fs_hz
+        L2 = np.int32(2 * L)
         for m in numba.prange(blocks.shape[0]):
             c0d, rd, p0d, fd, fdd = blocks[m, 0], blocks[m, 1], blocks[m, 2], blocks[m, 3], \
                 blocks[m, 4]
-            bit, ar, ai = blocks[m, 5], blocks[m, 6], blocks[m, 7]
+            ar, ai = blocks[m, 6], blocks[m, 7]
             c0s, rs, p0s, fs_ = blocks[m, 8], blocks[m, 9], blocks[m, 10], blocks[m, 11]
+            ks = math.floor(c0s / L) - math.floor(c0d / L)  # the scattered path's period
+            sd0, sd1 = _f32(signs[m, 1]), _f32(signs[m, 2])
+            if ks < 0:
+                ss0, ss1 = _f32(signs[m, 0]), _f32(signs[m, 1])
+            else:
+                ss0, ss1 = _f32(signs[m, 1]), _f32(signs[m, 2])
             c0d -= L * math.floor(c0d / L)
             c0s -= L * math.floor(c0s / L)
             dls = (fs_ - fd) * dt
@@ -379,7 +395,7 @@ if HAVE_NUMBA:
             buf_im = np.empty(SUB, np.float32)  # float32 arrays vectorise, complex ones not
             kb = _block_key(seed, channel, block0 + m)
             gam = np.uint64(GAMMA64)
-            bd = _f32(bit * amp)
+            bd = _f32(amp)
             rdd, rss = _f32(rd * dt), _f32(rs * dt)
             bq = _f32(0.5 * fdd * dt * dt)
             for j0 in range(0, n, SUB):
@@ -391,8 +407,8 @@ if HAVE_NUMBA:
                 da = (p0s - p0d) + dls * j0
                 da = 2.0 * math.pi * (da - math.floor(da))
                 ca, sa = math.cos(da), math.sin(da)
-                w0r = _f32(bit * amp * (ar * ca - ai * sa))
-                w0i = _f32(bit * amp * (ar * sa + ai * ca))
+                w0r = _f32(amp * (ar * ca - ai * sa))
+                w0i = _f32(amp * (ar * sa + ai * ca))
                 id0, fd0 = _anchor(c0d + rd * t0 + L, 0.0)
                 is0, fs0 = _anchor(c0s + rs * t0 + L, 0.0)
                 x0 = kb + np.uint64(j0 + 1) * gam  # sample j0's counter
@@ -400,8 +416,10 @@ if HAVE_NUMBA:
                 for j in range(jn):
                     jf = _f32(j)
                     sd, cd_ = _sincos2pi_f32(ph32 + jf * (ad + bq * jf))
-                    chd = code3[id0 + np.int32(fd0 + rdd * jf)]
-                    chs = code3[is0 + np.int32(fs0 + rss * jf)]
+                    i_d = id0 + np.int32(fd0 + rdd * jf)
+                    i_s = is0 + np.int32(fs0 + rss * jf)
+                    chd = code3[i_d] * (sd0 if i_d < L2 else sd1)
+                    chs = code3[i_s] * (ss0 if i_s < L2 else ss1)
                     wr = w0r * rot_re[j] - w0i * rot_im[j]
                     wi = w0r * rot_im[j] + w0i * rot_re[j]
                     ur = bd * chd + chs * wr
@@ -485,6 +503,20 @@ def sincos2pi(x):
     return s, c
 
 
+def _period_signs(name, blocks, period_signs):
+    """(n_blocks, 3) float64: the data-bit and secondary-code sign of the code period
+    before, of, and after the one the direct path is in at each block's start (default:
+    the block's ``bit`` for all three, one sign a block)."""
+    b = np.asarray(blocks, np.float64)
+    if period_signs is None:
+        return np.ascontiguousarray(np.repeat(b[:, 5:6], 3, axis=1))
+    ps = np.ascontiguousarray(period_signs, np.float64)
+    if ps.shape != (b.shape[0], 3) or not np.all(np.isfinite(ps)):
+        raise ValueError(f"{name}: period_signs must be finite ({b.shape[0]}, 3), found "
+                         f"{ps.shape}")
+    return ps
+
+
 def _check_blocks(name, code, fs_hz, n_per_block, blocks, rate_cols):
     """The kernels index their code table without bounds checks: refuse what would leave
     it (non-finite parameters, a code rate <= 0, a block longer than a period plus a chip)."""
@@ -561,20 +593,25 @@ def static_blocks(n_blocks, code_length, chip_rate_hz, fs_hz, code0_chips=0.0, d
 
 
 def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=0, block0=0,
-               amplitude=1.0, out=None):
+               amplitude=1.0, out=None, period_signs=None):
     """Complex baseband samples (n_blocks * n_per_block,) complex64 of the direct and the
     scattered path plus noise (compiled; the numpy twin without numba). Call it block range
     by block range (``block0`` the first block's absolute index) to stream a long file.
 
     amplitude scales the signal (not the noise, whose variance fs / 10^(cn0/10) is that of a
     unit direct amplitude); out (complex64, contiguous, the right size): the samples are
-    added to it and it is returned (several satellites into one receiver's samples)."""
+    added to it and it is returned (several satellites into one receiver's samples).
+    period_signs (n_blocks, 3): the data-bit and secondary-code sign of the code period
+    before, of and after the one the direct path is in at each block's start; each path's
+    samples then change sign where its own code phase crosses an epoch, as a satellite's
+    do (``fsr record``). Default: the block's ``bit`` over the whole block."""
     n_out = blocks.shape[0] * int(n_per_block)
     if out is not None and (out.dtype != np.complex64 or out.shape != (n_out,)
                             or not out.flags.c_contiguous):
         raise ValueError(f"synthesize: out must be a contiguous complex64 ({n_out},) array")
     if not HAVE_NUMBA:
-        x = synthesize_numpy(code, fs_hz, n_per_block, blocks, None, seed, channel, block0)
+        x = synthesize_numpy(code, fs_hz, n_per_block, blocks, None, seed, channel, block0,
+                             period_signs)
         x *= np.complex64(amplitude)
         if cn0_dbhz is not None:  # the noise alone (the signal scaled without it)
             sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
@@ -590,11 +627,12 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
     _check_key("synthesize", seed, channel)
     code = np.asarray(code)
     blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
+    signs = _period_signs("synthesize", blocks, period_signs)
     acc = out is not None
     if out is None:
         out = np.empty(n_out, np.complex64)
     _synth_kernel(code_table(code), float(code.size), float(fs_hz),
-                  int(n_per_block), np.ascontiguousarray(blocks, np.float64), sigma,
+                  int(n_per_block), np.ascontiguousarray(blocks, np.float64), signs, sigma,
                   int(seed), int(channel), int(block0),
                   float(amplitude), acc, out)
     return out

@@ -320,7 +320,11 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
 
     block_s: the duration of one block (default one code period); a recording cut into
     blocks of a whole number of samples has blocks slightly off the code period. Bits and
-    C/N0 assume one block per code period. secondary: the secondary code (0/1, one chip per
+    C/N0 assume one block per code period. ``correlate(m, (code, rate, phase, f))`` returns
+    E, P, L of block m, the replica's code phase (chips), code rate, carrier phase (cycles)
+    and frequency (Hz) at its start, or E, P, L and the block's own duration (s), which
+    then advances the replica to the next block (blocks cut at the code epochs, of a
+    sample more or less: `fsr ingest`). secondary: the secondary code (0/1, one chip per
     block, e.g. BeiDou's NH20), found once phase locked and wiped off; its period is then
     the bit period."""
     T = code_period_s if block_s is None else block_s
@@ -398,7 +402,9 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
     o_, df_code = None, 0.0  # stage 0: the running NH offset and frequency estimates
     for m in range(n_ms):
         rate = chip_rate_hz + code_rate_aid * (f + df_code)
-        e, p, l_ = correlate(m, (code, rate, phase, f))
+        res = correlate(m, (code, rate, phase, f))
+        e, p, l_ = res[:3]
+        T_m = res[3] if len(res) > 3 else T  # (this block's duration)
         out["E"][m], out["P"][m], out["L"][m] = e, p, l_
         dopp[m], codes_[m], phases[m] = f, code, phase
         if nh_off is not None:  # the known secondary code wiped off
@@ -565,8 +571,8 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
             pli[m] = lp_d / lp_p if lp_p > 0 else 0.0
             locked[m] = locked[m - 1]
         # advance to the next block: carrier-aided code NCO, plus the DLL's correction
-        phase = (phase + dopp[m] * T) % 1.0
-        code = code + rate * T + dll_step
+        phase = (phase + dopp[m] * T_m) % 1.0
+        code = code + rate * T_m + dll_step
         code -= code_length * math.floor(code / code_length)
 
     P = out["P"]

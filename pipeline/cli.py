@@ -384,7 +384,8 @@ def cmd_simulate(args):
 
     sc = _seeded_scenario(args)
     _check_outputs(args, [args.output], [args.scenario])
-    c, truth = simstage.run(sc, args.fidelity, args.truth_field, progress=not args.quiet)
+    c, truth = simstage.run(sc, args.fidelity, args.truth_field, progress=not args.quiet,
+                            exact_stations=args.exact_stations)
     simstage.write(args.output, sc, c, truth, args.overwrite)
     n = len(sc.tx_id) * len(sc.rx_id)
     crossed = int(np.sum(np.isfinite(truth["crossing_time_s"])))
@@ -399,7 +400,8 @@ def cmd_record(args):
     from . import record
 
     sc = _seeded_scenario(args)
-    r = record.run(sc, args.out, args.format, args.overwrite, progress=not args.quiet)
+    r = record.run(sc, args.out, args.format, args.overwrite, progress=not args.quiet,
+                   exact_stations=args.exact_stations)
     _emit(args, r, f"{len(r['files'])} recordings of {r['samples']} {r['format']} samples at "
           f"{r['sample_rate_hz'] / 1e6:g} Msps ({r['signal']}): written {r['output']}/ with "
           "stations.toml and truth.json")
@@ -609,7 +611,8 @@ def cmd_run(args):
     args.model = args.model or sc.estimate["model"]
     args.alpha = _check_alpha(sc.estimate["alpha"] if args.alpha is None else args.alpha)
     with chain.staging(args.out, with_correlations=True) as stage:
-        c, truth = simstage.run(sc, args.fidelity, truth_field=False, progress=not args.quiet)
+        c, truth = simstage.run(sc, args.fidelity, truth_field=False, progress=not args.quiet,
+                                exact_stations=args.exact_stations)
         corr = stage / "correlations.h5"
         simstage.write(corr, sc, c, truth, True)
         return _chain_common(args, stage, corr, True, prior)
@@ -862,6 +865,8 @@ def build_parser():
                    help="default: [signal] fidelity")
     s.add_argument("--truth-field", action="store_true",
                    help="also store the shadow field S of every pair in /truth/field")
+    s.add_argument("--exact-stations", action="store_true",
+                   help="the stations' true positions with zero sigmas in the output (default: as measured, the [errors] receiver_pos_m and transmitter_pos_m drawn about them and stated)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     s.set_defaults(func=cmd_simulate)
@@ -873,6 +878,9 @@ def build_parser():
                     "stations.toml, truth.json")
     rc.add_argument("--format", choices=tuple(FORMATS), default="int16",
                     help="sample format (default int16)")
+    rc.add_argument("--exact-stations", action="store_true",
+                    help="stations.toml with the true positions and no pos_sigma_m (default: "
+                    "as measured, the [errors] station sigmas drawn about them and stated)")
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
     rc.set_defaults(func=cmd_record)
 
@@ -915,6 +923,8 @@ def build_parser():
         if name == "run":
             common(r)
             r.add_argument("--fidelity", choices=("correlator", "sample"), default=None)
+            r.add_argument("--exact-stations", action="store_true",
+                           help="the stations' true positions with zero sigmas in the output (default: as measured, the [errors] receiver_pos_m and transmitter_pos_m drawn about them and stated)")
         else:
             r.add_argument("correlations", type=Path)
             r.add_argument("--json", action="store_true")

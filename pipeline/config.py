@@ -381,6 +381,28 @@ def _table(src, name, spec, raw, allow_sub=()):
     return out
 
 
+STATION_SIGMA = Key("pos_sigma_m", "float", 0.0, "m", "1-sigma per axis of this station's "
+                    "position (a stations file for fsr ingest; a scenario states [errors])",
+                    "nonneg")
+
+
+def pop_station_sigmas(src, raw, t):
+    """The ``pos_sigma_m`` of each [[t]] table of a stations file (0 where not given),
+    validated, and raw without them (for `station_tables`)."""
+    arr = raw.get(t, [])
+    if not isinstance(arr, list):
+        return [], raw
+    sig, tables = [], []
+    for i, a in enumerate(arr):
+        if isinstance(a, dict) and STATION_SIGMA.name in a:
+            a = dict(a)
+            sig.append(_value(src, f"{t} {i}", STATION_SIGMA, a.pop(STATION_SIGMA.name)))
+        else:
+            sig.append(0.0)
+        tables.append(a)
+    return sig, dict(raw, **{t: tables})
+
+
 def station_tables(src, raw, t, required, origin=None):
     """The validated [[t]] tables ('transmitter' or 'receiver') of raw, with unique ids and
     positions in local ENU: given as ``pos_m``, or geodetic (receivers: ``lla``; satellites:

@@ -88,7 +88,8 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         for k in range(n_rx):
             if c["valid"][n, k]:
                 y = np.abs(P[n, k]) if amp else np.asarray(P[n, k])
-                tasks.append(((n, k), (t, y, lam, t_int, kw)))
+                tp = t if c.get("t_pair_s") is None else c["t_pair_s"][n, k]
+                tasks.append(((n, k), (tp, y, lam, t_int, kw)))
 
     def refuse(key, exc):
         n, k = key
@@ -126,7 +127,9 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         out["threshold"][n, k] = d.threshold
     det = dict(tx_id=c["tx_id"], rx_id=c["rx_id"], tx_pos_m=c["tx_pos_m"],
                tx_vel_mps=c.get("tx_vel_mps", np.zeros((n_tx, 3))), rx_pos_m=c["rx_pos_m"],
-               rx_pos_sigma_m=np.zeros(n_rx), tx_pos_sigma_m=np.zeros(n_tx), **out)
+               rx_pos_sigma_m=np.asarray(c.get("rx_pos_sigma_m", np.zeros(n_rx)), float),
+               tx_pos_sigma_m=np.asarray(c.get("tx_pos_sigma_m", np.zeros(n_tx)), float),
+               **out)
     det["direct_phase_span_rad"] = phase_span
     return det, results
 
@@ -144,7 +147,8 @@ def truth_of(c):
         return None  # (a truth of crossing times alone: in the JSON, not in the file)
     return dict(crossing_time_s=tr["crossing_time_s"], target_pos_m=tr["target_pos_m"],
                 target_vel_mps=tr["target_vel_mps"], target_acc_mps2=tr["target_acc_mps2"],
-                tx_pos_m=c["tx_pos_m"], rx_pos_m=c["rx_pos_m"])
+                tx_pos_m=tr.get("tx_pos_m", c["tx_pos_m"]),
+                rx_pos_m=tr.get("rx_pos_m", c["rx_pos_m"]))  # (true; /geometry: measured)
 
 
 def _finite(a, n, k):

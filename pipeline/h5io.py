@@ -452,6 +452,10 @@ def write_correlations(path, c, overwrite=False, stage="simulate", scenario=None
                         fidelity=c.get("fidelity", "recording"))
         put(cg, "t_s", c["t_s"], "s", "centre of each coherent interval, from t = 0 of the "
             "scenario (recordings: from the first sample)", ["t"])
+        if c.get("t_pair_s") is not None:
+            put(cg, "t_pair_s", c["t_pair_s"], "s", "each pair's own interval centres (a "
+                "receiver's channel integrates from its satellite's code epochs); the "
+                "detector times a pair's crossing on them", ["tx", "rx", "t"], compress=True)
         for name in ("prompt", "early", "late"):
             if c.get(name) is not None:
                 put(cg, name, c[name], "1", f"{name} correlator output, direct amplitude 1, "
@@ -486,6 +490,9 @@ TRUTH_FIELDS = {
     "target_pos_m": ("m", "target position at t = 0", None),
     "target_vel_mps": ("m/s", "target velocity at t = 0", None),
     "target_acc_mps2": ("m/s^2", "target acceleration", None),
+    "tx_pos_m": ("m", "true transmitter positions at t = 0 (/geometry: as measured)",
+                 ["tx", "xyz"]),
+    "rx_pos_m": ("m", "true receiver positions (/geometry: as measured)", ["rx", "xyz"]),
     "trajectory_pos_m": ("m", "target reference point at /correlations/t_s", ["t", "xyz"]),
     "planform_vertices_m": ("m", "planform pieces' vertices (along, across), concatenated",
                             ["vertex", "xy"]),
@@ -496,6 +503,30 @@ TRUTH_FIELDS = {
     "field": ("1", "the shadow field S, mean over each interval (--truth-field)",
               ["tx", "rx", "t"]),
 }
+
+
+def pair_time_axes(path, t_pair, t, valid, tx_id, rx_id):
+    """/correlations/t_pair_s made uniform per pair: each valid pair's centres replaced by
+    their least-squares line (a channel's blocks, cut at its code epochs, are uniform to
+    within a sample's jitter, which the detector's uniform axis does not take). Refused:
+    non-finite times in a valid pair, centres off their line by more than 1e-3 of the
+    interval, or a spacing more than 1e-3 from /correlations/t_s's."""
+    out = np.array(t_pair, float)
+    if t.size < 2:
+        return out
+    dt = float(t[1] - t[0])
+    m = np.arange(t.size)
+    for n, k in np.argwhere(valid):
+        tp = out[n, k]
+        name = f"{path}:/correlations/t_pair_s of pair {tx_id[n]}-{rx_id[k]}"
+        if not np.all(np.isfinite(tp)):
+            raise InputError(f"{name} has NaN or infinite times")
+        b, a = np.polyfit(m, tp, 1)
+        if abs(b - dt) > 1e-3 * abs(dt) or np.max(np.abs(tp - (a + b * m))) > 1e-3 * abs(dt):
+            raise InputError(f"{name} is not a uniform time axis of the intervals' spacing "
+                             f"({dt!r} s)")
+        out[n, k] = a + b * m
+    return out
 
 
 def read_correlations(path):
@@ -519,14 +550,26 @@ def read_correlations(path):
                             ("cn0_dbhz", (n_tx, n_rx)), ("bit_period_s", (n_tx,))):
             if f"correlations/{name}" in f:
                 d[name] = need(f, f"correlations/{name}", None, shape)
+        if "correlations/t_pair_s" in f:
+            d["t_pair_s"] = need(f, "correlations/t_pair_s", "s", (n_tx, n_rx, t.size))
         d["tx_vel_mps"] = (need(f, "geometry/tx_vel_mps", "m/s", (n_tx, 3))
                            if "geometry/tx_vel_mps" in f else np.zeros((n_tx, 3)))
+        for k, n in (("tx_pos_sigma_m", n_tx), ("rx_pos_sigma_m", n_rx)):
+            d[k] = (need(f, f"geometry/{k}", "m", (n,)).astype(float)
+                    if f"geometry/{k}" in f else np.zeros(n))
+            if not np.all(np.isfinite(d[k]) & (d[k] >= 0)):
+                raise InputError(f"{path}:/geometry/{k} is "
+                                 f"{float(d[k][~(np.isfinite(d[k]) & (d[k] >= 0))][0])!r}: "
+                                 "a station's 1-sigma per axis is finite and 0 or more (m)")
         d["truth"] = None
         if "truth" in f:  # optional; its datasets (a subgroup is not read)
             d["truth"] = {k: v[()] for k, v in f["truth"].items()
                           if isinstance(v, h5py.Dataset)}
             if "crossing_time_s" in d["truth"]:
                 need(f, "truth/crossing_time_s", "s", (n_tx, n_rx))
+            for k, n in (("tx_pos_m", n_tx), ("rx_pos_m", n_rx)):  # the true stations
+                if k in d["truth"]:
+                    d["truth"][k] = need(f, f"truth/{k}", "m", (n, 3))
             state = ("target_pos_m", "m"), ("target_vel_mps", "m/s"), ("target_acc_mps2",
                                                                         "m/s^2")
             if all(k in d["truth"] for k, _ in state):  # the target's state, checked
@@ -554,6 +597,9 @@ def read_correlations(path):
         dt = np.diff(t)
         if not np.all(np.isfinite(t)) or np.max(np.abs(dt - dt[0])) > 1e-6 * abs(dt[0]):
             raise InputError(f"{path}:/correlations/t_s is not a uniform time axis")
+    if "t_pair_s" in d:
+        d["t_pair_s"] = pair_time_axes(path, d["t_pair_s"], t, d["valid"], d["tx_id"],
+                                       d["rx_id"])
     if not np.all(np.isfinite(P[d["valid"]])):
         raise InputError(f"{path}:/correlations/prompt has NaN or infinite samples in valid "
                          "pairs")

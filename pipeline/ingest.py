@@ -25,6 +25,8 @@ and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``
 
 from __future__ import annotations
 
+import math
+
 import re
 import tomllib
 from pathlib import Path
@@ -71,8 +73,13 @@ def read_stations(path, n_files, signal=None):
             raise cfgmod.ConfigError(f"{path}: [transmitter {i}] key '{unused[0]}': not used "
                                      "by ingest (a satellite is named by its id, its C/N0 "
                                      "measured)")
+    rx_sig, raw = cfgmod.pop_station_sigmas(str(path), raw, "receiver")
+    tx_sig, raw = cfgmod.pop_station_sigmas(str(path), raw, "transmitter")
     rx = cfgmod.station_tables(str(path), raw, "receiver", required=False)
     tx = cfgmod.station_tables(str(path), raw, "transmitter", required=False)
+    for tables, sig in ((rx, rx_sig), (tx, tx_sig)):
+        for it, sg in zip(tables, sig):
+            it["pos_sigma_m"] = sg
     if len(rx) != n_files:
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
@@ -85,7 +92,7 @@ def read_stations(path, n_files, signal=None):
                     f"{path}: [transmitter {i}] id {t['id']!r} names no {signal} satellite "
                     f"(ids as ingest gives them: {sat_id(signal, 1)} .. "
                     f"{sat_id(signal, signals.get(signal).prns[-1])})")
-    return rx, {t["id"]: (t["pos_m"], t["vel_mps"]) for t in tx}
+    return rx, {t["id"]: (t["pos_m"], t["vel_mps"], t["pos_sigma_m"]) for t in tx}
 
 
 SETTLE_MS = 100
@@ -138,30 +145,44 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             a = search(head, fs_hz, signal, a0.prn, doppler_max_hz=300.0,
                        doppler_step_hz=50.0, doppler_center_hz=a0.doppler_hz, p_fa=p_fa)
             code = codes.bipolar(signal, a.prn).astype(np.float64)
-            code3 = synth.code_table(code)
-
-            def corr(m, rep, x=x, code=code, code3=code3):
-                return synth.correlate_samples(x[m * n_per:(m + 1) * n_per], fs_hz, code, rep,
-                                               code3=code3)
-
-            cfg = tracking.LoopConfig(pull_in_ms=min(200, n_blocks))
-            c0 = -a.code_phase_samples * sig.chip_rate_hz / fs_hz
+            # blocks from the acquired code epoch on, each cut at the next epoch of the
+            # tracked replica (a sample more or less than fs Tc), so that a block holds one
+            # code period and one data-bit and secondary-code chip, as a receiver's
+            # integrations do (cut from sample 0, a block whose epoch lay at a fraction e
+            # summed 1 - e of one chip's sign and e of the next's: up to 7 dB lost on
+            # BeiDou's NH20); the epochs walk through a fixed grid at fractional rates
+            k0 = int(math.ceil(a.code_phase_samples))
+            n_ch = int((x.size - k0) / (fs_hz * sig.code_period_s * (1 + 1e-4)))
+            if n_ch < 1:
+                continue
+            blk = _EpochBlocks(x, fs_hz, code, sig.code_length, k0, n_ch)
+            cfg = tracking.LoopConfig(pull_in_ms=min(200, n_ch))
+            # the replica's code phase at sample k0. The acquired code phase is the
+            # nearest sample to the epoch, except at a whole number of samples a chip,
+            # where the sampled correlation is flat over the sample before it (the epoch
+            # lies anywhere in it); there the replica's chip edges are put half a sample
+            # early, between the samples (on them, a code Doppler of either sign moved
+            # every other sample into the wrong chip: |P| 0.5 until the DLL had moved it,
+            # 80 ms at 2 samples a chip)
+            q = fs_hz / sig.chip_rate_hz
+            half = 0.5 if abs(q - round(q)) < 1e-9 else 0.0
+            c0 = (k0 - a.code_phase_samples + half) * sig.chip_rate_hz / fs_hz
             geo = signal.startswith("bds-") and a0.prn in signals.BDS_GEO_PRNS
-            r = tracking.track(corr, n_blocks, sig.code_period_s, sig.code_length,
+            r = tracking.track(blk, n_ch, sig.code_period_s, sig.code_length,
                                sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg,
                                bit_period=2 if geo else 20, block_s=n_per / fs_hz,
                                secondary=sig.secondary_code(a0.prn))
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
             cn0 = (float(np.mean(nwpr)) if nwpr.size else  # the coarse grid's metric
                    10 * np.log10(max(a0.metric - 1.0, 1e-3) / sig.code_period_s))
-            chans[sat_id(signal, a.prn)] = (r, cn0)
-        per_rx.append((chans, n_blocks))
+            chans[sat_id(signal, a.prn)] = (r, cn0, blk.centres_s())
+        per_rx.append((chans, min([n_blocks] + [ch[0].prompt.size for ch in chans.values()])))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
     # the intervals start where the channels have settled: before it the prompt is the
     # pull-in's transient, which a detector would take for a signature
     settled = {(k, t): _settled(r, n_t) for k, (chans, _) in enumerate(per_rx)
-               for t, (r, _) in chans.items()}
+               for t, (r, _, _) in chans.items()}
     firsts = [i for i in settled.values() if i is not None]
     # the channels that settled within LATE_S of the first one set the start; a later one
     # (a weak or spurious channel) would cut the record for all, so it is marked not valid
@@ -175,11 +196,13 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     late = np.zeros_like(prompt)
     valid = np.zeros((len(tx_id), len(rx)), bool)
     cn0 = np.full((len(tx_id), len(rx)), np.nan, np.float32)
+    t_pair = np.full((len(tx_id), len(rx), n_t - start), np.nan)
     for k, (chans, _) in enumerate(per_rx):
         for n, tid in enumerate(tx_id):
             if tid not in chans or not keep[(k, tid)]:
                 continue
-            r, c = chans[tid]
+            r, c, centres = chans[tid]
+            t_pair[n, k] = centres[start:n_t]
             rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], n_per / fs_hz, start,
                                              carrier_smoothing_s)[start:]
                    if carrier_smoothing_s > 0 else 1.0)
@@ -189,17 +212,62 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             late[n, k] = r.late[start:n_t] * rot / scale
             valid[n, k] = True
             cn0[n, k] = c
-    none = ((np.nan,) * 3, (np.nan,) * 3)  # a satellite the stations file does not give
+    none = ((np.nan,) * 3, (np.nan,) * 3, 0.0)  # a satellite the stations file does not give
     tx_pos = np.array([tx_known.get(t, none)[0] for t in tx_id], float).reshape(-1, 3)
     tx_vel = np.array([tx_known.get(t, none)[1] for t in tx_id], float).reshape(-1, 3)
+    tx_sig = np.array([tx_known.get(t, none)[2] for t in tx_id], float)
+    # the common axis: uniform, fitted to the mean of the channels' own interval centres
+    # (which stand apart by their code epochs, up to a code period); each pair's are
+    # /correlations/t_pair_s, on which the detector times its crossing
+    m = np.arange(n_t - start)
+    if valid.any() and m.size > 1:
+        a1, a0 = np.polyfit(m, np.mean(t_pair[valid], axis=0), 1)
+        t_s = a0 + a1 * m
+    elif valid.any():
+        t_s = np.mean(t_pair[valid], axis=0)
+    else:
+        t_s = (np.arange(start, n_t) + 0.5) * sig.code_period_s
+    t_pair[~valid] = t_s
     return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
                 rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
-                tx_vel_mps=tx_vel,
-                t_s=(np.arange(start, n_t) + 0.5) * (n_per / fs_hz), prompt=prompt, early=early, late=late,
+                tx_vel_mps=tx_vel, rx_pos_sigma_m=np.array([r["pos_sigma_m"] for r in rx], float),
+                tx_pos_sigma_m=tx_sig, t_pair_s=t_pair,
+                t_s=t_s, prompt=prompt, early=early, late=late,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(
                     [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (mean |prompt|)",
                 source="recording:" + ",".join(Path(f).name for f in files))
+
+
+class _EpochBlocks:
+    """`tracking.track`'s correlate for one channel of a recording: block m starts where
+    block m - 1 ended (block 0 at sample k0, the acquired code epoch) and ends at the
+    sample nearest the replica's next code epoch, from the replica's code phase at its
+    start (near 0 or L once aligned). Records each block's first sample and length."""
+
+    def __init__(self, x, fs_hz, code, code_length, k0, n_blocks):
+        self.x, self.fs, self.code, self.L = x, float(fs_hz), code, float(code_length)
+        self.code3 = synth.code_table(code)
+        self.next = int(k0)
+        self.start = np.zeros(n_blocks, np.int64)
+        self.n = np.zeros(n_blocks, np.int64)
+
+    def __call__(self, m, rep):
+        code, rate = rep[0], rep[1]
+        c = code - self.L if code > 0.5 * self.L else code  # (-L/2, L/2]: at the epoch
+        n = max(1, int(round((self.L - c) * self.fs / rate)))
+        k = self.next
+        seg = np.asarray(self.x[k:k + n])
+        if seg.size < n:  # (the record's end: a block tracking's margin left short)
+            seg = np.concatenate([seg, np.zeros(n - seg.size, seg.dtype)])
+        e, p, l_ = synth.correlate_samples(seg, self.fs, self.code, rep, code3=self.code3)
+        self.start[m], self.n[m] = k, n
+        self.next = k + n
+        return e, p, l_, n / self.fs
+
+    def centres_s(self):
+        """Each block's centre (s from the first sample)."""
+        return (self.start + 0.5 * self.n) / self.fs
 
 
 def write(path, c, overwrite=False):

@@ -35,6 +35,7 @@ import numpy as np
 from fsrsim import scene as scenemod, simulate as simmod
 
 from . import h5io
+from . import simulate as simstage
 from .executor import progress_bar
 from .folders import refuse_existing, staged_folder
 from .ingest import sat_id
@@ -47,13 +48,22 @@ def _toml_vec(v):
     return "[" + ", ".join(repr(float(x)) for x in v) + "]"
 
 
-def stations_toml(sc, spec):
-    lines = ["# written by fsr record: receivers in the order of the recordings"]
-    for rid, p in zip(sc.rx_id, sc.rx_pos_m):
+def stations_toml(sc, spec, exact=False):
+    """The stations file: positions as measured (`simulate.stations`: the [errors] station
+    sigmas drawn about the true ones, and each station's ``pos_sigma_m``), or the true ones
+    (exact)."""
+    rx, tx, rs, ts = simstage.stations(sc, exact)
+    lines = ["# written by fsr record: receivers in the order of the recordings"
+             + ("" if exact else "; positions as measured (truth.json: the true ones)")]
+    for rid, p, sg in zip(sc.rx_id, rx, rs):
         lines += ["", "[[receiver]]", f"id = {json.dumps(rid)}", f"pos_m = {_toml_vec(p)}"]
-    for prn, p, v in zip(spec.prn, sc.tx_pos_m, sc.tx_vel_mps):
+        if sg > 0:
+            lines.append(f"pos_sigma_m = {float(sg)!r}")
+    for prn, p, v, sg in zip(spec.prn, tx, sc.tx_vel_mps, ts):
         lines += ["", "[[transmitter]]", f'id = "{sat_id(spec.signal, prn)}"',
                   f"pos_m = {_toml_vec(p)}  # at t = 0", f"vel_mps = {_toml_vec(v)}"]
+        if sg > 0:
+            lines.append(f"pos_sigma_m = {float(sg)!r}")
     return "\n".join(lines) + "\n"
 
 
@@ -70,8 +80,9 @@ def _check(sc, spec):
         seen[prn] = tid
 
 
-def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
-    """Write the recordings of a validated Scenario into out_dir; returns the summary."""
+def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations=False):
+    """Write the recordings of a validated Scenario into out_dir; returns the summary.
+    exact_stations: stations.toml with the true positions (default: as measured)."""
     check_format(fmt)
     shown = str(out_dir)
     out_dir = Path(out_dir).resolve()
@@ -94,7 +105,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
                         yield x
                 counts.append(write(stage / f"{rid}.dat", chunks(), fmt, full_scale,
                                     stats=stats))
-        (stage / "stations.toml").write_text(stations_toml(sc, spec))
+        (stage / "stations.toml").write_text(stations_toml(sc, spec, exact_stations))
         cr = scenemod.crossings(scene, 0.0, spec.duration_s)
         truth = dict(
             signal=spec.signal, sample_rate_hz=spec.sample_rate_hz, format=fmt,
@@ -102,12 +113,16 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True):
             duration_s=counts[0] / spec.sample_rate_hz,
             files=[f"{r}.dat" for r in sc.rx_id],
             transmitters=[dict(id=t, ingest_id=sat_id(spec.signal, p), prn=int(p),
-                               cn0_dbhz=float(c), amplitude=a)
-                          for t, p, c, a in zip(sc.tx_id, spec.prn, spec.cn0_dbhz, amps)],
+                               cn0_dbhz=float(c), amplitude=a,
+                               pos_m=[float(x) for x in q])  # (true, at t = 0)
+                          for t, p, c, a, q in zip(sc.tx_id, spec.prn, spec.cn0_dbhz, amps,
+                                                   np.asarray(sc.tx_pos_m, float))],
             crossings=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k],
                             time_s=(float(cr.crossing_time_s[n, k])
                                     if np.isfinite(cr.crossing_time_s[n, k]) else None))
                        for n in range(len(sc.tx_id)) for k in range(len(sc.rx_id))],
+            receivers=[dict(id=r, pos_m=[float(x) for x in p])
+                       for r, p in zip(sc.rx_id, np.asarray(sc.rx_pos_m, float))],
             source=f"simulation:{sc.name}", seed=int(spec.seed))
         (stage / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
     return dict(output=shown, files=[str(Path(shown) / f"{r}.dat") for r in sc.rx_id],

@@ -125,7 +125,13 @@ def test_ingest_gsoc_to_correlations_file(tmp_path, capsys):
         assert f.attrs["source"].startswith("recording:GSoC")
         ids = [x.decode() for x in f["geometry/tx_id"][()]]
         P = f["correlations/prompt"][()]
-        assert P.shape == (len(ids), 1, 4) and f["correlations/t_s"][1] == pytest.approx(1.5e-3)  # centres
+        # blocks from each satellite's code epoch: the three whole code periods of 4 ms,
+        # centred half a period after the epoch; the common axis 1 ms apart
+        assert P.shape == (len(ids), 1, 3)
+        np.testing.assert_allclose(np.diff(f["correlations/t_s"][()]), 1e-3, rtol=1e-4)
+        tp = f["correlations/t_pair_s"][()]
+        assert np.all((tp[:, 0, 0] >= 0.5e-3) & (tp[:, 0, 0] < 1.5e-3 + 1e-6))
+        np.testing.assert_allclose(np.diff(tp, axis=2), 1e-3, rtol=1e-4)
         i = ids.index("G29")
         assert np.mean(np.abs(P[i, 0])) == pytest.approx(1.0, rel=1e-5)
         assert np.all(np.abs(P[i, 0]) > 0.8)
@@ -311,24 +317,30 @@ def test_cross_correlation_images_of_a_strong_satellite_are_dropped():
 
 @needs_rec
 def test_ingest_refines_the_doppler_of_a_strong_signal(tmp_path, capsys):
-    """The bundled synthetic file (PRN 1 at 1680 Hz, no noise, 2 ms): the prompt's phase
-    must not turn between its two intervals (truth: constant phase). The coarse 500 Hz
-    grid finds 1500 Hz; the 50 Hz refinement 1700 Hz. When the refinement was compared with
-    the coarse cell by their metrics (of different grids), it was thrown away, and the
-    prompt turned 1.06 rad per ms (169 Hz); at 1700 Hz it turns 2 pi 20 Hz 1 ms = 0.13."""
+    """A strong signal (PRN 1 at 1680 Hz, 80 dB-Hz, 4 ms, as the bundled synthetic file
+    but long enough for more than one whole code period from its epoch): the prompt's phase
+    must not turn between its intervals (truth: constant phase). The coarse 500 Hz grid
+    finds 1500 Hz; the 50 Hz refinement 1700 Hz. When the refinement was compared with the
+    coarse cell by their metrics (of different grids), it was thrown away, and the prompt
+    of the bundled file turned 1.06 rad per ms (169 Hz); at 1700 Hz it turns 2 pi 20 Hz 1 ms
+    = 0.13. (The bundled file's 2 ms hold one whole period from the epoch at 524 samples
+    since the blocks start at the epoch, session 14.)"""
     import h5py
 
     st = tmp_path / "stations.toml"
     st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    rec = tmp_path / "strong.dat"
+    _gps_record(4e6, 4, k0_s=131e-6, fd=1680.0, cn0=80.0, prn=1).tofile(rec)
     out = tmp_path / "c.h5"
-    rc = cli.main(["ingest", str(REC / "GPS_L1_CA_ID_1_Fs_4Msps_2ms.dat"), "--signal",
-                   "gps-l1ca", "--sample-rate-hz", "4e6", "--stations", str(st), "--prn", "1",
+    rc = cli.main(["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4e6",
+                   "--format", "gr_complex", "--stations", str(st), "--prn", "1",
                    "-o", str(out)])
     capsys.readouterr()
     assert rc == 0
     with h5py.File(out) as f:
         P = f["correlations/prompt"][0, 0]
-    assert abs(np.angle(P[1] / P[0])) < 0.2
+    assert P.size == 3
+    assert np.all(np.abs(np.angle(P[1:] / P[:-1])) < 0.2)
 
 
 def _gps_record(fs, n_ms, k0_s=3e-4, fd=1500.0, cn0=38.0, prn=7, seed=0):
@@ -397,3 +409,69 @@ def test_synth_refuses_a_non_finite_cn0_and_empty_blocks():
         for kw in (dict(seed=2 ** 32), dict(seed=-1), dict(channel=2 ** 32 + 5)):
             with pytest.raises(ValueError, match="expected an integer in"):
                 fn(code, 20.46e6, 20460, b, cn0_dbhz=40.0, **kw)
+
+
+def _nh_record(signal, prn, fs, n_ms, k0_s, fd, cn0, seed=0):
+    """A BeiDou MEO signal sampled at fs from each sample's chip and code-period index (an
+    independent generator: no synth kernel), the NH20 chip and a data bit (20 periods)
+    changing at the satellite's code epochs, the first epoch at k0_s; unit noise."""
+    from fsrsim import codes, signals
+
+    sig = signals.get(signal)
+    c = codes.bipolar(signal, prn)
+    t = np.arange(int(fs * n_ms * 1e-3)) / fs
+    chips = np.floor((t - k0_s) * sig.chip_rate_hz * (1 + fd / sig.carrier_hz)).astype(np.int64)
+    period = np.floor_divide(chips, sig.code_length)
+    rng = np.random.default_rng(seed)
+    bits = rng.choice([-1.0, 1.0], int(period.max() // 20 + 3))
+    nh = 1.0 - 2.0 * np.asarray(signals.NH20, float)
+    s = nh[np.mod(period, 20)] * bits[np.floor_divide(period, 20) + 1]
+    a = np.sqrt(10 ** (cn0 / 10) / fs)
+    return (a * s * c[np.mod(chips, sig.code_length)] * np.exp(2j * np.pi * fd * t)
+            + (rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
+            / np.sqrt(2)).astype(np.complex64)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.5, 0.77])
+def test_ingest_cuts_its_blocks_at_the_code_epochs(tmp_path, capsys, e):
+    """B3I (NH20 and bits at the satellite's code epochs), the first epoch at a fraction e
+    of the first millisecond: every block is one code period from an epoch, so no prompt
+    sums two NH chips' signs (blocks cut from sample 0 summed 1 - e of one and e of the
+    next on the 9 NH transitions in 20: |P| near 0 at e = 0.5, up to 7 dB of C/N0 lost), and
+    the pair's interval centres (/correlations/t_pair_s) are the epochs plus half a period,
+    to a sample, whatever e. 60 dB-Hz, 0.3 s: the prompt's 1 ms noise is 0.03 (before,
+    blocks cut from sample 0: min |P| 0.0 to 0.1 at e = 0.5)."""
+    import h5py
+
+    # 16 Msps: 1.56 samples a chip (at a whole number a chip the sampled correlation is a
+    # staircase in the code phase: |P| halves while the code Doppler carries a chip edge
+    # between the signal's and the replica's, a sample apart, at any such rate)
+    fs = 16e6
+    k0_s = e * 1e-3 + 0.37 / fs  # (off the sample grid: an epoch on a sample puts samples
+    # on chip edges, where the generator's rounding and the replica's may differ)
+    rec = tmp_path / "b3i.dat"
+    _nh_record("bds-b3i", 30, fs, 300, k0_s, -800.0, 60.0).tofile(rec)
+    st = tmp_path / "stations.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    out = tmp_path / "c.h5"
+    rc = cli.main(["ingest", str(rec), "--signal", "bds-b3i", "--sample-rate-hz", str(fs),
+                   "--format", "gr_complex", "--stations", str(st), "--prn", "30",
+                   "--doppler-max-hz", "2000", "-o", str(out)])
+    capsys.readouterr()
+    assert rc == 0
+    with h5py.File(out) as f:
+        P = np.abs(f["correlations/prompt"][0, 0])
+    # after the DLL's pull-in (the acquisition's code phase is a sample's: up to 0.3 chip
+    # at 1.6 samples a chip), the second half of the record
+    assert P.size >= 290
+    late = P[150:] / np.mean(P[150:])
+    assert np.min(late) > 0.85, np.sort(late)[:5]
+    with h5py.File(out) as f:
+        tp = f["correlations/t_pair_s"][0, 0]
+        t = f["correlations/t_s"][()]
+    # the epochs, compressed by the code Doppler (-800 Hz: 6.3e-7), plus half a period
+    period = 1e-3 / (1 - 800.0 / 1268.52e6)
+    m0 = np.rint((tp[0] - k0_s) / period - 0.5)
+    want = k0_s + (m0 + 0.5 + np.arange(tp.size)) * period
+    np.testing.assert_allclose(tp, want, rtol=0, atol=1.0 / fs)
+    np.testing.assert_allclose(t, tp, rtol=0, atol=1.0 / fs)  # (one pair: its own line)

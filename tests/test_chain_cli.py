@@ -598,3 +598,80 @@ def test_detect_warns_of_a_drifting_direct_phase(tmp_path, capsys):
     rows = json.loads(out)["crossings"]
     assert all(r["direct_phase_span_rad"] > 1.0 for r in rows)
     assert err.count("warning:") == len(rows)
+
+
+def test_run_estimates_with_the_stations_as_measured(tmp_path, capsys, a320_t3):
+    """fsr run with the scenario's [errors] station sigmas (5 m receivers, 1000 m
+    satellites): the estimate is made from the stations as measured and states their
+    sigmas, so its reported position and velocity 1-sigma is the crossing-level bound's
+    with those station errors and the detector's time sigmas (`motion_crlb` at the truth,
+    the plane's constraint: an independent computation) within 5 %, and above the one of
+    --exact-stations (whose own matches the bound without station errors); the error is
+    within the covariance (chi-square, p = 0.999, on its rank). Before, fsr run estimated
+    with exact stations whatever [errors] said."""
+    from fsrsim.crlb import motion_crlb
+
+    std = {}
+    for name, extra in (("measured", ()), ("exact", ("--exact-stations",))):
+        out = tmp_path / name
+        rc, o, err = run(capsys, "run", a320_t3, "--out", out, "--json", "--quiet",
+                         "--workers", "1", "--set", "errors.receiver_pos_m=5", "--set",
+                         "errors.transmitter_pos_m=1000", *extra)
+        assert rc == 0, err
+        s = json.loads(o)
+        d = h5io.read_detections(out / "detections.h5")
+        tr = d["truth"]
+        assert np.all(d["detected"])
+        r = motion_crlb(tr["tx_pos_m"], d["tx_vel_mps"], tr["rx_pos_m"], tr["target_pos_m"],
+                        tr["target_vel_mps"], tr["target_acc_mps2"], 0.0,
+                        tr["crossing_time_s"], d["crossing_time_sigma_s"],
+                        d["rx_pos_sigma_m"], d["tx_pos_sigma_m"], model="ca",
+                        constraint="plane")
+        std[name] = np.sqrt(np.diag(np.array(s["estimate"]["cov"])))[:6]
+        ok = r["std"][:6] > 1e-6 * np.max(r["std"][:6])  # (exact: the reference axis is 0)
+        np.testing.assert_allclose(std[name][ok], r["std"][:6][ok], rtol=0.05)
+        dof = s["error_mahalanobis_dof"]
+        assert s["error_mahalanobis_pos"] ** 2 < {1: 10.83, 2: 13.82, 3: 16.27}[dof]
+        if name == "measured":
+            assert dof == 3
+            assert np.all(d["rx_pos_sigma_m"] == 5.0) and np.all(d["tx_pos_sigma_m"] == 1e3)
+            assert np.all(np.abs(d["rx_pos_m"] - tr["rx_pos_m"]) > 0)
+        else:
+            np.testing.assert_array_equal(d["rx_pos_m"], tr["rx_pos_m"])
+    assert np.all(std["measured"][:2] > 2 * std["exact"][:2])
+
+
+def test_detect_times_each_pair_on_its_own_axis(tmp_path, capsys, a320_t3):
+    """/correlations/t_pair_s (fsr ingest: each channel's intervals from its satellite's
+    code epochs): a pair whose centres lie 0.4 ms after /correlations/t_s is detected 0.4 ms
+    later, to rounding, and the other pairs are unchanged; a pair axis that is not uniform
+    or has NaN in a valid pair is refused (exit 2) naming the pair, nothing written."""
+    rc, _, err = run(capsys, "run", a320_t3, "--out", tmp_path / "r", "--quiet", "--workers",
+                     "1")
+    assert rc == 0, err
+    src = tmp_path / "r" / "correlations.h5"
+    base = h5io.read_detections(tmp_path / "r" / "detections.h5")
+    c = h5io.read_correlations(src)
+    tp = np.broadcast_to(c["t_s"], c["prompt"].shape).copy()
+    tp[1, 2] += 0.4e-3
+    p = tmp_path / "shifted.h5"
+    p.write_bytes(src.read_bytes())
+    with h5py.File(p, "a") as f:
+        f["correlations"].create_dataset("t_pair_s", data=tp).attrs["units"] = "s"
+    rc, _, err = run(capsys, "detect", p, "-o", tmp_path / "d.h5", "--quiet", "--workers", "1")
+    assert rc == 0, err
+    d = h5io.read_detections(tmp_path / "d.h5")
+    shift = d["crossing_time_s"] - base["crossing_time_s"]
+    assert shift[1, 2] == pytest.approx(0.4e-3, abs=1e-9)
+    shift[1, 2] = 0.0
+    np.testing.assert_allclose(shift, 0.0, atol=1e-12)
+    for edit, words in ((lambda a: a.__setitem__((0, 0, 5), np.nan), "NaN or infinite"),
+                        (lambda a: a.__setitem__((0, 0, slice(5000, None)),
+                                                 a[0, 0, 5000:] + 1e-3), "not a uniform")):
+        bad = tp.copy()
+        edit(bad)
+        with h5py.File(p, "a") as f:
+            f["correlations/t_pair_s"][...] = bad
+        out = tmp_path / "bad.h5"
+        rc, _, err = run(capsys, "detect", p, "-o", out, "--quiet")
+        assert rc == 2 and words in err and "T1-R1" in err and not out.exists(), err

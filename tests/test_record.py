@@ -81,6 +81,11 @@ def test_recordings_files_and_noise(recorded):
     tc = {(c["tx"], c["rx"]): c["time_s"] for c in truth["crossings"]}
     assert tc[("T1", "R1")] == pytest.approx(3.425, abs=2e-3)
     assert tc[("T1", "R2")] == pytest.approx(5.040, abs=2e-3)
+    # the true stations (no [errors] here: stations.toml has them too, no pos_sigma_m)
+    assert truth["receivers"] == [dict(id="R1", pos_m=[0.0, 0.0, 0.0]),
+                                  dict(id="R2", pos_m=[400.0, 400.0, 10.0])]
+    assert truth["transmitters"][0]["pos_m"] == [100e3, 200e3, 20200e3]
+    assert "pos_sigma_m" not in (rec / "stations.toml").read_text()
 
 
 def test_ingest_and_detect_recover_the_truth(recorded, capsys):
@@ -124,6 +129,19 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
     assert rc == 0, out
     np.testing.assert_array_equal(h5io.read_correlations(recorded / "cv.h5")["tx_vel_mps"],
                                   [[3000.0, -500.0, 0.0]])
+    # a station's pos_sigma_m reaches /geometry's sigmas (the estimate takes them in);
+    # a negative one is refused naming it
+    st.write_text(text.replace('id = "R2"', 'id = "R2"\npos_sigma_m = 0.5')
+                  .replace('id = "G19"', 'id = "G19"\npos_sigma_m = 800.0'))
+    rc, out, _ = run(capsys, "ingest", *args_v, "--prn", "19", "-o", recorded / "cs.h5")
+    assert rc == 0, out
+    cs = h5io.read_correlations(recorded / "cs.h5")
+    np.testing.assert_array_equal(cs["rx_pos_sigma_m"], [0.0, 0.5])
+    np.testing.assert_array_equal(cs["tx_pos_sigma_m"], [800.0])
+    st.write_text(text.replace('id = "R2"', 'id = "R2"\npos_sigma_m = -0.5'))
+    rc, _, err = run(capsys, "ingest", *args_v, "--prn", "19", "-o", recorded / "cn.h5")
+    assert rc == 2 and "[receiver 1] key 'pos_sigma_m'" in err, err
+    assert not (recorded / "cn.h5").exists()
     # another constellation's satellite in a shared stations file is left alone
     st.write_text(text + '\n[[transmitter]]\nid = "C30"\npos_m = [1.0, 2.0, 3.0e7]\n'
                   '\n[[transmitter]]\nid = "GAL11"\npos_m = [1.0, 2.0, 2.3e7]\n')
@@ -285,3 +303,33 @@ def test_detector_through_the_receiver_reaches_the_bound(tmp_path, capsys):
     pd, r, b = out["2"]
     assert pd >= 0.9 and r <= 1.5
     assert abs(b) <= 1 / 3 + 3 * r / np.sqrt(30)
+
+
+def test_record_writes_the_stations_as_measured(tmp_path):
+    """With [errors] station sigmas, stations.toml holds the stations as measured (the
+    positions fsr simulate writes for the same scenario and seed) with each station's
+    pos_sigma_m, which fsr ingest reads back; truth.json's are the true ones. Without
+    (the recorded fixture's scenario), the true positions and no pos_sigma_m."""
+    import tomllib
+
+    from pipeline import config, ingest, record, simulate
+
+    p = tmp_path / "s.toml"
+    p.write_text(SCENARIO + "\n[errors]\nreceiver_pos_m = 2.0\ntransmitter_pos_m = 500.0\n")
+    sc = config.load(p)
+    spec = sc.sim_spec("sample")
+    text = record.stations_toml(sc, spec)
+    rx, tx, rs, ts = simulate.stations(sc)
+    raw = tomllib.loads(text)
+    np.testing.assert_array_equal([r["pos_m"] for r in raw["receiver"]], rx)
+    np.testing.assert_array_equal([t["pos_m"] for t in raw["transmitter"]], tx)
+    assert np.all(rx != np.array(sc.rx_pos_m)) and np.all(tx != np.array(sc.tx_pos_m))
+    st = tmp_path / "stations.toml"
+    st.write_text(text)
+    got_rx, got_tx = ingest.read_stations(st, 2, "gps-l1ca")
+    assert [r["pos_sigma_m"] for r in got_rx] == [2.0, 2.0]
+    assert got_tx["G19"][2] == 500.0
+    exact = tomllib.loads(record.stations_toml(sc, spec, exact=True))
+    np.testing.assert_array_equal([r["pos_m"] for r in exact["receiver"]], sc.rx_pos_m)
+    assert all("pos_sigma_m" not in r for r in exact["receiver"] + exact["transmitter"])
+

@@ -129,3 +129,77 @@ def test_named_planform_and_polygon_parts(tmp_path, capsys):
     assert outs[0]["planform_signs"].size == 3  # fuselage, wing, minus their overlap
     # the polygon part is the same 40 x 5 plate as the scenario's rectangle
     np.testing.assert_allclose(outs[1]["field"], outs[2]["field"], atol=1e-6)
+
+
+def test_stations_as_measured(tmp_path, capsys):
+    """[errors] receiver_pos_m and transmitter_pos_m: the signal is the true stations', the
+    file's /geometry holds them as measured (each coordinate the true one plus its sigma
+    times a standard normal of the documented stream: SeedSequence(seed, spawn_key=(0x57A,
+    0)), receivers then transmitters) with the sigmas stated, /truth the true ones; the
+    detections file carries both on. --exact-stations: the true positions, zero sigmas, the
+    same prompts to the bit. (Before, /geometry held the true positions with no sigma, so
+    fsr run estimated with exact stations whatever [errors] said.)"""
+    from pipeline.config import load
+
+    sc = load(T3)  # [errors] receiver_pos_m = 5, transmitter_pos_m = 1000; seed 7
+    assert (sc.error_model().receiver_pos_m, sc.error_model().transmitter_pos_m) == (5.0, 1e3)
+    args = ("--quiet", "--set", "scenario.duration_s=2.0")
+    rc, _, err = run(capsys, "simulate", T3, "-o", tmp_path / "m.h5", *args)
+    assert rc == 0, err
+    rc, _, err = run(capsys, "simulate", T3, "-o", tmp_path / "x.h5", "--exact-stations", *args)
+    assert rc == 0, err
+    m, x = h5io.read_correlations(tmp_path / "m.h5"), h5io.read_correlations(tmp_path / "x.h5")
+    rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(0x57A, 0)))
+    z_rx, z_tx = rng.standard_normal((3, 3)), rng.standard_normal((2, 3))
+    np.testing.assert_allclose(m["rx_pos_m"], np.array(sc.rx_pos_m) + 5.0 * z_rx, rtol=0,
+                               atol=1e-9)
+    np.testing.assert_allclose(m["tx_pos_m"], np.array(sc.tx_pos_m) + 1e3 * z_tx, rtol=0,
+                               atol=1e-6)
+    assert np.all(np.abs(m["rx_pos_m"] - sc.rx_pos_m) > 0)
+    np.testing.assert_array_equal(m["truth"]["rx_pos_m"], sc.rx_pos_m)
+    np.testing.assert_array_equal(m["truth"]["tx_pos_m"], sc.tx_pos_m)
+    np.testing.assert_array_equal(m["rx_pos_sigma_m"], [5.0] * 3)
+    np.testing.assert_array_equal(m["tx_pos_sigma_m"], [1e3] * 2)
+    np.testing.assert_array_equal(x["rx_pos_m"], sc.rx_pos_m)
+    np.testing.assert_array_equal(x["tx_pos_m"], sc.tx_pos_m)
+    assert not np.any(x["rx_pos_sigma_m"]) and not np.any(x["tx_pos_sigma_m"])
+    np.testing.assert_array_equal(m["prompt"], x["prompt"])
+    np.testing.assert_array_equal(m["truth"]["crossing_time_s"], x["truth"]["crossing_time_s"])
+    # zero sigmas (the default [errors]): the positions exactly the scenario's
+    rc, _, err = run(capsys, "simulate", T3, "-o", tmp_path / "z.h5", *args, "--set",
+                     "errors.receiver_pos_m=0", "--set", "errors.transmitter_pos_m=0")
+    z = h5io.read_correlations(tmp_path / "z.h5")
+    np.testing.assert_array_equal(z["rx_pos_m"], sc.rx_pos_m)
+    np.testing.assert_array_equal(z["tx_pos_m"], sc.tx_pos_m)
+    # fsr detect carries the measured stations, their sigmas and the true ones on
+    rc, _, err = run(capsys, "detect", tmp_path / "m.h5", "-o", tmp_path / "d.h5", "--quiet")
+    assert rc == 0, err
+    d = h5io.read_detections(tmp_path / "d.h5")
+    np.testing.assert_array_equal(d["rx_pos_m"], m["rx_pos_m"])
+    np.testing.assert_array_equal(d["rx_pos_sigma_m"], [5.0] * 3)
+    np.testing.assert_array_equal(d["tx_pos_sigma_m"], [1e3] * 2)
+    np.testing.assert_array_equal(d["truth"]["rx_pos_m"], sc.rx_pos_m)
+    np.testing.assert_array_equal(d["truth"]["tx_pos_m"], sc.tx_pos_m)
+
+
+def test_correlations_station_sigmas_checked(tmp_path, capsys):
+    """A correlations file's optional /geometry station sigmas: a negative or NaN one is
+    refused naming the dataset (exit 2), one of the wrong shape too (exit 3), before any
+    output; a /truth station array of the wrong shape likewise (exit 3)."""
+    c = tmp_path / "c.h5"
+    rc, _, err = run(capsys, "simulate", T3, "-o", c, "--quiet", "--set",
+                     "scenario.duration_s=1.0")
+    assert rc == 0, err
+    for path, value, code, words in (
+            ("geometry/rx_pos_sigma_m", [5.0, -1.0, 5.0], 2, "rx_pos_sigma_m is -1.0"),
+            ("geometry/tx_pos_sigma_m", [np.nan, 1.0], 2, "tx_pos_sigma_m is nan"),
+            ("geometry/rx_pos_sigma_m", [5.0, 5.0], 3, "rx_pos_sigma_m has shape (2,)"),
+            ("truth/rx_pos_m", np.zeros((2, 3)), 3, "truth/rx_pos_m has shape (2, 3)")):
+        bad = tmp_path / "bad.h5"
+        bad.write_bytes(c.read_bytes())
+        with h5py.File(bad, "a") as f:
+            del f[path]
+            f.create_dataset(path, data=np.asarray(value, float)).attrs["units"] = "m"
+        out = tmp_path / "d.h5"
+        rc, _, err = run(capsys, "detect", bad, "-o", out, "--quiet")
+        assert rc == code and words in err and not out.exists(), (path, err)

@@ -220,3 +220,49 @@ def test_synthesize_amplitude_and_accumulation():
     np.testing.assert_allclose(y, x + 0.5 * other, rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="out must be"):
         synth.synthesize(code, FS, N, b, out=np.zeros(3, np.complex64))
+
+
+@pytest.mark.parametrize("code0, delay", [(700.3, 0.0), (700.3, 2.45), (1.3, 2.45)])
+def test_synthesize_changes_sign_at_each_paths_code_epoch(code0, delay):
+    """period_signs (fsr record): the direct path's samples take the sign of the code
+    period before the epoch (chip 1023 of the block's phase) and the next one's after it,
+    the scattered path its own, delay chips later (and the period before the block's when
+    its phase at the start is negative: 1.3 - 2.45). Against the closed form: the samples
+    of a path alone over its carrier and code chip are exactly its signs; kernel and twin
+    agree (noise included)."""
+    code = codes.bipolar("gps-l1ca", 5).astype(float)
+    signs = np.array([[1.0, -1.0, 1.0], [-1.0, 1.0, 1.0], [1.0, 1.0, -1.0]])
+    t = np.arange(N) / FS
+    for path in ("direct", "scattered"):
+        b = _blocks(3, code0_chips=code0, doppler_hz=800.0, scatter_delay_chips=delay,
+                    scatter_amp=0.5 if path == "scattered" else 0.0, scatter_doppler_hz=30.0)
+        x = synth.synthesize(code, FS, N, b, period_signs=signs)
+        if path == "scattered":  # less the direct path alone
+            b0 = b.copy()
+            b0[:, 6:8] = 0.0
+            x = x - synth.synthesize(code, FS, N, b0, period_signs=signs)
+        for m in range(3):
+            if path == "direct":
+                tau = code0 + 1.023e6 * t
+                w = np.exp(2j * np.pi * (b[m, 2] + 800.0 * t))
+            else:
+                tau = code0 - delay + 1.023e6 * t
+                w = 0.5 * np.exp(2j * np.pi * (b[m, 10] + 830.0 * t))
+            rel = np.floor(tau / 1023) - np.floor(code0 / 1023)  # -1, 0, 1
+            want = signs[m][rel.astype(int) + 1]
+            got = x[m * N:(m + 1) * N] / (w * code[np.floor(tau).astype(int) % 1023])
+            ok = np.abs(np.mod(tau, 1.0) - 0.5) < 0.45  # (away from chip edges: float32)
+            np.testing.assert_allclose(got[ok], want[ok], atol=1e-5)
+            assert set(np.unique(rel[ok])) == ({-1, 0} if code0 - delay < 0 and path ==
+                                               "scattered" else {0, 1})
+    b = _blocks(3, code0_chips=code0, doppler_hz=800.0, scatter_delay_chips=delay,
+                scatter_amp=0.4 - 0.2j, scatter_doppler_hz=30.0)
+    a = synth.synthesize(code, FS, N, b, 40.0, seed=2, period_signs=signs)
+    tw = synth.synthesize_numpy(code, FS, N, b, 40.0, seed=2, period_signs=signs)
+    np.testing.assert_allclose(a, tw, rtol=0, atol=1e-3)
+    # the default, one sign a block, is period_signs all the block's bit
+    np.testing.assert_array_equal(synth.synthesize(code, FS, N, b),
+                                  synth.synthesize(code, FS, N, b,
+                                                   period_signs=np.ones((3, 3))))
+    with pytest.raises(ValueError, match="period_signs must be"):
+        synth.synthesize(code, FS, N, b, period_signs=np.ones((2, 3)))
