@@ -298,7 +298,7 @@ def cmd_acquire(args):
                                  f"{args.p_fa}")
     prns = _prn_list(args.prn, sig)
     n_per = int(round(args.sample_rate_hz * sig.code_period_s))
-    x = read(args.file, args.format, max_samples=n_per * args.max_periods)
+    x = read(args.file, args.format, max_samples=n_per * args.max_periods, swap_iq=args.swap_iq)
     if x.size < n_per:
         raise cfgmod.ConfigError(f"{args.file}: {x.size} samples, less than one code period "
                                  f"({n_per} samples at {args.sample_rate_hz:g} Hz)")
@@ -362,10 +362,12 @@ def cmd_ingest(args):
                                  f"{args.carrier_smoothing_s}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s,
-                      prns=prns)
+                      prns=prns, swap_iq=args.swap_iq)
     ingest.write(args.output, c, args.overwrite)
+    for w in c.get("warnings", []):
+        print(f"fsr ingest: warning: {w}", file=sys.stderr)
     n = int(np.sum(c["valid"]))
-    if not c["tx_id"]:
+    if not c["tx_id"] and not c.get("warnings"):
         print(f"fsr ingest: warning: no satellite above the acquisition threshold in "
               f"{', '.join(map(str, args.files))}; if the recording has signal, check "
               f"--format ({args.format}) and --sample-rate-hz ({args.sample_rate_hz:g})",
@@ -836,6 +838,8 @@ def build_parser():
                    "(default 1e-3)")
     a.add_argument("--max-periods", type=int, default=10,
                    help="code periods read (non-coherent sum of 1 ms blocks)")
+    a.add_argument("--swap-iq", action="store_true",
+                   help="read each sample as Q + jI: a spectrally inverted recording (a front end with a high-side mixer or its I and Q swapped), whose satellites acquire at the mirrored Doppler and never lock")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=cmd_acquire)
 
@@ -853,6 +857,8 @@ def build_parser():
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")
+    n.add_argument("--swap-iq", action="store_true",
+                   help="read each sample as Q + jI: a spectrally inverted recording (a front end with a high-side mixer or its I and Q swapped), whose satellites acquire at the mirrored Doppler and never lock")
     n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     n.add_argument("--json", action="store_true")
     n.add_argument("--overwrite", action="store_true")

@@ -116,8 +116,11 @@ def _settled(r, n_t):
     return int(i0 + i[0]) if i.size else None
 
 
+LOCK_WAIT_S = 1.5  # a channel tracked this long without settling (`_settled`) is left out
+
+
 def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
-           carrier_smoothing_s=2.0, prns=None):
+           carrier_smoothing_s=2.0, prns=None, swap_iq=False):
     """The correlations of recordings `files` (one per receiver of `stations`): per file,
     acquisition of `prns` (None: all of the signal's) on its first 10 code periods, then
     tracking of every satellite found; returns the correlations dict of `write`."""
@@ -125,8 +128,9 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     rx, tx_known = read_stations(stations, len(files), signal)
     n_per = int(round(fs_hz * sig.code_period_s))
     per_rx = []
+    warnings = []
     for f in files:
-        x = open_samples(f, fmt)  # memory-mapped: blocks converted as tracked
+        x = open_samples(f, fmt, swap_iq=swap_iq)  # memory-mapped: converted as tracked
         n_blocks = x.size // n_per
         if n_blocks < 1:
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
@@ -172,6 +176,17 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                                sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg,
                                bit_period=2 if geo else 20, block_s=n_per / fs_hz,
                                secondary=sig.secondary_code(a0.prn))
+            if n_ch * sig.code_period_s >= LOCK_WAIT_S and _settled(r, n_ch) is None:
+                # acquired, never settled into a held phase lock: a false acquisition, or
+                # a spectrally inverted recording (acquired at the mirrored Doppler, the
+                # code loop's carrier aid then drifts the wrong way); until session 14 it
+                # was written as a valid channel when no other channel settled (C/N0 -3.8
+                # and 4.9 dB-Hz on inverted B3I files)
+                warnings.append(
+                    f"{f}: {sat_id(signal, a.prn)} acquired (Doppler {a.doppler_hz:g} Hz) but "
+                    f"never phase-locked in {n_ch * sig.code_period_s:.1f} s: left out (a "
+                    "false acquisition, or a spectrally inverted recording: --swap-iq)")
+                continue
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
             cn0 = (float(np.mean(nwpr)) if nwpr.size else  # the coarse grid's metric
                    10 * np.log10(max(a0.metric - 1.0, 1e-3) / sig.code_period_s))
@@ -236,7 +251,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(
                     [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (mean |prompt|)",
-                source="recording:" + ",".join(Path(f).name for f in files))
+                source="recording:" + ",".join(Path(f).name for f in files),
+                warnings=warnings)
 
 
 class _EpochBlocks:

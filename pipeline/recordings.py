@@ -27,8 +27,8 @@ class Samples:
     """A recording, memory-mapped: ``len()`` samples, and ``x[i0:i1]`` (a slice with step 1)
     as complex64, converted only for that range, so a long recording is never held whole."""
 
-    def __init__(self, raw, n, path=None):
-        self._raw, self._n, self._path = raw, n, path
+    def __init__(self, raw, n, path=None, swap_iq=False):
+        self._raw, self._n, self._path, self._swap = raw, n, path, bool(swap_iq)
 
     def __len__(self):
         return self._n
@@ -46,11 +46,14 @@ class Samples:
             bad = i0 + int(np.flatnonzero(~np.isfinite(iq.reshape(-1, 2)).all(axis=1))[0])
             raise ConfigError(f"{self._path}: sample {bad} is not finite (NaN or inf); "
                               "is --format the recording's?")
+        if self._swap:  # Q + jI: the spectrum inverted (a high-side mixer, swapped I/Q)
+            iq = np.ascontiguousarray(iq.reshape(-1, 2)[:, ::-1]).reshape(-1)
         return iq.view(np.complex64)  # (one copy: I and Q are a complex64's two halves)
 
 
-def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
-    """The recording memory-mapped (at most max_samples), after the checks of ``read``."""
+def open_samples(path, fmt: str, max_samples: int | None = None, swap_iq=False) -> Samples:
+    """The recording memory-mapped (at most max_samples), after the checks of ``read``;
+    swap_iq: each sample read as Q + jI (a spectrally inverted recording)."""
     check_format(fmt)
     path = Path(path)
     if not path.is_file():
@@ -64,12 +67,12 @@ def open_samples(path, fmt: str, max_samples: int | None = None) -> Samples:
         raise ConfigError(f"{path}: {n_bytes} bytes is not a whole number of {fmt} samples "
                           f"({size} bytes each)")
     n = n_bytes // size if max_samples is None else min(n_bytes // size, max_samples)
-    return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n, path)
+    return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n, path, swap_iq)
 
 
-def read(path, fmt: str, max_samples: int | None = None) -> np.ndarray:
+def read(path, fmt: str, max_samples: int | None = None, swap_iq=False) -> np.ndarray:
     """Complex64 samples of a recording (at most max_samples), all in memory."""
-    x = open_samples(path, fmt, max_samples)
+    x = open_samples(path, fmt, max_samples, swap_iq)
     return x[:]
 
 

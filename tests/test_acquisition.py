@@ -411,25 +411,32 @@ def test_synth_refuses_a_non_finite_cn0_and_empty_blocks():
                 fn(code, 20.46e6, 20460, b, cn0_dbhz=40.0, **kw)
 
 
-def _nh_record(signal, prn, fs, n_ms, k0_s, fd, cn0, seed=0):
+def _nh_record(signal, prn, fs, n_ms, k0_s, fd, cn0, seed=0, chunk=1 << 21):
     """A BeiDou MEO signal sampled at fs from each sample's chip and code-period index (an
     independent generator: no synth kernel), the NH20 chip and a data bit (20 periods)
-    changing at the satellite's code epochs, the first epoch at k0_s; unit noise."""
+    changing at the satellite's code epochs, the first epoch at k0_s; unit noise. Made
+    `chunk` samples at a time (a long record's float64 temporaries stay small)."""
     from fsrsim import codes, signals
 
     sig = signals.get(signal)
     c = codes.bipolar(signal, prn)
-    t = np.arange(int(fs * n_ms * 1e-3)) / fs
-    chips = np.floor((t - k0_s) * sig.chip_rate_hz * (1 + fd / sig.carrier_hz)).astype(np.int64)
-    period = np.floor_divide(chips, sig.code_length)
+    n = int(fs * n_ms * 1e-3)
     rng = np.random.default_rng(seed)
-    bits = rng.choice([-1.0, 1.0], int(period.max() // 20 + 3))
+    bits = rng.choice([-1.0, 1.0], int(n / fs / sig.code_period_s) // 20 + 3)
     nh = 1.0 - 2.0 * np.asarray(signals.NH20, float)
-    s = nh[np.mod(period, 20)] * bits[np.floor_divide(period, 20) + 1]
     a = np.sqrt(10 ** (cn0 / 10) / fs)
-    return (a * s * c[np.mod(chips, sig.code_length)] * np.exp(2j * np.pi * fd * t)
-            + (rng.standard_normal(t.size) + 1j * rng.standard_normal(t.size))
-            / np.sqrt(2)).astype(np.complex64)
+    out = np.empty(n, np.complex64)
+    for i0 in range(0, n, chunk):
+        t = np.arange(i0, min(n, i0 + chunk)) / fs
+        chips = np.floor((t - k0_s) * sig.chip_rate_hz * (1 + fd / sig.carrier_hz)).astype(
+            np.int64)
+        period = np.floor_divide(chips, sig.code_length)
+        s = nh[np.mod(period, 20)] * bits[np.floor_divide(period, 20) + 1]
+        out[i0:i0 + t.size] = (a * s * c[np.mod(chips, sig.code_length)]
+                               * np.exp(2j * np.pi * fd * t)
+                               + (rng.standard_normal(t.size) + 1j
+                                  * rng.standard_normal(t.size)) / np.sqrt(2))
+    return out
 
 
 @pytest.mark.parametrize("e", [0.0, 0.5, 0.77])
@@ -475,3 +482,90 @@ def test_ingest_cuts_its_blocks_at_the_code_epochs(tmp_path, capsys, e):
     want = k0_s + (m0 + 0.5 + np.arange(tp.size)) * period
     np.testing.assert_allclose(tp, want, rtol=0, atol=1.0 / fs)
     np.testing.assert_allclose(t, tp, rtol=0, atol=1.0 / fs)  # (one pair: its own line)
+
+
+def test_epoch_blocks_at_a_fractional_rate_keep_the_lock():
+    """B1I PRN 20 (NH20, bits) at 8.1838 Msps: 8183.8 samples a code period, so the epochs
+    walk 0.2 samples a block through any fixed grid (blocks cut from sample 0 summed both
+    NH signs more and more: a 20 s record lost phase lock from 17.2 to 19.2 s and returned
+    no C/N0 window). Blocks from the epochs (ingest's `_EpochBlocks`) are 8183 or 8184
+    samples, their centres a true code period apart (code Doppler in), and the track stays
+    locked with each 1 s C/N0 within 0.7 dB of the 45 dB-Hz simulated (4 s here; an
+    independent per-sample generator, the samples made as the blocks ask for them)."""
+    import math
+
+    from fsrsim import codes, signals, tracking
+    from pipeline.ingest import _EpochBlocks
+
+    fs, fd, cn0, dur = 8.1838e6, 700.0, 45.0, 4.0
+    sig = signals.get("bds-b1i")
+    L = sig.code_length
+    k0 = 0.05 * 8184 + 0.37
+    code = codes.bipolar("bds-b1i", 20).astype(float)
+    rate = sig.chip_rate_hz * (1 + fd / sig.carrier_hz)
+    nh = 1.0 - 2.0 * np.asarray(sig.secondary_code(20), float)
+    bits = np.random.default_rng(3).choice([-1.0, 1.0], 400)
+    amp = math.sqrt(10 ** (cn0 / 10) / fs)
+
+    class Samples:
+        size = int(dur * fs)
+
+        def __getitem__(self, sl):
+            nn = np.arange(sl.start, min(sl.stop, self.size), dtype=np.float64)
+            ph = (nn - k0) * rate / fs
+            p = np.floor(ph / L).astype(np.int64)
+            x = (amp * code[np.floor(ph).astype(np.int64) % L] * nh[p % 20] * bits[p // 20 + 1]
+                 * np.exp(2j * np.pi * fd * nn / fs))
+            r = np.random.default_rng(int(sl.start) + 10)
+            x = x + (r.standard_normal(nn.size) + 1j * r.standard_normal(nn.size)) / math.sqrt(2)
+            return x.astype(np.complex64)
+
+    x = Samples()
+    k = int(math.ceil(k0))
+    n = int((x.size - k) / (fs * 1e-3 * (1 + 1e-4)))
+    blk = _EpochBlocks(x, fs, code, L, k, n)
+    r = tracking.track(blk, n, sig.code_period_s, L, sig.chip_rate_hz, sig.carrier_hz, fd + 30.0,
+                       (k - k0) * sig.chip_rate_hz / fs, tracking.LoopConfig(), bit_period=20,
+                       block_s=8184 / fs, secondary=sig.secondary_code(20))
+    assert set(np.unique(blk.n)) == {8183, 8184}
+    # (the centres are on samples: a sample over the record, 3e-8 relative)
+    np.testing.assert_allclose(np.mean(np.diff(blk.centres_s())), L / rate, rtol=1 / (fs * dur))
+    assert np.all(r.locked[1000:])
+    assert len(r.cn0_dbhz) >= 2 and np.all(np.abs(np.asarray(r.cn0_dbhz) - cn0) < 0.7), r.cn0_dbhz
+    assert np.mean(np.abs(r.prompt[1000:])) == pytest.approx(amp, rel=0.02)
+
+
+def test_ingest_leaves_out_a_channel_that_never_locks_and_swap_iq_recovers_it(tmp_path, capsys):
+    """A spectrally inverted recording (Q negated, as a high-side mixer delivers; int8):
+    B3I PRN 30 at -2000 Hz is acquired at the mirrored +2000 Hz, and the code loop's carrier
+    aid then drifts 32 chips/s the wrong way, so the track never phase-locks. It was written
+    as a valid channel (C/N0 -3.8 dB-Hz, exit 0, no word); it is left out with a warning
+    naming the satellite and --swap-iq. With --swap-iq the same file gives the channel,
+    tracked, at the simulated C/N0 (50 dB-Hz) within 1 dB."""
+    import h5py
+
+    fs = 12e6
+    x = _nh_record("bds-b3i", 30, fs, 1700, 0.3e-3 + 0.37 / fs, -2000.0, 50.0)
+    scale = 127 / 6.0
+    iq = np.empty(2 * x.size, np.int8)
+    iq[0::2] = np.clip(np.rint(x.real * scale), -127, 127)
+    iq[1::2] = np.clip(np.rint(-x.imag * scale), -127, 127)  # Q negated: inverted
+    rec = tmp_path / "inv.dat"
+    iq.tofile(rec)
+    del x, iq
+    st = tmp_path / "stations.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    args = ["ingest", str(rec), "--signal", "bds-b3i", "--sample-rate-hz", str(fs), "--format",
+            "int8", "--stations", str(st), "--prn", "30", "--doppler-max-hz", "3000"]
+    rc = cli.main(args + ["-o", str(tmp_path / "a.h5"), "--json"])
+    o, err = capsys.readouterr()
+    assert rc == 0
+    assert "C30 acquired (Doppler 2050 Hz) but never phase-locked" in err and "--swap-iq" in err
+    assert json.loads(o)["channels"] == 0 and "no satellite above" not in err
+    rc = cli.main(args + ["--swap-iq", "-o", str(tmp_path / "b.h5"), "--json"])
+    o, err = capsys.readouterr()
+    assert rc == 0 and "warning" not in err, err
+    with h5py.File(tmp_path / "b.h5") as f:
+        assert [v.decode() for v in f["geometry/tx_id"][()]] == ["C30"]
+        assert bool(f["correlations/valid"][0, 0])
+        assert abs(float(f["correlations/cn0_dbhz"][0, 0]) - 50.0) < 1.0
