@@ -699,8 +699,10 @@ def bit_alignment(prompt, bit_period=20, secondary=None):
     P = int(bit_period)
     if P < 1:
         raise ValueError("bit_period must be a positive integer")
-    pat = _pattern(P, secondary)
     n = y.size
+    if secondary is None and P > n:  # one bit over the record: every offset the same
+        return 0  # (a bit period of 1e9 samples had looped over them all)
+    pat = _pattern(P, secondary)
     m = np.arange(n)
     best, best_o = -1.0, 0
     for o in range(P):
@@ -737,6 +739,8 @@ def wipe_bits(prompt, bit_period=20, secondary=None, smooth_bits=5):
     y = _check_prompt_complex(prompt)
     P = int(bit_period)
     n = y.size
+    if secondary is None and P > n:
+        P = n  # (a bit longer than the record: one bit)
     o = bit_alignment(y, P, secondary)
     pat = _pattern(P, secondary)
     m = np.arange(n)
@@ -2668,6 +2672,10 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
         _TAPER_KAPPA.reset(token)
 
 
+NOISE_FLOOR_REL = 1e-12  # a map whose mean cell is below this of the prompt's power per
+# sample (a C/N0 of 150 dB-Hz at 1 ms) has no noise to test against: nothing is detected
+
+
 def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_period,
             secondary, window_s, dc_degree, chirp_rate_range_hzps, speed_range_mps,
             distance_range_m, fit_half_window_s, direct_degree, max_terms, model_select_chi2,
@@ -2691,6 +2699,11 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     tc, f, P, cells = _detection_map(x, t, dt, n_w, real, int(dc_degree))
     M = cells.size
     mean = float(cells.mean())
+    if mean <= NOISE_FLOOR_REL * n_w * float(np.mean(np.abs(x) ** 2)):
+        # no noise to measure (a noiseless prompt without a target: the residual is the
+        # input's rounding, 1e-16 to 1e-8 of the direct path, whose structure the max-cell
+        # test took for a signature, p = 0 on every pair): nothing detected
+        mean = 0.0
     stat = float(cells.max() / mean) if mean > 0 else 0.0
     p_val = max_cell_p_value(stat, M) if mean > 0 else 1.0
     eta = max_cell_threshold(p_fa, M)

@@ -40,11 +40,20 @@ def check_outputs(folder, overwrite, with_correlations=True):
     refuse_existing(folder, [p.name for p in outputs(folder, with_correlations)], overwrite)
 
 
-def staging(folder, with_correlations=True):
+def staging(folder, with_correlations=True, source=None):
     """The stages' staging folder (`staged_folder`); its files replace DIR's when the block
     ends normally (also with an exit code of 2: a refused estimate is a complete result),
-    and a previous run's output this run did not produce is removed."""
-    return staged_folder(folder, [p.name for p in outputs(folder, with_correlations)])
+    and a previous run's output this run did not produce is removed: for a replay
+    (with_correlations False) also a previous `fsr run`'s correlations.h5, which is not the
+    replay's (another file's detections beside it, before session 14), unless it is the
+    replay's source."""
+    stale = ()
+    if not with_correlations:
+        old = Path(folder) / "correlations.h5"
+        if source is None or not (old.exists() and Path(source).exists()
+                                  and old.resolve() == Path(source).resolve()):
+            stale = ("correlations.h5",)
+    return staged_folder(folder, [p.name for p in outputs(folder, with_correlations)], stale)
 
 
 def detect_and_estimate(corr_path, folder, method, model, alpha, p_fa, overwrite,

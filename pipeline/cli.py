@@ -535,8 +535,8 @@ def cmd_detect(args):
     obj = detstage.summary(c, det)
     obj["output"] = str(args.output)
     obj.update(prior, accel_over_v_limit_per_s=_prior_limit(prior))
-    for w in detstage.phase_warnings(c, det):  # (stderr: the JSON stays on stdout)
-        print(f"fsr detect: {w}", file=sys.stderr)
+    for w in detstage.taper_warnings(c) + detstage.phase_warnings(c, det):  # (stderr: the
+        print(f"fsr detect: {w}", file=sys.stderr)  # JSON stays on stdout)
     human = [f"stated prior {_prior_text(prior)}"] if _prior_text(prior) else []
     for r in obj["crossings"]:
         if r["detected"]:
@@ -579,7 +579,7 @@ def _chain_common(args, folder, corr, with_corr, prior):
                                                   final_folder=args.out,
                                                   workers=args.workers, **prior)
     obj = chain.summary(c, d, det, s, why)
-    for w in detstage.phase_warnings(c, det):
+    for w in detstage.taper_warnings(c) + detstage.phase_warnings(c, det):
         print(f"fsr {args.command}: {w}", file=sys.stderr)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")
@@ -596,8 +596,9 @@ def _chain_common(args, folder, corr, with_corr, prior):
             human.append("error_pos_m " + " ".join(f"{x:.3g}" for x in obj["error_pos_m"]))
     human.append(f"written: {args.out}/ (" + ", ".join(
         p.name for p in chain.outputs(folder, with_corr) if p.exists()) + ")")
-    _emit(args, obj, "\n".join(human))
-    return 0 if est is not None else 2
+    # printed once the folder is in place (a closed pipe, `| head`, had thrown the
+    # finished folder away from inside the staging block)
+    return (0 if est is not None else 2), obj, "\n".join(human)
 
 
 def cmd_run(args):
@@ -617,7 +618,9 @@ def cmd_run(args):
                                 exact_stations=args.exact_stations)
         corr = stage / "correlations.h5"
         simstage.write(corr, sc, c, truth, True)
-        return _chain_common(args, stage, corr, True, prior)
+        rc, obj, human = _chain_common(args, stage, corr, True, prior)
+    _emit(args, obj, human)
+    return rc
 
 
 def cmd_replay(args):
@@ -634,8 +637,10 @@ def cmd_replay(args):
     args.method = args.method or "paper"
     args.model = args.model or "ca"
     args.alpha = _check_alpha(0.01 if args.alpha is None else args.alpha)
-    with chain.staging(args.out, with_correlations=False) as stage:
-        return _chain_common(args, stage, args.correlations, False, prior)
+    with chain.staging(args.out, with_correlations=False, source=args.correlations) as stage:
+        rc, obj, human = _chain_common(args, stage, args.correlations, False, prior)
+    _emit(args, obj, human)
+    return rc
 
 
 def _sigma_ms(q):
@@ -982,10 +987,33 @@ def build_parser():
     return p
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, `timeout`), raised where the command is, so that it ends as an
+    interrupt does: staging folders and .partial files removed, process pools stopped."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None):
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    import signal
+    import threading
+
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _run(args)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _run(args):
     try:
         return args.func(args)
     except (cfgmod.ConfigError, GeometryError, h5io.InputError, h5io.OutputExists,
@@ -995,8 +1023,10 @@ def main(argv=None):
     except h5io.SchemaError as exc:
         print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
         return 3
-    except KeyboardInterrupt:
-        print(f"fsr {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"fsr {args.command}: "
+              f"{'terminated' if isinstance(exc, Terminated) else 'interrupted'}",
+              file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - the last line of defence
         if args.verbose:

@@ -56,6 +56,10 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     prior = prior_kw(max_accel_mps2, min_speed_mps)
     P = c["prompt"]
     n_tx, n_rx, n_t = P.shape
+    if n_tx == 0 or n_rx == 0:
+        what = ("no transmitters (a recording in which ingest acquired no satellite?)"
+                if n_tx == 0 else "no receivers")
+        raise h5io.InputError(f"{c['path']}: {what}: nothing to detect")
     t = np.asarray(c["t_s"], float)
     t_int = float(c["attrs"].get("t_int_s", t[1] - t[0] if t.size > 1 else 1e-3))
     lam = float(c["attrs"].get("wavelength_m", 0.19029367279836487))
@@ -82,7 +86,9 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         per = None
         if not amp:
             b = 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
-            per = detection.samples_per_bit(b, t_int)
+            # (a bit as long as the record or longer: one bit, no transition to wipe; a
+            # period of 1e6 s had looped over its 1e9 samples' alignments)
+            per = detection.samples_per_bit(min(b, n_t * t_int), t_int)
         kw = dict(p_fa=p_fa, amplitude_only=amp, bit_period=per, return_map=keep_maps,
                   chirp_slope=not constant_speed, code_chip_ratio=ratio, **prior)
         for k in range(n_rx):
@@ -153,6 +159,22 @@ def truth_of(c):
 
 def _finite(a, n, k):
     return float(a[n, k]) if a is not None and math.isfinite(a[n, k]) else None
+
+
+def taper_warnings(c):
+    """A line when the correlations file names no signal we know (its ``/correlations``
+    attribute ``signal``): the signature's code taper, which depends on the chip rate,
+    is then not modelled, and the crossing times move by up to about half a sigma
+    against the same prompts with it (a third party's file of the required datasets only:
+    -205 to +275 us at sigmas of 0.4 to 0.5 ms, measured)."""
+    name = c["attrs"].get("signal")
+    name = name.decode() if isinstance(name, bytes) else name
+    if name in signals.SIGNALS:
+        return []
+    what = "names no signal" if name is None else f"names the signal {name!r}, not one of ours"
+    return [f"warning: {c['path']}: /correlations {what}: the signature's code taper is not "
+            "modelled (crossing times off by up to about half a sigma); set the attribute "
+            f"signal to one of {', '.join(signals.SIGNALS)} (docs/FORMAT.md)"]
 
 
 def phase_warnings(c, det):

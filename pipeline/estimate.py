@@ -31,6 +31,8 @@ def summary(d, est):
              chi2=float(est.chi2[0]), dof=int(est.dof),
              used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)])
     tr = d.get("truth")
+    if tr is not None and not ("crossing_time_s" in tr and "target_pos_m" in tr):
+        tr = None  # (a partial truth: no first crossing or no state to score against)
     tc = None if tr is None else np.where(est.used, tr["crossing_time_s"], np.nan)
     if tc is not None and np.any(np.isfinite(tc)):  # (detections only on uncrossed
         t1 = float(np.nanmin(tc))  # baselines: no true first crossing to compare with)

@@ -156,13 +156,39 @@ def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpo
             for k, payload in todo:
                 done(k, fn(payload))
         else:
-            with cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo))) as ex:
+            ex = cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo)),
+                                        initializer=_worker_init)
+            try:
                 futs = {ex.submit(fn, p): k for k, p in todo}
                 for fut in cf.as_completed(futs):
                     done(futs[fut], fut.result())
+            except BaseException:
+                stop_pool(ex)
+                raise
+            ex.shutdown()
     finally:
         bar.close()
     return results
+
+
+def _worker_init():
+    """A pool worker ends on SIGTERM (`stop_pool`), whatever handler it was forked with."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def stop_pool(ex):
+    """End a process pool now: its queued tasks cancelled and its workers terminated (a
+    ``with`` block's exit would wait for every queued task: an interrupted or failed run
+    left its workers computing, and `kill` of the command left them running for good)."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
 
 
 def _run_dask(fn, todo, n_workers, scheduler, done):

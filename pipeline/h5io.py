@@ -317,14 +317,18 @@ def _write_geometry(f, d):
 
 
 def _write_truth(f, truth):
+    """/truth of a detections or estimate file: the parts the truth has (each optional)."""
     g = f.create_group("truth")
-    put(g, "crossing_time_s", truth["crossing_time_s"], "s",
-        "true crossing times (minimum of the excess path); NaN where none", ["tx", "rx"])
-    put(g, "target_pos_m", truth["target_pos_m"], "m", "target position at t = 0")
-    put(g, "target_vel_mps", truth["target_vel_mps"], "m/s", "target velocity at t = 0")
-    put(g, "target_acc_mps2", truth["target_acc_mps2"], "m/s^2", "target acceleration")
-    put(g, "tx_pos_m", truth["tx_pos_m"], "m", "true transmitter positions at t = 0")
-    put(g, "rx_pos_m", truth["rx_pos_m"], "m", "true receiver positions")
+    for k, unit, desc, dims in (
+            ("crossing_time_s", "s", "true crossing times (minimum of the excess path); NaN "
+             "where none", ["tx", "rx"]),
+            ("target_pos_m", "m", "target position at t = 0", None),
+            ("target_vel_mps", "m/s", "target velocity at t = 0", None),
+            ("target_acc_mps2", "m/s^2", "target acceleration", None),
+            ("tx_pos_m", "m", "true transmitter positions at t = 0", None),
+            ("rx_pos_m", "m", "true receiver positions", None)):
+        if truth.get(k) is not None:
+            put(g, k, truth[k], unit, desc, dims)
 
 
 def read_detections(path):
@@ -364,14 +368,18 @@ def read_detections(path):
             raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
                              "but its time or sigma is NaN, infinite or negative")
         d["truth"] = None
-        if "truth" in f:
-            d["truth"] = dict(
-                crossing_time_s=need(f, "truth/crossing_time_s", "s", (n_tx, n_rx)),
-                target_pos_m=need(f, "truth/target_pos_m", "m", (3,)),
-                target_vel_mps=need(f, "truth/target_vel_mps", "m/s", (3,)),
-                target_acc_mps2=need(f, "truth/target_acc_mps2", "m/s^2", (3,)),
-                tx_pos_m=need(f, "truth/tx_pos_m", "m", (n_tx, 3)),
-                rx_pos_m=need(f, "truth/rx_pos_m", "m", (n_rx, 3)))
+        if "truth" in f:  # each part optional (docs/FORMAT.md), each checked where given;
+            tr = {}  # the target's state all three or none (a partial state is no truth)
+            for k, unit, shape in (("crossing_time_s", "s", (n_tx, n_rx)),
+                                   ("tx_pos_m", "m", (n_tx, 3)), ("rx_pos_m", "m", (n_rx, 3))):
+                if f"truth/{k}" in f:
+                    tr[k] = need(f, f"truth/{k}", unit, shape)
+            state = (("target_pos_m", "m"), ("target_vel_mps", "m/s"),
+                     ("target_acc_mps2", "m/s^2"))
+            if all(f"truth/{k}" in f for k, _ in state):
+                for k, unit in state:
+                    tr[k] = need(f, f"truth/{k}", unit, (3,))
+            d["truth"] = tr or None
         cfg = f.get("provenance/config_toml")
         d["config_toml"] = cfg[()].decode() if cfg is not None and isinstance(
             cfg[()], bytes) else (cfg[()] if cfg is not None else None)
@@ -584,11 +592,20 @@ def read_correlations(path):
             raise InputError(f"{path}:/geometry/{name} names {', '.join(dup)} more than once")
     if "bit_period_s" in d:
         bp = np.asarray(d["bit_period_s"], float)
+        try:
+            t_int = float(d["attrs"].get("t_int_s", t[1] - t[0] if t.size > 1 else 0.0))
+        except (TypeError, ValueError):  # (a bad t_int_s: refused by the detector, named)
+            t_int = 0.0
         bad = ~np.isnan(bp) & ~(np.isfinite(bp) & (bp > 0))
         if np.any(bad):
             raise InputError(f"{path}:/correlations/bit_period_s is {float(bp[bad][0])!r} for "
                              f"{d['tx_id'][int(np.flatnonzero(bad)[0])]}: a bit period is "
                              "positive (s), or NaN where unknown")
+        short = ~np.isnan(bp) & (bp < t_int * (1 - 1e-9))
+        if np.any(short):  # (the prompt does not resolve the bits: nothing can wipe them)
+            raise InputError(f"{path}:/correlations/bit_period_s is {float(bp[short][0])!r} s "
+                             f"for {d['tx_id'][int(np.flatnonzero(short)[0])]}: shorter than "
+                             f"an interval ({t_int!r} s)")
     known = np.all(np.isfinite(d["tx_pos_m"]), axis=1)
     if not np.all(np.isfinite(d["tx_vel_mps"][known])):
         raise InputError(f"{path}:/geometry/tx_vel_mps has NaN or infinite values for a "

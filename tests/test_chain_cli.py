@@ -244,6 +244,17 @@ def test_replay_third_party_file_without_truth(tmp_path, capsys, a320_t3):
     assert rc == 0, err
     s = json.loads(o)
     assert "truth" not in s and s["estimate"]["method"] == "paper"
+    # without the signal attribute the code taper is not modelled: warned of (the times
+    # moved by up to half a sigma without a word); with it, the package's own detections
+    # to the bit
+    assert "names no signal" in err and "code taper" in err
+    own = h5io.read_detections(out / "detections.h5")
+    with h5py.File(p, "a") as f:
+        f["correlations"].attrs["signal"] = "bds-b3i"
+    rc, o, err = run(capsys, "replay", p, "--out", tmp_path / "r2", "--json", "--quiet")
+    assert rc == 0 and "code taper" not in err, err
+    np.testing.assert_array_equal(h5io.read_detections(tmp_path / "r2" / "detections.h5")
+                                  ["crossing_time_s"], own["crossing_time_s"])
 
 
 def test_crlb_command(tmp_path, capsys):
@@ -675,3 +686,77 @@ def test_detect_times_each_pair_on_its_own_axis(tmp_path, capsys, a320_t3):
         out = tmp_path / "bad.h5"
         rc, _, err = run(capsys, "detect", p, "-o", out, "--quiet")
         assert rc == 2 and words in err and "T1-R1" in err and not out.exists(), err
+
+
+def test_replay_over_a_run_folder_and_a_closed_pipe(tmp_path, capsys, monkeypatch, a320_t3):
+    """fsr replay X --out DIR --overwrite into a fsr run folder removes the run's
+    correlations.h5 (it had stayed beside detections of X), but not when it is X itself;
+    and a closed pipe when the JSON is printed (`| head`) no longer throws the finished
+    folder away: the output is printed after the folder is in place."""
+    out = tmp_path / "run"
+    rc, _, err = run(capsys, "run", a320_t3, "--out", out, "--quiet")
+    assert rc == 0, err
+    other = tmp_path / "other.h5"
+    other.write_bytes((out / "correlations.h5").read_bytes())
+    rc, _, err = run(capsys, "replay", out / "correlations.h5", "--out", out, "--quiet",
+                     "--overwrite")
+    assert rc == 0 and (out / "correlations.h5").exists(), err  # (its own source: kept)
+    rc, _, err = run(capsys, "replay", other, "--out", out, "--quiet", "--overwrite")
+    assert rc == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["detections.h5", "estimate.h5",
+                                                    "report.png", "summary.json"]
+
+    def closed(*a):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(cli, "_emit", closed)
+    rp = tmp_path / "piped"
+    rc, _, err = run(capsys, "replay", other, "--out", rp, "--quiet", "--json")
+    assert rc == 1 and "Broken pipe" in err
+    assert sorted(p.name for p in rp.iterdir()) == ["detections.h5", "estimate.h5",
+                                                   "report.png", "summary.json"]
+
+
+def test_files_a_review_found_mishandled(tmp_path, capsys):
+    """A correlations file with no transmitters (ingest acquired none): detect and replay
+    exit 2 "nothing to detect" (replay had crashed, exit 1); a bit period shorter than an
+    interval is refused (exit 2), one of 1e6 s is one bit (it had hung); a detections file
+    whose /truth has only crossing_time_s estimates, without an error (it was refused, exit
+    3, though each /truth dataset is optional)."""
+    src = tmp_path / "c.h5"
+    rc, _, err = run(capsys, "simulate", T3, "-o", src, "--quiet", "--set",
+                     "scenario.duration_s=2.0")
+    assert rc == 0, err
+    c = h5io.read_correlations(src)
+    empty = tmp_path / "empty.h5"
+    with h5py.File(empty, "w") as f:
+        f.attrs.update(schema="fsrsim/correlations", schema_version="1.0")
+        g = f.create_group("geometry")
+        g.create_dataset("tx_id", data=np.array([], dtype=h5py.string_dtype()))
+        g.create_dataset("rx_id", data=np.array(["R1"], dtype=h5py.string_dtype()))
+        g.create_dataset("tx_pos_m", data=np.zeros((0, 3))).attrs["units"] = "m"
+        g.create_dataset("rx_pos_m", data=np.zeros((1, 3))).attrs["units"] = "m"
+        cg = f.create_group("correlations")
+        cg.create_dataset("t_s", data=c["t_s"]).attrs["units"] = "s"
+        cg.create_dataset("prompt", data=np.zeros((0, 1, c["t_s"].size), np.complex64))
+    for cmd in (("detect", empty, "-o", tmp_path / "d0.h5"),
+                ("replay", empty, "--out", tmp_path / "r0")):
+        rc, _, err = run(capsys, *cmd, "--quiet")
+        assert rc == 2 and "no transmitters" in err and not cmd[-1].exists(), err
+    for bp, rc_want in ((1e-4, 2), (1e6, 0)):
+        p = tmp_path / f"bp{bp:g}.h5"
+        p.write_bytes(src.read_bytes())
+        with h5py.File(p, "a") as f:
+            f["correlations/bit_period_s"][...] = bp
+        rc, _, err = run(capsys, "detect", p, "-o", tmp_path / f"d{bp:g}.h5", "--quiet")
+        assert rc == rc_want, err
+        if rc_want:
+            assert "shorter than an interval" in err
+    rc, _, err = run(capsys, "crossings", T3, "-o", tmp_path / "x.h5")
+    assert rc == 0, err
+    with h5py.File(tmp_path / "x.h5", "a") as f:
+        for k in ("target_pos_m", "target_vel_mps", "target_acc_mps2", "tx_pos_m", "rx_pos_m"):
+            del f["truth"][k]
+    rc, o, err = run(capsys, "estimate", tmp_path / "x.h5", "-o", tmp_path / "e.h5", "--json")
+    assert rc == 0, err
+    assert "error_pos_m" not in json.loads(o)

@@ -1295,3 +1295,33 @@ def test_pair_scan_with_the_acceleration_axis(real):
         assert np.min(np.abs(np.log(lv / (2.5 / v)))) < 0.35
     else:
         np.testing.assert_allclose(np.sort(lv), [2.5 / v, 18.8 / v], rtol=0.35)
+
+
+def test_noiseless_prompt_without_a_target_is_not_detected():
+    """A prompt of the direct path alone and no noise (1 + 0j, or a constant phase; complex
+    and |y|): nothing is detected. Before, the residual was the input's rounding (1e-16 to
+    1e-8), whose structure the max-cell test took for a signature: p = 0, detected on every
+    pair, at 5 ms (found by a review helper, through a third party's clean test file)."""
+    t = np.arange(10000) * T_INT
+    for y in (np.ones(t.size, np.complex64), np.exp(0.3j) * np.ones(t.size),
+              np.exp(0.3j) * np.ones(t.size, np.complex64)):
+        d = D.detect(t, y, L1, T_INT)
+        assert not d.detected and d.p_value == 1.0
+    assert not D.detect(t, np.ones(t.size), L1, T_INT, amplitude_only=True).detected
+    # a noiseless record with a target is still detected, at its crossing
+    rng = np.random.default_rng(4)
+    tt, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, 5.2, noise=False)
+    d = D.detect(tt, y, L1, T_INT)
+    assert d.detected and abs(d.time_s - 5.2) < 1e-6
+
+
+def test_a_bit_longer_than_the_record_is_one_bit():
+    """wipe_bits / bit_alignment with a bit period beyond the record (a file's bit_period_s
+    of 1e6 s: 1e9 samples, whose alignments had been looped over, a hang): one bit, the same
+    as a bit of the record's length."""
+    rng = np.random.default_rng(5)
+    t, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, 5.0)
+    assert D.bit_alignment(y, 10 ** 9) == 0
+    w1, s1 = D.wipe_bits(y, 10 ** 9)
+    w2, s2 = D.wipe_bits(y, y.size)
+    np.testing.assert_array_equal(s1, s2)

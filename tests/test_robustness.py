@@ -130,6 +130,50 @@ def test_killed_mid_write_leaves_no_file(tmp_path):
             assert not out.exists()
 
 
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"),
+                    reason="needs Linux's /proc children lists")
+def test_sigterm_stops_the_pool_and_leaves_no_output(tmp_path):
+    """SIGTERM (`kill`, `timeout`) of `fsr montecarlo --workers 2` while its pool runs: the
+    command ends (exit 1, "terminated"), its worker processes end with it, and nothing is
+    written at the output's name. Before, the workers ran on for good (10 minutes seen),
+    holding the caller's pipes."""
+    out = tmp_path / "mc.h5"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "pipeline.cli", "montecarlo", str(T3), "--level", "signal",
+           "--trials", "64", "--workers", "2", "-o", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def children():
+        try:
+            with open(f"/proc/{proc.pid}/task/{proc.pid}/children") as f:
+                return [int(x) for x in f.read().split()]
+        except OSError:
+            return []
+
+    t0 = time.time()
+    while len(children()) < 2 and time.time() - t0 < 120 and proc.poll() is None:
+        time.sleep(0.1)
+    kids = children()
+    assert len(kids) >= 2, "the pool did not start"
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and b"terminated" in err, err
+
+    def running(pid):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    t0 = time.time()
+    while any(running(k) for k in kids) and time.time() - t0 < 10:
+        time.sleep(0.1)
+    assert not any(running(k) for k in kids)
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------- session 6 review's cases
 
 
