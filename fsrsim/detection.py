@@ -155,15 +155,36 @@ def planform_field(t_s, t0_s, rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel
     return s
 
 
-def planform_model(rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel_mps2=0.0):
+def planform_model(rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel_mps2=0.0,
+                   t_int_s=None, sub_s=1e-4):
     """The callable s_model(t_s, t0_s, v_mps=v, miss_m=rho, accel=a) -> S of
     `planform_field`, for `crossing_time_crlb` (nuisance order: speed, miss distance,
-    along-track acceleration)."""
+    along-track acceleration).
 
-    def s_model(t_s, t0_s, v=v_mps, rho=miss_m, acc=accel_mps2):
-        return planform_field(t_s, t0_s, rects, wavelength_m, d_m, v, rho, acc)
+    t_int_s: S averaged over each coherent interval centred at t_s (what a correlator
+    integrating t_int_s outputs), by the midpoint rule on sub-samples at most sub_s apart;
+    None (default): S at the instants t_s. The instants are right for T_int much shorter than
+    the signature's beat period (1 ms: the paper's, and every bound in docs/detection.md);
+    beyond, the point model misses the integration's loss of the fast tails and the bound
+    comes out too low: the A320 at 10 km, 45 dB-Hz, L1, is 1.04, 1.24 and 1.70 x the point
+    model's at 4, 10 and 20 ms with the interval mean (a review of session 14)."""
+    if t_int_s is None:
+        def s_model(t_s, t0_s, v=v_mps, rho=miss_m, acc=accel_mps2):
+            return planform_field(t_s, t0_s, rects, wavelength_m, d_m, v, rho, acc)
+        return s_model
+    if not (math.isfinite(t_int_s) and t_int_s > 0 and math.isfinite(sub_s) and sub_s > 0):
+        raise ValueError(f"planform_model: t_int_s {t_int_s!r} and sub_s {sub_s!r} must be "
+                         "finite and positive")
+    K = max(1, int(math.ceil(t_int_s / sub_s)))
+    offs = (np.arange(K) + 0.5 - 0.5 * K) * (t_int_s / K)
 
-    return s_model
+    def s_mean(t_s, t0_s, v=v_mps, rho=miss_m, acc=accel_mps2):
+        t = np.asarray(t_s, float)
+        tt = (t.reshape(-1)[:, None] + offs[None, :]).ravel()
+        S = planform_field(tt, t0_s, rects, wavelength_m, d_m, v, rho, acc)
+        return S.reshape(-1, K).mean(axis=1).reshape(t.shape)
+
+    return s_mean
 
 
 _F_TABLE = {}

@@ -1325,3 +1325,29 @@ def test_a_bit_longer_than_the_record_is_one_bit():
     w1, s1 = D.wipe_bits(y, 10 ** 9)
     w2, s2 = D.wipe_bits(y, y.size)
     np.testing.assert_array_equal(s1, s2)
+
+
+def test_bound_of_an_integrating_correlator():
+    """planform_model(t_int_s=T): S averaged over each interval, as a correlator integrating
+    T outputs. Against an independent average (the trapezoid rule on 0.02 ms steps over
+    each interval) to 1e-3 of the peak; at 1 ms the bound is within 1 % of the point model's
+    (the instants are right there), at 20 ms it is above it (the fast tails are integrated
+    away: 1.5 to 2 x for the A320 at 10 km, a review measured 1.70). The point model's bound
+    does not depend on T at all."""
+    t0 = 0.0
+    for T, lo, hi in ((1e-3, 0.99, 1.01), (20e-3, 1.5, 2.0)):
+        t = np.arange(-3.0, 3.0, T) + T / 2
+        m = D.planform_model(D.A320_RECTS, L1, 10e3, V, t_int_s=T)
+        fine = np.linspace(-0.5, 0.5, int(round(T / 2e-5)) + 1) * T
+        S = D.planform_field((t[:, None] + fine[None, :]).ravel(), t0, D.A320_RECTS, L1, 10e3,
+                             V).reshape(t.size, -1)
+        w = np.full(fine.size, fine[1] - fine[0])  # (the trapezoid rule, numpy 1.26 too)
+        w[[0, -1]] *= 0.5
+        ref = S @ w / T
+        got = m(t, t0)
+        assert np.max(np.abs(got - ref)) < 1e-3 * np.max(np.abs(ref))
+        point = D.crossing_time_crlb(D.planform_model(D.A320_RECTS, L1, 10e3, V), t, 45.0, T)
+        mean = D.crossing_time_crlb(m, t, 45.0, T)
+        assert lo < mean / point < hi, mean / point
+    with pytest.raises(ValueError, match="t_int_s"):
+        D.planform_model(D.A320_RECTS, L1, 10e3, V, t_int_s=0.0)
