@@ -29,6 +29,7 @@ import copy
 import dataclasses
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -418,6 +419,11 @@ def station_tables(src, raw, t, required, origin=None):
     if dup:
         raise ConfigError(f"{src}: [[{t}]] key 'id': expected unique ids, found "
                           f"{', '.join(dup)} more than once")
+    for i, it in enumerate(items):  # ('/' would nest the detections file's /maps groups,
+        v = it["id"]  # ',' break --pair TX,RX)
+        if not v.strip() or "/" in v or "," in v:
+            raise ConfigError(f"{src}: [{t} {i}] key 'id': expected a name without '/' or "
+                              f"',', found {v!r}")
     geo = "lla" if t == "receiver" else "ecef_m"
     if origin is None:
         rx = [a for a in raw.get("receiver", []) if isinstance(a, dict) and "lla" in a]
@@ -718,13 +724,14 @@ def parse_pair(spec: str, tx_ids, rx_ids):
 
 
 def parse_sweep(text: str):
-    """'KEY=V1,V2,...' -> (KEY, [floats])."""
+    """'KEY=V1,V2,...' -> (KEY, [numbers]): integers where written as integers (an integer
+    key, e.g. scenario.seed, takes them; a float key takes either), floats otherwise."""
     key, vals = parse_assignment(text)
     out = []
     for s in vals.split(","):
         s = s.strip()
         try:
-            x = float(s)
+            x = int(s) if re.fullmatch(r"[+-]?\d+", s) else float(s)
         except ValueError:
             raise ConfigError(f"--sweep {key}: expected numbers separated by commas, found "
                               f"{s!r}") from None

@@ -331,12 +331,40 @@ def _write_truth(f, truth):
             put(g, k, truth[k], unit, desc, dims)
 
 
+def _flags(f, name, shape):
+    """A boolean dataset (bool, or integers 0 and 1): a float NaN or a 2 was taken as true."""
+    a = need(f, name, None, shape)
+    a_arr = np.asarray(a)
+    if a_arr.dtype.kind == "b":
+        return a_arr.astype(bool)
+    if a_arr.dtype.kind in "iu" and np.all((a_arr == 0) | (a_arr == 1)):
+        return a_arr.astype(bool)
+    raise SchemaError(f"{f.filename}:{name} has dtype {a_arr.dtype}"
+                      + (" with values other than 0 and 1" if a_arr.dtype.kind in "iu" else "")
+                      + ", expected booleans (or integers 0 and 1)")
+
+
+def check_ids(path, tx_id, rx_id):
+    """Station ids: unique, non-empty, without '/' (a group separator in /maps) or ','
+    (--pair TX,RX could not name them)."""
+    for name, ids in (("tx_id", tx_id), ("rx_id", rx_id)):
+        ids = list(ids)
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise InputError(f"{path}:/geometry/{name} names {', '.join(dup)} more than once")
+        bad = [i for i in ids if not i.strip() or "/" in i or "," in i]
+        if bad:
+            raise InputError(f"{path}:/geometry/{name} has the id {bad[0]!r}: an id is not "
+                             "empty and holds no '/' or ','")
+
+
 def read_detections(path):
     """Validated content of a detections file (dict of arrays; 'truth' dict or None)."""
     f = open_checked(path, "fsrsim/detections")
     with f:
         tx_id = need(f, "geometry/tx_id", dtype_kind="str")
         rx_id = need(f, "geometry/rx_id", dtype_kind="str")
+        check_ids(path, tx_id, rx_id)
         n_tx, n_rx = tx_id.size, rx_id.size
         d = dict(
             path=str(path), tx_id=tuple(tx_id), rx_id=tuple(rx_id),
@@ -345,7 +373,7 @@ def read_detections(path):
             crossing_time_s=need(f, "detections/crossing_time_s", "s", (n_tx, n_rx)),
             crossing_time_sigma_s=need(f, "detections/crossing_time_sigma_s", "s",
                                        (n_tx, n_rx)),
-            detected=need(f, "detections/detected", None, (n_tx, n_rx)).astype(bool),
+            detected=_flags(f, "detections/detected", (n_tx, n_rx)),
         )
         d["tx_vel_mps"] = (need(f, "geometry/tx_vel_mps", "m/s", (n_tx, 3))
                            if "geometry/tx_vel_mps" in f else np.zeros((n_tx, 3)))
@@ -546,12 +574,17 @@ def read_correlations(path):
         n_tx, n_rx = tx_id.size, rx_id.size
         t = need(f, "correlations/t_s", "s", (None,))
         P = need(f, "correlations/prompt", None, (n_tx, n_rx, t.size))
+        u = f["correlations/prompt"].attrs.get("units")
+        u = u.decode() if isinstance(u, bytes) else u
+        if u is not None and u != "1":  # (normalised to the direct amplitude: no units)
+            raise SchemaError(f"{path}:correlations/prompt has units {u!r}, expected '1' "
+                              "(normalised to the direct amplitude) or none")
         src = f.attrs.get("source", "correlations")
         d = dict(path=str(path), tx_id=tuple(tx_id), rx_id=tuple(rx_id), t_s=t, prompt=P,
                  source=src.decode() if isinstance(src, bytes) else str(src),
                  tx_pos_m=need(f, "geometry/tx_pos_m", "m", (n_tx, 3)),
                  rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
-                 valid=(need(f, "correlations/valid", None, (n_tx, n_rx)).astype(bool)
+                 valid=(_flags(f, "correlations/valid", (n_tx, n_rx))
                         if "correlations/valid" in f else np.ones((n_tx, n_rx), bool)),
                  attrs={k: f["correlations"].attrs[k] for k in f["correlations"].attrs})
         for name, shape in (("early", (n_tx, n_rx, t.size)), ("late", (n_tx, n_rx, t.size)),
@@ -586,10 +619,7 @@ def read_correlations(path):
             else:  # a part of it is no state: left out (each /truth dataset is optional)
                 for k, _ in state:
                     d["truth"].pop(k, None)
-    for name, ids in (("tx_id", d["tx_id"]), ("rx_id", d["rx_id"])):
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        if dup:
-            raise InputError(f"{path}:/geometry/{name} names {', '.join(dup)} more than once")
+    check_ids(path, d["tx_id"], d["rx_id"])
     if "bit_period_s" in d:
         bp = np.asarray(d["bit_period_s"], float)
         try:

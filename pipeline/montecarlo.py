@@ -70,7 +70,8 @@ def sweep_scenarios(base: Scenario, raw: dict, sweep):
     out = []
     for v in values:
         out.append(with_overrides_raw(raw, base.source, base.text,
-                                      list(base.overrides) + [(key, repr(float(v)))]))
+                                      list(base.overrides) + [(key, repr(v if isinstance(
+                                          v, int) else float(v)))]))
     return values, out
 
 

@@ -760,3 +760,58 @@ def test_files_a_review_found_mishandled(tmp_path, capsys):
     rc, o, err = run(capsys, "estimate", tmp_path / "x.h5", "-o", tmp_path / "e.h5", "--json")
     assert rc == 0, err
     assert "error_pos_m" not in json.loads(o)
+
+
+def test_flags_ids_and_units_checked(tmp_path, capsys):
+    """A detections file's `detected` and a correlations file's `valid` must be booleans (or
+    0 / 1 integers): a float NaN or a 2 had been taken as true; ids must be unique in a
+    detections file too, non-empty, and hold no '/' (it nested /maps groups) or ','
+    (--pair could not name them); a prompt with units other than '1' is refused; a
+    scenario's id with '/' too. Exit 3 (schema) or 2 (content), nothing written."""
+    src = tmp_path / "c.h5"
+    rc, _, err = run(capsys, "simulate", T3, "-o", src, "--quiet", "--set",
+                     "scenario.duration_s=1.0")
+    assert rc == 0, err
+    rc, _, err = run(capsys, "crossings", T3, "-o", tmp_path / "x.h5")
+    assert rc == 0, err
+
+    def edited(base, fn):
+        p = tmp_path / f"e{len(list(tmp_path.iterdir()))}.h5"
+        p.write_bytes(base.read_bytes())
+        with h5py.File(p, "a") as f:
+            fn(f)
+        return p
+
+    def replace(name, data):
+        def fn(f):
+            attrs = dict(f[name].attrs)
+            del f[name]
+            f[name] = data
+            f[name].attrs.update(attrs)
+        return fn
+
+    n = len(h5io.read_detections(tmp_path / "x.h5")["tx_id"])
+    cases = [
+        ("estimate", tmp_path / "x.h5", replace("detections/detected", np.full((n, 3), 2.0)),
+         3, "expected booleans"),
+        ("estimate", tmp_path / "x.h5", replace("detections/detected", np.full((n, 3), 2)),
+         3, "other than 0 and 1"),
+        ("estimate", tmp_path / "x.h5",
+         replace("geometry/rx_id", np.array(["R1", "R1", "R3"], dtype=h5py.string_dtype())),
+         2, "names R1 more than once"),
+        ("detect", src, replace("geometry/rx_id",
+                                np.array(["R1", "a/b", "R3"], dtype=h5py.string_dtype())),
+         2, "'a/b'"),
+        ("detect", src, replace("correlations/valid", np.full((2, 3), np.nan)), 3,
+         "expected booleans"),
+        ("detect", src, lambda f: f["correlations/prompt"].attrs.__setitem__("units", "V"), 3,
+         "units 'V'")]
+    for cmd, base, fn, code, words in cases:
+        p = edited(base, fn)
+        out = tmp_path / "out.h5"
+        rc, _, err = run(capsys, cmd, p, "-o", out)
+        assert rc == code and words in err and not out.exists(), (words, err)
+    sc = tmp_path / "s.toml"
+    sc.write_text(T3.read_text().replace('id = "R2"', 'id = "R/2"'))
+    rc, _, err = run(capsys, "simulate", sc, "-o", tmp_path / "s.h5", "--quiet")
+    assert rc == 2 and "'R/2'" in err, err

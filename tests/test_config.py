@@ -169,3 +169,22 @@ lla = [{float(lat0 + dlat)!r}, {lon0}, {h0}]''')
         C.loads(text.replace(f'lla = [{lat0}, {lon0}, {h0}]', 'pos_m = [0.0, 0.0, 0.0]')
                 .replace(f'lla = [{float(lat0 + dlat)!r}, {lon0}, {h0}]', 'pos_m = [1.0, 0, 0]'),
                 "g.toml")
+
+
+def test_sweep_values_keep_integers():
+    """--sweep values written as integers stay integers, so an integer key (scenario.seed)
+    can be swept (it was refused: every value was a float); a float key takes them too."""
+    import tomllib
+
+    from pipeline.config import load, parse_sweep
+    from pipeline.montecarlo import sweep_scenarios
+
+    assert parse_sweep("scenario.seed=1, 2") == ("scenario.seed", [1, 2])
+    key, vals = parse_sweep("errors.receiver_pos_m=0,2.5")
+    assert vals == [0, 2.5] and isinstance(vals[0], int)
+    base = load(SCENARIOS / "paper_table3.toml")
+    raw = tomllib.loads(base.text)
+    _, scs = sweep_scenarios(base, raw, ("scenario.seed", [3, 4]))
+    assert [s.seed for s in scs] == [3, 4]
+    _, scs = sweep_scenarios(base, raw, ("errors.receiver_pos_m", [0, 2.5]))
+    assert [s.errors["receiver_pos_m"] for s in scs] == [0.0, 2.5]

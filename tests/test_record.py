@@ -183,7 +183,8 @@ def test_record_refuses_bad_input_and_keeps_existing_files(recorded, capsys):
     assert not (recorded / "y").exists() and not (recorded / "y.partial").exists()
     # a receiver id that is not a file name, and two transmitters on one PRN: exit 2
     text = (recorded / "scenario.toml").read_text()
-    for bad, words in ((text.replace('id = "R2"', 'id = "a/b"'), "receiver id 'a/b'"),
+    for bad, words in ((text.replace('id = "R2"', 'id = "a/b"'), "found 'a/b'"),
+                       (text.replace('id = "R2"', 'id = "a b?"'), "receiver id 'a b?'"),
                        (text.replace("[target]", '[[transmitter]]\nid = "T2"\nprn = 19\n'
                                      'pos_m = [200e3, 300e3, 20200e3]\n\n[target]'),
                         "the same PRN 19")):
