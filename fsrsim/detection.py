@@ -991,7 +991,10 @@ def _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only):
     for name, v in (("wavelength_m", wavelength_m), ("t_int_s", t_int_s)):
         if not (np.ndim(v) == 0 and np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-    if t_int_s > dt * (1 + 1e-6):
+    # (1e-4: a recording's intervals, cut at the code epochs, are shorter than the nominal
+    # period by the code Doppler and the receiver clock's offset, a few ppm: at 1e-6 an
+    # approaching satellite above 1.6 kHz at L1 was refused)
+    if t_int_s > dt * (1 + 1e-4):
         raise ValueError(f"t_int_s {t_int_s} exceeds the sample spacing {dt}")
     if amplitude_only:
         x = np.abs(y).astype(float) if np.iscomplexobj(y) else y.astype(float)
@@ -2693,14 +2696,18 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
         _TAPER_KAPPA.reset(token)
 
 
-NOISE_FLOOR_REL = 1e-12  # a map whose mean cell is below this of the prompt's power per
-# sample (a C/N0 of 150 dB-Hz at 1 ms) has no noise to test against: nothing is detected
+NOISE_FLOOR_EPS = 2  # a map whose mean cell is below (this x the input's rounding, its
+# dtype's eps)^2 of the prompt's power per sample has no noise to test against, only the
+# rounding (whose own power is eps^2 / 6, 24 x lower): nothing is detected (complex64:
+# 5.7e-14, about 160 dB-Hz at 1 ms; complex128: 2e-31)
 
 
 def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_period,
             secondary, window_s, dc_degree, chirp_rate_range_hzps, speed_range_mps,
             distance_range_m, fit_half_window_s, direct_degree, max_terms, model_select_chi2,
             ridge_min_z, ridge_weak_z, estimate, return_map, chirp_slope):
+    kind = np.asarray(prompt).dtype
+    eps = float(np.finfo(kind).eps) if kind.kind in "fc" else float(np.finfo(float).eps)
     t, x, dt = _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only)
     if max_terms not in (1, 2):
         raise ValueError(f"max_terms must be 1 or 2, got {max_terms!r}")
@@ -2720,10 +2727,10 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     tc, f, P, cells = _detection_map(x, t, dt, n_w, real, int(dc_degree))
     M = cells.size
     mean = float(cells.mean())
-    if mean <= NOISE_FLOOR_REL * n_w * float(np.mean(np.abs(x) ** 2)):
+    if mean <= (NOISE_FLOOR_EPS * eps) ** 2 * n_w * float(np.mean(np.abs(x) ** 2)):
         # no noise to measure (a noiseless prompt without a target: the residual is the
-        # input's rounding, 1e-16 to 1e-8 of the direct path, whose structure the max-cell
-        # test took for a signature, p = 0 on every pair): nothing detected
+        # input's rounding, whose structure the max-cell test took for a signature, p = 0
+        # on every pair): nothing detected
         mean = 0.0
     stat = float(cells.max() / mean) if mean > 0 else 0.0
     p_val = max_cell_p_value(stat, M) if mean > 0 else 1.0

@@ -117,6 +117,10 @@ def data_bits(spec: SimSpec, tx_id, n, n_blocks):
     return np.repeat(bits, per)[:n_blocks].astype(float), bits
 
 
+BIT_ORIGIN = -4096  # the first bit of `transmit_period_signs`' stream (8 s before t = 0 at
+# 2 ms bits: any satellite's delay)
+
+
 def transmit_period_signs(spec: SimSpec, tx_id, n, j):
     """The data-bit times secondary-code sign (+-1, float) of satellite n's code periods
     numbered j (any int array; period 0 is transmitted from t = 0, negative ones before):
@@ -126,11 +130,17 @@ def transmit_period_signs(spec: SimSpec, tx_id, n, j):
     per = int(round(sig.bit_period_s(spec.prn[n]) / sig.code_period_s))
     j = np.asarray(j, np.int64)
     b = np.floor_divide(j, per)
-    b0 = int(b.min()) if b.size else 0
+    if b.size and int(b.min()) < BIT_ORIGIN:
+        raise ValueError(f"transmit_period_signs: code period {int(j.min())} is before the "
+                         f"bits' origin ({BIT_ORIGIN} bits of {per} periods)")
+    # the stream from a fixed origin, so that every receiver (each asking from its own
+    # delay) gets the same bit for the same period (from the smallest bit asked for, two
+    # receivers' delays straddling a bit edge had disagreed on 60 of 199 periods)
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed,
                                                         spawn_key=(stable_key(tx_id), 0xB17)))
-    bits = np.where(rng.random(int(b.max()) - b0 + 1 if b.size else 0) < 0.5, -1.0, 1.0)
-    out = bits[b - b0] if b.size else np.zeros(j.shape)
+    bits = np.where(rng.random(int(b.max()) - BIT_ORIGIN + 1 if b.size else 0) < 0.5, -1.0,
+                    1.0)
+    out = bits[b - BIT_ORIGIN] if b.size else np.zeros(j.shape)
     sec = np.asarray(sig.secondary_code(spec.prn[n]), float)
     if sec.size:
         out = out * (1.0 - 2.0 * sec[np.mod(j, sec.size)])

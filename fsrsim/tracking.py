@@ -613,7 +613,8 @@ def track(correlate, n_ms, code_period_s, code_length, chip_rate_hz, carrier_hz,
 
 def smoothed_carrier(doppler_hz, T_s, start, window_s=2.0, order=3):
     """The rotation (n_ms,) complex that turns a track's prompts into those of an open-loop
-    replica whose carrier phase is the PLL's, smoothed.
+    replica whose carrier phase is the PLL's, smoothed. T_s: the blocks' duration (s), one
+    number or each block's (blocks cut at the code epochs differ by a sample).
 
     The replica's carrier phase at block m's middle is the NCO's integral of
     ``doppler_hz`` (the tracker integrates frequency only: no phase jumps). From block
@@ -628,7 +629,9 @@ def smoothed_carrier(doppler_hz, T_s, start, window_s=2.0, order=3):
     from scipy.signal import savgol_filter
 
     f = np.asarray(doppler_hz, float)
-    phi = np.concatenate([[0.0], np.cumsum(f[:-1] * T_s)]) + 0.5 * f * T_s
+    T = np.broadcast_to(np.asarray(T_s, float), f.shape)  # (each block's own duration: blocks
+    phi = np.concatenate([[0.0], np.cumsum(f[:-1] * T[:-1])]) + 0.5 * f * T  # cut at epochs)
+    T_s = float(np.mean(T)) if T.size else float(np.asarray(T_s).mean())
     rot = np.ones(f.size, complex)
     seg = phi[start:]
     w = int(round(window_s / T_s)) | 1  # odd

@@ -40,7 +40,7 @@ def check_outputs(folder, overwrite, with_correlations=True):
     refuse_existing(folder, [p.name for p in outputs(folder, with_correlations)], overwrite)
 
 
-def staging(folder, with_correlations=True, source=None):
+def staging(folder, with_correlations=True, source=None, overwrite=True):
     """The stages' staging folder (`staged_folder`); its files replace DIR's when the block
     ends normally (also with an exit code of 2: a refused estimate is a complete result),
     and a previous run's output this run did not produce is removed: for a replay
@@ -48,7 +48,8 @@ def staging(folder, with_correlations=True, source=None):
     replay's (another file's detections beside it, before session 14), unless it is the
     replay's source."""
     stale = ()
-    if not with_correlations:
+    if not with_correlations and overwrite:  # (without --overwrite, a file of that name
+        # there is not this command's to remove)
         old = Path(folder) / "correlations.h5"
         if source is None or not (old.exists() and Path(source).exists()
                                   and old.resolve() == Path(source).resolve()):

@@ -637,7 +637,8 @@ def cmd_replay(args):
     args.method = args.method or "paper"
     args.model = args.model or "ca"
     args.alpha = _check_alpha(0.01 if args.alpha is None else args.alpha)
-    with chain.staging(args.out, with_correlations=False, source=args.correlations) as stage:
+    with chain.staging(args.out, with_correlations=False, source=args.correlations,
+                       overwrite=args.overwrite) as stage:
         rc, obj, human = _chain_common(args, stage, args.correlations, False, prior)
     _emit(args, obj, human)
     return rc

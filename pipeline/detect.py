@@ -9,6 +9,7 @@ absent; the secondary code is already wiped, docs/FORMAT.md), complex or amplitu
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -30,6 +31,21 @@ def prior_kw(max_accel_mps2=None, min_speed_mps=None):
     if max_accel_mps2 is not None:
         kw["max_accel_mps2"] = float(max_accel_mps2)
     return kw
+
+
+def _on_centres(centres, time_s):
+    """A time on the line through a pair's interval centres, read off the centres
+    themselves (linear between them, the line's slope beyond the ends)."""
+    line = h5io.pair_line(centres)
+    if centres.size < 2:
+        return float(time_s)
+    b = (line[-1] - line[0]) / (centres.size - 1)
+    u = (time_s - line[0]) / b  # (fractional interval index)
+    m = np.arange(centres.size)
+    if u < 0 or u > centres.size - 1:  # (outside: the nearest end's offset from the line)
+        e = centres[0] - line[0] if u < 0 else centres[-1] - line[-1]
+        return float(time_s + e)
+    return float(np.interp(u, m, centres))
 
 
 def _detect_pair(payload):
@@ -94,7 +110,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         for k in range(n_rx):
             if c["valid"][n, k]:
                 y = np.abs(P[n, k]) if amp else np.asarray(P[n, k])
-                tp = t if c.get("t_pair_s") is None else c["t_pair_s"][n, k]
+                tp = t if c.get("t_pair_s") is None else h5io.pair_line(c["t_pair_s"][n, k])
                 tasks.append(((n, k), (tp, y, lam, t_int, kw)))
 
     def refuse(key, exc):
@@ -117,6 +133,11 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             if isinstance(found[key], ValueError):
                 refuse(key, found[key])
     results = {key: found[key] for key, _ in tasks}  # the pairs' order, not the finish's
+    if c.get("t_pair_s") is not None:  # a pair timed on its line: the time read off its
+        for (n, k), d in results.items():  # own centres (the line leaves the range's
+            if d.detected and math.isfinite(d.time_s):  # curvature: 0.8 us at 2 minutes)
+                results[(n, k)] = dataclasses.replace(
+                    d, time_s=_on_centres(c["t_pair_s"][n, k], d.time_s))
     for (n, k), d in results.items():
         out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
         for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s", d.sigma_s),

@@ -541,27 +541,40 @@ TRUTH_FIELDS = {
 }
 
 
+PAIR_AXIS_TOL = 0.25  # a pair's centres within this many intervals of their line
+
+
+def pair_line(t_pair):
+    """The least-squares line a + b m through one pair's interval centres (n_t,): the
+    uniform axis the detector runs on (a channel's blocks, cut at its code epochs, lie on
+    it to a sample's jitter and the range's slow curvature: 1.6 us after 3 minutes)."""
+    m = np.arange(t_pair.size)
+    if t_pair.size < 2:
+        return np.array(t_pair, float)
+    b, a = np.polyfit(m, t_pair, 1)
+    return a + b * m
+
+
 def pair_time_axes(path, t_pair, t, valid, tx_id, rx_id):
-    """/correlations/t_pair_s made uniform per pair: each valid pair's centres replaced by
-    their least-squares line (a channel's blocks, cut at its code epochs, are uniform to
-    within a sample's jitter, which the detector's uniform axis does not take). Refused:
-    non-finite times in a valid pair, centres off their line by more than 1e-3 of the
-    interval, or a spacing more than 1e-3 from /correlations/t_s's."""
+    """/correlations/t_pair_s checked per valid pair: finite, within PAIR_AXIS_TOL of an
+    interval of their least-squares line, whose spacing is within 1e-3 of /correlations/
+    t_s's (a dropped or doubled interval is refused; the code Doppler's ppm and the
+    curvature of a long record pass). Returns the centres as given (the detector times a
+    pair on its line, then reads the crossing's time off these: `detect.detect_all`)."""
     out = np.array(t_pair, float)
     if t.size < 2:
         return out
     dt = float(t[1] - t[0])
-    m = np.arange(t.size)
     for n, k in np.argwhere(valid):
         tp = out[n, k]
         name = f"{path}:/correlations/t_pair_s of pair {tx_id[n]}-{rx_id[k]}"
         if not np.all(np.isfinite(tp)):
             raise InputError(f"{name} has NaN or infinite times")
-        b, a = np.polyfit(m, tp, 1)
-        if abs(b - dt) > 1e-3 * abs(dt) or np.max(np.abs(tp - (a + b * m))) > 1e-3 * abs(dt):
+        line = pair_line(tp)
+        b = (line[-1] - line[0]) / (tp.size - 1)
+        if abs(b - dt) > 1e-3 * abs(dt) or np.max(np.abs(tp - line)) > PAIR_AXIS_TOL * abs(dt):
             raise InputError(f"{name} is not a uniform time axis of the intervals' spacing "
                              f"({dt!r} s)")
-        out[n, k] = a + b * m
     return out
 
 

@@ -158,6 +158,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             k0 = int(math.ceil(a.code_phase_samples))
             n_ch = int((x.size - k0) / (fs_hz * sig.code_period_s * (1 + 1e-4)))
             if n_ch < 1:
+                warnings.append(f"{f}: {sat_id(signal, a.prn)} acquired, but the recording "
+                                "holds no whole code period after its code epoch: left out")
                 continue
             blk = _EpochBlocks(x, fs_hz, code, sig.code_length, k0, n_ch)
             cfg = tracking.LoopConfig(pull_in_ms=min(200, n_ch))
@@ -190,14 +192,14 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
             cn0 = (float(np.mean(nwpr)) if nwpr.size else  # the coarse grid's metric
                    10 * np.log10(max(a0.metric - 1.0, 1e-3) / sig.code_period_s))
-            chans[sat_id(signal, a.prn)] = (r, cn0, blk.centres_s())
+            chans[sat_id(signal, a.prn)] = (r, cn0, blk.centres_s(), blk.n / fs_hz)
         per_rx.append((chans, min([n_blocks] + [ch[0].prompt.size for ch in chans.values()])))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
     # the intervals start where the channels have settled: before it the prompt is the
     # pull-in's transient, which a detector would take for a signature
     settled = {(k, t): _settled(r, n_t) for k, (chans, _) in enumerate(per_rx)
-               for t, (r, _, _) in chans.items()}
+               for t, (r, *_) in chans.items()}
     firsts = [i for i in settled.values() if i is not None]
     # the channels that settled within LATE_S of the first one set the start; a later one
     # (a weak or spurious channel) would cut the record for all, so it is marked not valid
@@ -216,9 +218,9 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
         for n, tid in enumerate(tx_id):
             if tid not in chans or not keep[(k, tid)]:
                 continue
-            r, c, centres = chans[tid]
+            r, c, centres, durations = chans[tid]
             t_pair[n, k] = centres[start:n_t]
-            rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], n_per / fs_hz, start,
+            rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], durations[:n_t], start,
                                              carrier_smoothing_s)[start:]
                    if carrier_smoothing_s > 0 else 1.0)
             scale = np.mean(np.abs(r.prompt[start:n_t]))

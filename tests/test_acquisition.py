@@ -569,3 +569,46 @@ def test_ingest_leaves_out_a_channel_that_never_locks_and_swap_iq_recovers_it(tm
         assert [v.decode() for v in f["geometry/tx_id"][()]] == ["C30"]
         assert bool(f["correlations/valid"][0, 0])
         assert abs(float(f["correlations/cn0_dbhz"][0, 0]) - 50.0) < 1.0
+
+
+def test_an_approaching_satellite_ingested_is_detected(tmp_path, capsys):
+    """A satellite approaching at +4 kHz (B3I): its code periods arrive 3.2 ppm faster than
+    the nominal 1 ms, so its pair's interval centres are 3.2 ppm apart less than t_int_s;
+    fsr detect runs on it (it refused any spacing more than 1e-6 below t_int_s: every
+    satellite above 1.3 kHz at B3I, a review found). And a satellite acquired in a record
+    without a whole code period after its epoch is left out with a warning naming it
+    (silently before)."""
+    fs = 12e6
+    rec = tmp_path / "b3i.dat"
+    # 2.4 s: 1.7 s after the track settles, the detector's 6 windows of 0.256 s
+    x = _nh_record("bds-b3i", 30, fs, 2400, 0.2e-3 + 0.37 / fs, 4000.0, 50.0)
+    iq = np.empty(2 * x.size, np.int8)  # (int8: 58 MB, not 230)
+    iq[0::2] = np.clip(np.rint(x.real * 127 / 6.0), -127, 127)
+    iq[1::2] = np.clip(np.rint(x.imag * 127 / 6.0), -127, 127)
+    iq.tofile(rec)
+    del x, iq
+    st = tmp_path / "stations.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    out = tmp_path / "c.h5"
+    args = ["--signal", "bds-b3i", "--sample-rate-hz", str(fs), "--format", "int8",
+            "--stations", str(st), "--prn", "30", "--doppler-max-hz", "5000"]
+    assert cli.main(["ingest", str(rec), *args, "-o", str(out)]) == 0
+    import h5py
+
+    with h5py.File(out) as f:
+        tp = f["correlations/t_pair_s"][0, 0]
+    np.testing.assert_allclose(np.mean(np.diff(tp)), 1e-3 / (1 + 4000.0 / 1268.52e6),
+                               rtol=2 / (fs * tp.size * 1e-3))
+    rc = cli.main(["detect", str(out), "-o", str(tmp_path / "d.h5"), "--quiet"])
+    capsys.readouterr()
+    assert rc == 0
+    short = tmp_path / "short.dat"
+    x = _nh_record("bds-b3i", 30, fs, 1.5, 0.7e-3 + 0.37 / fs, 4000.0, 60.0)  # (1.5 ms)
+    iq = np.empty(2 * x.size, np.int8)
+    iq[0::2] = np.clip(np.rint(x.real * 127 / 6.0), -127, 127)
+    iq[1::2] = np.clip(np.rint(x.imag * 127 / 6.0), -127, 127)
+    iq.tofile(short)
+    rc = cli.main(["ingest", str(short), *args, "-o", str(tmp_path / "s.h5")])
+    err = capsys.readouterr().err
+    assert rc == 0 and "C30 acquired, but the recording holds no whole code period" in err
+    assert "no satellite above" not in err

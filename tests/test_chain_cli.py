@@ -665,6 +665,11 @@ def test_detect_times_each_pair_on_its_own_axis(tmp_path, capsys, a320_t3):
     c = h5io.read_correlations(src)
     tp = np.broadcast_to(c["t_s"], c["prompt"].shape).copy()
     tp[1, 2] += 0.4e-3
+    # pair T1-R2: centres 3 us off a line at the record's ends (a long record's range
+    # curvature): passes, and its crossing is read off its own centres (it had been refused
+    # beyond 1 us: 2.5 minutes of a GPS orbit)
+    bow = 3e-6 * ((c["t_s"] - 5.0) / 5.0) ** 2
+    tp[0, 1] += bow
     p = tmp_path / "shifted.h5"
     p.write_bytes(src.read_bytes())
     with h5py.File(p, "a") as f:
@@ -674,7 +679,10 @@ def test_detect_times_each_pair_on_its_own_axis(tmp_path, capsys, a320_t3):
     d = h5io.read_detections(tmp_path / "d.h5")
     shift = d["crossing_time_s"] - base["crossing_time_s"]
     assert shift[1, 2] == pytest.approx(0.4e-3, abs=1e-9)
-    shift[1, 2] = 0.0
+    # (T1-R2: the bow at its crossing, the line's part of it within the fit's rounding)
+    want = np.interp(base["crossing_time_s"][0, 1], c["t_s"], bow)
+    assert shift[0, 1] == pytest.approx(want, abs=2e-8), (shift[0, 1], want)
+    shift[1, 2] = shift[0, 1] = 0.0
     np.testing.assert_allclose(shift, 0.0, atol=1e-12)
     for edit, words in ((lambda a: a.__setitem__((0, 0, 5), np.nan), "NaN or infinite"),
                         (lambda a: a.__setitem__((0, 0, slice(5000, None)),
@@ -705,6 +713,13 @@ def test_replay_over_a_run_folder_and_a_closed_pipe(tmp_path, capsys, monkeypatc
     assert rc == 0, err
     assert sorted(p.name for p in out.iterdir()) == ["detections.h5", "estimate.h5",
                                                     "report.png", "summary.json"]
+    # without --overwrite, a correlations.h5 in the folder is not the replay's to remove
+    # (it was removed, a review found: data loss)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "correlations.h5").write_bytes(other.read_bytes())
+    rc, _, err = run(capsys, "replay", other, "--out", mine, "--quiet")
+    assert rc == 0 and (mine / "correlations.h5").read_bytes() == other.read_bytes(), err
 
     def closed(*a):
         raise BrokenPipeError(32, "Broken pipe")

@@ -1308,11 +1308,16 @@ def test_noiseless_prompt_without_a_target_is_not_detected():
         d = D.detect(t, y, L1, T_INT)
         assert not d.detected and d.p_value == 1.0
     assert not D.detect(t, np.ones(t.size), L1, T_INT, amplitude_only=True).detected
-    # a noiseless record with a target is still detected, at its crossing
+    # a noiseless record with a target is still detected, at its crossing, down to one of
+    # 1e-6 of the A320's field in complex128 and 1e-5 in complex64 (above their rounding)
     rng = np.random.default_rng(4)
     tt, y, _ = simulate(rng, D.A320_RECTS, L1, 7e3, 45.0, 5.2, noise=False)
     d = D.detect(tt, y, L1, T_INT)
     assert d.detected and abs(d.time_s - 5.2) < 1e-6
+    S = D.planform_field(tt, 5.2, D.A320_RECTS, L1, 7e3, V)
+    for scale, kind in ((1e-6, np.complex128), (1e-5, np.complex64)):
+        d = D.detect(tt, (1 + scale * S).astype(kind), L1, T_INT)
+        assert d.detected and abs(d.time_s - 5.2) < 1e-6, (scale, kind)
 
 
 def test_a_bit_longer_than_the_record_is_one_bit():

@@ -105,7 +105,9 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
     np.testing.assert_allclose(c["tx_pos_m"][0], [100e3, 200e3, 20200e3])
     # the intervals start after the tracks settled (about 0.6 s), in seconds from sample 0
     assert 0.3 < c["t_s"][0] < 1.5
-    np.testing.assert_allclose(np.diff(c["t_s"]), 1e-3, rtol=1e-9)
+    # (the line through the epochs: its spacing is the code period to a sample over the
+    # record, 1 / (fs 5 s) = 5e-8)
+    np.testing.assert_allclose(np.diff(c["t_s"]), 1e-3, rtol=1 / (4.092e6 * 5.0))
     # --prn: the search restricted to the listed PRNs finds the same channel, tracked the
     # same; a PRN the signal does not have is refused (exit 2) before any work
     args = (rec / "R1.dat", rec / "R2.dat", "--signal", "gps-l1ca", "--sample-rate-hz",

@@ -203,3 +203,24 @@ def test_correlations_station_sigmas_checked(tmp_path, capsys):
         out = tmp_path / "d.h5"
         rc, _, err = run(capsys, "detect", bad, "-o", out, "--quiet")
         assert rc == code and words in err and not out.exists(), (path, err)
+
+
+def test_transmit_period_signs_are_the_satellites_whoever_asks():
+    """fsr record's bits and NH chips (`transmit_period_signs`) are the satellite's: the
+    same sign for the same code period whichever range of periods a receiver asks for
+    (each asks from its own delay; a stream drawn from the smallest bit asked for gave two
+    receivers whose delays straddle a bit edge different bits on 60 of 199 periods, a
+    review found); the NH20 chip is period mod 20, the bit edges on multiples of 20."""
+    from fsrsim import signals, simulate
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_run.toml")  # (B3I, MEO satellites: NH20, 20 ms bits)
+    spec = sc.sim_spec("sample")
+    a = simulate.transmit_period_signs(spec, sc.tx_id[0], 0, np.arange(-79, 120))
+    b = simulate.transmit_period_signs(spec, sc.tx_id[0], 0, np.arange(-81, 118))
+    np.testing.assert_array_equal(a[:-2], b[2:])
+    nh = 1.0 - 2.0 * np.asarray(signals.NH20, float)
+    j = np.arange(-79, 120)
+    bits = a * nh[np.mod(j, 20)]
+    for k in np.unique(np.floor_divide(j, 20)):  # one bit over each 20 periods
+        assert np.unique(bits[np.floor_divide(j, 20) == k]).size == 1

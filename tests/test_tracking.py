@@ -368,3 +368,26 @@ def test_closed_loop_beidou_meo_many_seeds(signal, prn, cn0):
           f"{np.max(np.abs(dop)):.2f} Hz, max code RMS {crms.max():.4f}, C/N0 err "
           f"{ce.min():+.2f} .. {ce.max():+.2f} (mean {ce.mean():+.2f}), latest lock "
           f"{max(k['first'] for _, k in rows)} ms")
+
+
+def test_smoothed_carrier_takes_each_blocks_duration():
+    """smoothed_carrier with each block's duration (blocks cut at the code epochs, a sample
+    apart in length): the tracked phase it smooths is the integral of the Doppler over the
+    blocks as they were (a fixed step had left up to 4 mrad, a review found); with equal
+    durations it is the scalar call's."""
+    from fsrsim.tracking import smoothed_carrier
+
+    rng = np.random.default_rng(1)
+    n = 4000
+    T = 1e-3 + rng.choice([-1.0, 0.0, 1.0], n) / 8.1838e6
+    f = 700.0 + 0.5 * np.sin(np.arange(n) / 300.0) + 0.05 * rng.standard_normal(n)
+    np.testing.assert_allclose(smoothed_carrier(f, np.full(n, 1e-3), 100),
+                               smoothed_carrier(f, 1e-3, 100), rtol=0, atol=1e-12)
+    rot = smoothed_carrier(f, T, 100)
+    # the rotation undoes (smoothed - tracked): the tracked phase integrates f over T
+    phi = np.concatenate([[0.0], np.cumsum(f[:-1] * T[:-1])]) + 0.5 * f * T
+    from scipy.signal import savgol_filter
+
+    w = int(round(2.0 / np.mean(T))) | 1
+    sm = savgol_filter(phi[100:], w, 3, mode="interp")
+    np.testing.assert_allclose(rot[100:], np.exp(-2j * np.pi * (sm - phi[100:])), atol=1e-9)
