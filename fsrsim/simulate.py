@@ -250,10 +250,16 @@ def code_period_terms(sc, sig, n, k, t_blk, t_code_blk=None):
     scattered path's excess delay tau (chips, >= 0)."""
     S, g = scenemod.shadow_field(sc, n, k, t_blk)
     t0 = (t_blk if t_code_blk is None else t_code_blk) - 0.5 * sig.code_period_s
-    rng_d, rate_d = _direct_terms(sc, n, k, t0)
-    code0 = sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
+    rng_d, rate_d, code0 = _direct_code_phase(sc, sig, n, k, t0)
     tau = np.clip(g["excess_path_m"] / signals.C_MPS * sig.chip_rate_hz, 0.0, None)
     return S, g, rng_d, rate_d, code0, tau
+
+
+def _direct_code_phase(sc, sig, n, k, t0):
+    """The direct path's range (m), range rate (m/s) and code phase (chips since period 0
+    left the satellite at t = 0, not wrapped) at receiver times t0 (n_b,)."""
+    rng_d, rate_d = _direct_terms(sc, n, k, t0)
+    return rng_d, rate_d, sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
 
 
 def pair_blocks(sc, sig, n, k, t_blk, sign):
@@ -320,8 +326,7 @@ def receiver_samples(sc, spec: SimSpec, tx_id, rx_id, k, chunk_blocks=100):
         blocks, _ = pair_blocks(sc, sig, n, k, t_blk, np.ones(n_blocks))
         # the bits and the secondary code ride on the satellite's code periods: each path's
         # samples change sign at its own code epoch, inside the receiver's blocks
-        t0 = t_blk - 0.5 * Tc
-        code0 = sig.chip_rate_hz * (t0 - _direct_terms(sc, n, k, t0)[0] / signals.C_MPS)
+        code0 = _direct_code_phase(sc, sig, n, k, t_blk - 0.5 * Tc)[2]
         j = np.floor(code0 / sig.code_length).astype(np.int64)
         signs = transmit_period_signs(spec, tx_id[n], n, j[:, None] + np.arange(-1, 2))
         blocks[:, 5] = signs[:, 1]

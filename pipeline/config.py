@@ -419,9 +419,11 @@ def station_tables(src, raw, t, required, origin=None):
     if dup:
         raise ConfigError(f"{src}: [[{t}]] key 'id': expected unique ids, found "
                           f"{', '.join(dup)} more than once")
+    from .h5io import id_is_bad
+
     for i, it in enumerate(items):  # ('/' would nest the detections file's /maps groups,
         v = it["id"]  # ',' break --pair TX,RX)
-        if not v.strip() or "/" in v or "," in v:
+        if id_is_bad(v):
             raise ConfigError(f"{src}: [{t} {i}] key 'id': expected a name without '/' or "
                               f"',', found {v!r}")
     geo = "lla" if t == "receiver" else "ecef_m"

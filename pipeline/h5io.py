@@ -344,15 +344,20 @@ def _flags(f, name, shape):
                       + ", expected booleans (or integers 0 and 1)")
 
 
+def id_is_bad(v):
+    """A station id that is empty or holds '/' (a group separator in /maps) or ',' (--pair
+    TX,RX could not name it): refused in files and scenarios alike."""
+    return not v.strip() or "/" in v or "," in v
+
+
 def check_ids(path, tx_id, rx_id):
-    """Station ids: unique, non-empty, without '/' (a group separator in /maps) or ','
-    (--pair TX,RX could not name them)."""
+    """Station ids: unique, and none `id_is_bad`."""
     for name, ids in (("tx_id", tx_id), ("rx_id", rx_id)):
         ids = list(ids)
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
             raise InputError(f"{path}:/geometry/{name} names {', '.join(dup)} more than once")
-        bad = [i for i in ids if not i.strip() or "/" in i or "," in i]
+        bad = [i for i in ids if id_is_bad(i)]
         if bad:
             raise InputError(f"{path}:/geometry/{name} has the id {bad[0]!r}: an id is not "
                              "empty and holds no '/' or ','")

@@ -26,7 +26,6 @@ and ``pos_m``; optional ``[[transmitter]]`` tables with ``id`` (e.g. ``G29``, ``
 from __future__ import annotations
 
 import math
-
 import re
 import tomllib
 from pathlib import Path
@@ -236,14 +235,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     # the common axis: uniform, fitted to the mean of the channels' own interval centres
     # (which stand apart by their code epochs, up to a code period); each pair's are
     # /correlations/t_pair_s, on which the detector times its crossing
-    m = np.arange(n_t - start)
-    if valid.any() and m.size > 1:
-        a1, a0 = np.polyfit(m, np.mean(t_pair[valid], axis=0), 1)
-        t_s = a0 + a1 * m
-    elif valid.any():
-        t_s = np.mean(t_pair[valid], axis=0)
-    else:
-        t_s = (np.arange(start, n_t) + 0.5) * sig.code_period_s
+    t_s = (h5io.pair_line(np.mean(t_pair[valid], axis=0)) if valid.any()
+           else (np.arange(start, n_t) + 0.5) * sig.code_period_s)
     t_pair[~valid] = t_s
     return dict(tx_id=tx_id, rx_id=[r["id"] for r in rx],
                 rx_pos_m=np.array([r["pos_m"] for r in rx], float), tx_pos_m=tx_pos,
