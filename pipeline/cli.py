@@ -55,6 +55,20 @@ def _p_fa_argument(p, when="", default=1e-3):
                    + (f"({when}; " if when else "(") + "default 1e-3)")
 
 
+def _swap_iq_argument(p):
+    p.add_argument("--swap-iq", action="store_true",
+                   help="read each sample as Q + jI: a spectrally inverted recording (a front "
+                   "end with a high-side mixer or its I and Q swapped), whose satellites "
+                   "acquire at the mirrored Doppler and never lock")
+
+
+def _exact_stations_argument(p, what="the output"):
+    p.add_argument("--exact-stations", action="store_true",
+                   help=f"the stations' true positions with zero sigmas in {what} (default: "
+                   "as measured, the [errors] receiver_pos_m and transmitter_pos_m drawn "
+                   "about them and stated)")
+
+
 def _workers_argument(p):
     p.add_argument("--workers", type=int, default=0,
                    help="processes over the pairs for the detection (default 0: one per "
@@ -844,8 +858,7 @@ def build_parser():
                    "(default 1e-3)")
     a.add_argument("--max-periods", type=int, default=10,
                    help="code periods read (non-coherent sum of 1 ms blocks)")
-    a.add_argument("--swap-iq", action="store_true",
-                   help="read each sample as Q + jI: a spectrally inverted recording (a front end with a high-side mixer or its I and Q swapped), whose satellites acquire at the mirrored Doppler and never lock")
+    _swap_iq_argument(a)
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=cmd_acquire)
 
@@ -863,8 +876,7 @@ def build_parser():
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")
-    n.add_argument("--swap-iq", action="store_true",
-                   help="read each sample as Q + jI: a spectrally inverted recording (a front end with a high-side mixer or its I and Q swapped), whose satellites acquire at the mirrored Doppler and never lock")
+    _swap_iq_argument(n)
     n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     n.add_argument("--json", action="store_true")
     n.add_argument("--overwrite", action="store_true")
@@ -877,8 +889,7 @@ def build_parser():
                    help="default: [signal] fidelity")
     s.add_argument("--truth-field", action="store_true",
                    help="also store the shadow field S of every pair in /truth/field")
-    s.add_argument("--exact-stations", action="store_true",
-                   help="the stations' true positions with zero sigmas in the output (default: as measured, the [errors] receiver_pos_m and transmitter_pos_m drawn about them and stated)")
+    _exact_stations_argument(s)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     s.set_defaults(func=cmd_simulate)
@@ -890,9 +901,7 @@ def build_parser():
                     "stations.toml, truth.json")
     rc.add_argument("--format", choices=tuple(FORMATS), default="int16",
                     help="sample format (default int16)")
-    rc.add_argument("--exact-stations", action="store_true",
-                    help="stations.toml with the true positions and no pos_sigma_m (default: "
-                    "as measured, the [errors] station sigmas drawn about them and stated)")
+    _exact_stations_argument(rc, "stations.toml (no pos_sigma_m)")
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
     rc.set_defaults(func=cmd_record)
 
@@ -935,8 +944,7 @@ def build_parser():
         if name == "run":
             common(r)
             r.add_argument("--fidelity", choices=("correlator", "sample"), default=None)
-            r.add_argument("--exact-stations", action="store_true",
-                           help="the stations' true positions with zero sigmas in the output (default: as measured, the [errors] receiver_pos_m and transmitter_pos_m drawn about them and stated)")
+            _exact_stations_argument(r)
         else:
             r.add_argument("correlations", type=Path)
             r.add_argument("--json", action="store_true")

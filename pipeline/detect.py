@@ -33,10 +33,9 @@ def prior_kw(max_accel_mps2=None, min_speed_mps=None):
     return kw
 
 
-def _on_centres(centres, time_s):
-    """A time on the line through a pair's interval centres, read off the centres
-    themselves (linear between them, the line's slope beyond the ends)."""
-    line = h5io.pair_line(centres)
+def _on_centres(centres, line, time_s):
+    """A time on `line` (`h5io.pair_line` of a pair's interval centres), read off the
+    centres themselves (linear between them, the line's slope beyond the ends)."""
     if centres.size < 2:
         return float(time_s)
     b = (line[-1] - line[0]) / (centres.size - 1)
@@ -98,20 +97,20 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                accel_at_limit=np.zeros(shape, bool))
     phase_span = np.full(shape, np.nan)  # the direct path's phase excursion (JSON only)
     tasks = []
+    lines = {}  # a pair's uniform axis, the line through its own centres (t_pair_s)
     for n in range(n_tx):
         per = None
         if not amp:
             b = 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
-            # (a bit as long as the record or longer: one bit, no transition to wipe; a
-            # period of 1e6 s had looped over its 1e9 samples' alignments)
-            per = detection.samples_per_bit(min(b, n_t * t_int), t_int)
+            per = detection.samples_per_bit(b, t_int)  # (beyond the record: one bit)
         kw = dict(p_fa=p_fa, amplitude_only=amp, bit_period=per, return_map=keep_maps,
                   chirp_slope=not constant_speed, code_chip_ratio=ratio, **prior)
         for k in range(n_rx):
             if c["valid"][n, k]:
                 y = np.abs(P[n, k]) if amp else np.asarray(P[n, k])
-                tp = t if c.get("t_pair_s") is None else h5io.pair_line(c["t_pair_s"][n, k])
-                tasks.append(((n, k), (tp, y, lam, t_int, kw)))
+                if c.get("t_pair_s") is not None:
+                    lines[(n, k)] = h5io.pair_line(c["t_pair_s"][n, k])
+                tasks.append(((n, k), (lines.get((n, k), t), y, lam, t_int, kw)))
 
     def refuse(key, exc):
         n, k = key
@@ -133,11 +132,11 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
             if isinstance(found[key], ValueError):
                 refuse(key, found[key])
     results = {key: found[key] for key, _ in tasks}  # the pairs' order, not the finish's
-    if c.get("t_pair_s") is not None:  # a pair timed on its line: the time read off its
-        for (n, k), d in results.items():  # own centres (the line leaves the range's
-            if d.detected and math.isfinite(d.time_s):  # curvature: 0.8 us at 2 minutes)
-                results[(n, k)] = dataclasses.replace(
-                    d, time_s=_on_centres(c["t_pair_s"][n, k], d.time_s))
+    for (n, k), line in lines.items():  # a pair timed on its line: the time read off its
+        d = results[(n, k)]  # own centres (the line leaves the range's curvature: 0.8 us at
+        if d.detected and math.isfinite(d.time_s):  # 2 minutes)
+            results[(n, k)] = dataclasses.replace(
+                d, time_s=_on_centres(c["t_pair_s"][n, k], line, d.time_s))
     for (n, k), d in results.items():
         out["detected"][n, k] = bool(d.detected) and math.isfinite(d.time_s)
         for key, val in (("crossing_time_s", d.time_s), ("crossing_time_sigma_s", d.sigma_s),

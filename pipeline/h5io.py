@@ -363,6 +363,28 @@ def check_ids(path, tx_id, rx_id):
                              "empty and holds no '/' or ','")
 
 
+DETECTIONS_TRUTH = ("crossing_time_s", "target_pos_m", "target_vel_mps", "target_acc_mps2",
+                    "tx_pos_m", "rx_pos_m")
+
+
+def _checked_truth(f, tr, n_tx, n_rx):
+    """The /truth parts named in tr (each optional), read from f and checked: the crossing
+    times (n_tx, n_rx), the true stations, and the target's state all three or none (a
+    part of it is no state: left out)."""
+    for k, unit, shape in (("crossing_time_s", "s", (n_tx, n_rx)),
+                           ("tx_pos_m", "m", (n_tx, 3)), ("rx_pos_m", "m", (n_rx, 3))):
+        if k in tr:
+            tr[k] = need(f, f"truth/{k}", unit, shape)
+    state = (("target_pos_m", "m"), ("target_vel_mps", "m/s"), ("target_acc_mps2", "m/s^2"))
+    if all(k in tr for k, _ in state):
+        for k, unit in state:
+            tr[k] = need(f, f"truth/{k}", unit, (3,))
+    else:
+        for k, _ in state:
+            tr.pop(k, None)
+    return tr
+
+
 def read_detections(path):
     """Validated content of a detections file (dict of arrays; 'truth' dict or None)."""
     f = open_checked(path, "fsrsim/detections")
@@ -401,17 +423,9 @@ def read_detections(path):
             raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
                              "but its time or sigma is NaN, infinite or negative")
         d["truth"] = None
-        if "truth" in f:  # each part optional (docs/FORMAT.md), each checked where given;
-            tr = {}  # the target's state all three or none (a partial state is no truth)
-            for k, unit, shape in (("crossing_time_s", "s", (n_tx, n_rx)),
-                                   ("tx_pos_m", "m", (n_tx, 3)), ("rx_pos_m", "m", (n_rx, 3))):
-                if f"truth/{k}" in f:
-                    tr[k] = need(f, f"truth/{k}", unit, shape)
-            state = (("target_pos_m", "m"), ("target_vel_mps", "m/s"),
-                     ("target_acc_mps2", "m/s^2"))
-            if all(f"truth/{k}" in f for k, _ in state):
-                for k, unit in state:
-                    tr[k] = need(f, f"truth/{k}", unit, (3,))
+        if "truth" in f:  # each part optional (docs/FORMAT.md)
+            tr = _checked_truth(f, {k: None for k in DETECTIONS_TRUTH if f"truth/{k}" in f},
+                                n_tx, n_rx)
             d["truth"] = tr or None
         cfg = f.get("provenance/config_toml")
         d["config_toml"] = cfg[()].decode() if cfg is not None and isinstance(
@@ -622,21 +636,8 @@ def read_correlations(path):
                                  "a station's 1-sigma per axis is finite and 0 or more (m)")
         d["truth"] = None
         if "truth" in f:  # optional; its datasets (a subgroup is not read)
-            d["truth"] = {k: v[()] for k, v in f["truth"].items()
-                          if isinstance(v, h5py.Dataset)}
-            if "crossing_time_s" in d["truth"]:
-                need(f, "truth/crossing_time_s", "s", (n_tx, n_rx))
-            for k, n in (("tx_pos_m", n_tx), ("rx_pos_m", n_rx)):  # the true stations
-                if k in d["truth"]:
-                    d["truth"][k] = need(f, f"truth/{k}", "m", (n, 3))
-            state = ("target_pos_m", "m"), ("target_vel_mps", "m/s"), ("target_acc_mps2",
-                                                                        "m/s^2")
-            if all(k in d["truth"] for k, _ in state):  # the target's state, checked
-                for k, unit in state:
-                    d["truth"][k] = need(f, f"truth/{k}", unit, (3,))
-            else:  # a part of it is no state: left out (each /truth dataset is optional)
-                for k, _ in state:
-                    d["truth"].pop(k, None)
+            d["truth"] = _checked_truth(f, {k: v[()] for k, v in f["truth"].items()
+                                            if isinstance(v, h5py.Dataset)}, n_tx, n_rx)
     check_ids(path, d["tx_id"], d["rx_id"])
     if "bit_period_s" in d:
         bp = np.asarray(d["bit_period_s"], float)
