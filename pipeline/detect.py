@@ -127,7 +127,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                 bar.update()
     else:
         found = run_tasks(_detect_pair, tasks, workers=workers, progress=progress,
-                          desc="detect", unit="pair")
+                          desc="detect", unit="pair", parallel_kernels=False)
         for key, _ in tasks:  # the first bad pair in the pairs' order
             if isinstance(found[key], ValueError):
                 refuse(key, found[key])

@@ -123,12 +123,15 @@ def progress_bar(total, desc, unit="chunk", enabled=True, initial=0):
 
 
 def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpoint=None,
-              progress=True, desc="chunks", serial=False, unit="chunk"):
+              progress=True, desc="chunks", serial=False, unit="chunk",
+              parallel_kernels=True):
     """Results {key: fn(payload)} of tasks [(key, payload)].
 
     backend: 'processes' (a local pool of ``workers`` processes; serial when ``serial`` or one
     worker) or 'dask' (``scheduler`` an address such as 'tcp://host:8786', else a local
     cluster of ``workers`` single-threaded processes). checkpoint: a ``Checkpoint`` or None.
+    parallel_kernels: whether fn may run a numba parallel kernel (the pool's start method
+    then follows `pool_context`); False: fn runs none, and the pool always forks.
     """
     if backend not in BACKENDS:
         raise ConfigError(f"--backend: expected one of {', '.join(BACKENDS)}, found {backend!r}")
@@ -157,6 +160,7 @@ def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpo
                 done(k, fn(payload))
         else:
             ex = cf.ProcessPoolExecutor(max_workers=min(n_workers, len(todo)),
+                                        mp_context=pool_context(parallel_kernels),
                                         initializer=_worker_init)
             try:
                 futs = {ex.submit(fn, p): k for k, p in todo}
@@ -169,6 +173,38 @@ def run_tasks(fn, tasks, backend="processes", workers=0, scheduler=None, checkpo
     finally:
         bar.close()
     return results
+
+
+def numba_threads_live() -> bool:
+    """Whether a numba parallel kernel has run in this process on a threading layer that a
+    fork does not survive (GNU OpenMP, workqueue; TBB does)."""
+    nb = sys.modules.get("numba")
+    if nb is None:
+        return False
+    try:
+        return nb.threading_layer() != "tbb"
+    except ValueError:  # no parallel kernel has run: no layer started
+        return False
+
+
+def pool_context(parallel_kernels=True):
+    """The start method of a local pool. 'fork' (workers start at once, sharing the
+    parent's imports and compiled kernels) unless a numba parallel kernel has run here and
+    the workers may run one (parallel_kernels): a forked worker that runs a parallel kernel
+    while the parent's OpenMP threads are alive is killed ("fork() called from a process
+    already using GNU OpenMP"), so its workers come from a fresh 'forkserver' instead (a
+    script that starts such a pool needs the ``if __name__ == "__main__":`` guard)."""
+    import multiprocessing as mp
+
+    if not sys.platform.startswith("linux"):
+        return None  # the platform's default (spawn on macOS and Windows)
+    if not (parallel_kernels and numba_threads_live()):
+        return mp.get_context("fork")
+    ctx = mp.get_context("forkserver")
+    # its workers are forked from a server that imported these once (not per worker)
+    ctx.set_forkserver_preload(["fsrsim.detection", "fsrsim.montecarlo", "pipeline.detect",
+                                "pipeline.montecarlo"])
+    return ctx
 
 
 def _worker_init():

@@ -111,7 +111,8 @@ def run(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="
         ck = executor.Checkpoint(checkpoint, key, _encode, _decode)
     results = executor.run_tasks(_worker, tasks, backend, workers, scheduler, ck, progress,
                                  "monte carlo chunks",
-                                 serial=trials * len(points) < SERIAL_BELOW_TRIALS)
+                                 serial=trials * len(points) < SERIAL_BELOW_TRIALS,
+                                 parallel_kernels=False)
     out = _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base)
     if ck is not None:
         out["checkpoint"] = ck
@@ -198,7 +199,7 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                                     sweep=None if sweep is None else sweep[0]))
         ck = executor.Checkpoint(checkpoint, key, _sig_encode, _sig_decode)
     results = executor.run_tasks(_signal_worker, tasks, backend, workers, scheduler, ck,
-                                 progress, "signal-level chunks")
+                                 progress, "signal-level chunks", parallel_kernels=False)
     # the detector's crossing times against the truth, per point and pair
     n_pt = len(points)
     n_tx, n_rx = points[0]["tr"].crossing_time_s.shape

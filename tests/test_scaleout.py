@@ -143,3 +143,54 @@ def test_checkpoint_review_cases(tmp_path, capsys, monkeypatch):
     rc, _, err = run(capsys, "montecarlo", T3, *ARGS, "--checkpoint", f / "sub", "-o",
                      tmp_path / "c.h5")
     assert rc == 2 and "--checkpoint" in err
+
+
+_WORK = '''
+import numpy as np
+from fsrsim import scene
+
+def field(k):
+    """A numba parallel kernel (the shadow of a 40 x 5 m plate at 64 instants)."""
+    x = np.linspace(-200.0, 200.0, 64)
+    v = scene.rect_vertices(40.0, 5.0)[None] + np.stack([x, 0 * x], 1)[:, None]
+    return scene.polygon_fields(v, np.array([0, 4]), np.array([1.0]), k, -1j)
+'''
+
+_MAIN = '''
+import numpy as np, work
+from pipeline import executor
+
+if __name__ == "__main__":  # a forkserver's workers import the main module
+    print("before", executor.pool_context().get_start_method())
+    parent = work.field(3e-3)  # the parallel kernel in the parent: OpenMP threads alive
+    import numba
+    print("after", executor.pool_context().get_start_method(), numba.threading_layer())
+    got = executor.run_tasks(work.field, [(i, 3e-3 * (1 + i)) for i in range(4)],
+                             workers=2, progress=False)
+    for i in range(4):
+        assert np.allclose(got[i], work.field(3e-3 * (1 + i)), rtol=0, atol=1e-12), i
+    assert np.array_equal(got[0], parent)
+    print("ok")
+'''
+
+
+def test_pool_after_a_parallel_kernel_in_the_parent(tmp_path):
+    """A local pool started after a numba parallel kernel ran in the parent: its workers
+    run parallel kernels too and give the parent's numbers (a fork from a process with
+    GNU OpenMP threads killed them: BrokenProcessPool). Before any such kernel the pool
+    still forks (fast start)."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "work.py").write_text(_WORK)
+    (tmp_path / "main.py").write_text(_MAIN)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), root]))
+    p = subprocess.run([sys.executable, str(tmp_path / "main.py")], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    lines = p.stdout.split()
+    assert lines[:2] == ["before", "fork"] and lines[-1] == "ok", p.stdout
+    # TBB survives a fork; GNU OpenMP and workqueue do not
+    assert lines[2:4] == ["after", "fork" if lines[4] == "tbb" else "forkserver"], p.stdout
