@@ -319,13 +319,16 @@ def cmd_acquire(args):
     found, res = acquire(x, args.sample_rate_hz, sig.name, prns,
                          doppler_max_hz=args.doppler_max_hz, p_fa=args.p_fa)
     obj = dict(satellites=[dict(prn=r.prn, doppler_hz=r.doppler_hz,
-                                code_phase_samples=r.code_phase_samples, metric=r.metric)
+                                code_phase_samples=r.code_phase_samples,
+                                code_phase_fine_samples=round(r.code_phase_fine_samples, 3),
+                                metric=r.metric)
                            for r in found],
                threshold=res[0].threshold, p_fa=args.p_fa, searched=[r.prn for r in res])
     human = [f"{sig.name}: {len(found)} of {len(res)} PRNs above the threshold "
              f"{res[0].threshold:.2f} (false-alarm probability {args.p_fa:g} per PRN)"]
     human += [f"  PRN {r.prn:2d}  Doppler {r.doppler_hz:9.1f} Hz  code phase "
-              f"{r.code_phase_samples:7d}  metric {r.metric:8.1f}" for r in found]
+              f"{r.code_phase_samples:7d} ({r.code_phase_fine_samples:9.2f})  metric "
+              f"{r.metric:8.1f}" for r in found]
     _emit(args, obj, "\n".join(human))
     return 0
 

@@ -154,7 +154,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             # integrations do (cut from sample 0, a block whose epoch lay at a fraction e
             # summed 1 - e of one chip's sign and e of the next's: up to 7 dB lost on
             # BeiDou's NH20); the epochs walk through a fixed grid at fractional rates
-            k0 = int(math.ceil(a.code_phase_samples))
+            k0 = int(math.ceil(a.code_phase_fine_samples - 1e-9))
             n_ch = int((x.size - k0) / (fs_hz * sig.code_period_s * (1 + 1e-4)))
             if n_ch < 1:
                 warnings.append(f"{f}: {sat_id(signal, a.prn)} acquired, but the recording "
@@ -162,16 +162,15 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                 continue
             blk = _EpochBlocks(x, fs_hz, code, sig.code_length, k0, n_ch)
             cfg = tracking.LoopConfig(pull_in_ms=min(200, n_ch))
-            # the replica's code phase at sample k0. The acquired code phase is the
-            # nearest sample to the epoch, except at a whole number of samples a chip,
-            # where the sampled correlation is flat over the sample before it (the epoch
-            # lies anywhere in it); there the replica's chip edges are put half a sample
-            # early, between the samples (on them, a code Doppler of either sign moved
-            # every other sample into the wrong chip: |P| 0.5 until the DLL had moved it,
-            # 80 ms at 2 samples a chip)
-            q = fs_hz / sig.chip_rate_hz
-            half = 0.5 if abs(q - round(q)) < 1e-9 else 0.0
-            c0 = (k0 - a.code_phase_samples + half) * sig.chip_rate_hz / fs_hz
+            # the replica's code phase at sample k0 (>= 0), from the acquisition's code
+            # phase between the samples (`acquisition.fine_code_phase`: 0.06 to 0.1 sample
+            # rms at 45 dB-Hz, where the whole-sample cell was 0.3 off; the DLL pulled that
+            # in over about 100 ms). At a whole number of samples a chip the epoch lies
+            # anywhere in the sample before the cell and the estimate is its middle: the
+            # replica's chip edges fall between the samples (on them, a code Doppler of
+            # either sign moved every other sample into the wrong chip: |P| 0.5 until the
+            # DLL had moved it, 80 ms at 2 samples a chip)
+            c0 = (k0 - a.code_phase_fine_samples) * sig.chip_rate_hz / fs_hz
             geo = signal.startswith("bds-") and a0.prn in signals.BDS_GEO_PRNS
             r = tracking.track(blk, n_ch, sig.code_period_s, sig.code_length,
                                sig.chip_rate_hz, sig.carrier_hz, a.doppler_hz, c0, cfg,
@@ -252,9 +251,13 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
 
 class _EpochBlocks:
     """`tracking.track`'s correlate for one channel of a recording: block m starts where
-    block m - 1 ended (block 0 at sample k0, the acquired code epoch) and ends at the
-    sample nearest the replica's next code epoch, from the replica's code phase at its
-    start (near 0 or L once aligned). Records each block's first sample and length."""
+    block m - 1 ended (block 0 at sample k0, the first sample at or after the acquired code
+    epoch) and holds the samples before the replica's next code epoch (from the replica's
+    code phase at its start, near 0 or L once aligned), so that every sample is correlated
+    in the code period, and the bit and secondary chip, it was sent in (to the sample the
+    epoch was nearest, before session 15: with the replica started between the samples a
+    block took up to half a sample of the next period). Records each block's first sample
+    and length."""
 
     def __init__(self, x, fs_hz, code, code_length, k0, n_blocks):
         self.x, self.fs, self.code, self.L = x, float(fs_hz), code, float(code_length)
@@ -266,7 +269,7 @@ class _EpochBlocks:
     def __call__(self, m, rep):
         code, rate = rep[0], rep[1]
         c = code - self.L if code > 0.5 * self.L else code  # (-L/2, L/2]: at the epoch
-        n = max(1, int(round((self.L - c) * self.fs / rate)))
+        n = max(1, int(math.ceil((self.L - c) * self.fs / rate - 1e-6)))
         k = self.next
         seg = np.asarray(self.x[k:k + n])
         if seg.size < n:  # (the record's end: a block tracking's margin left short)
@@ -277,8 +280,10 @@ class _EpochBlocks:
         return e, p, l_, n / self.fs
 
     def centres_s(self):
-        """Each block's centre (s from the first sample)."""
-        return (self.start + 0.5 * self.n) / self.fs
+        """Each block's centre, the mean time of its samples (s from the first sample; the
+        first sample after each epoch to the last before the next: within half a sample of
+        the midpoint between the epochs)."""
+        return (self.start + 0.5 * (self.n - 1)) / self.fs
 
 
 def write(path, c, overwrite=False):

@@ -131,7 +131,9 @@ def test_ingest_gsoc_to_correlations_file(tmp_path, capsys):
         np.testing.assert_allclose(np.diff(f["correlations/t_s"][()]), 1e-3, rtol=1e-4)
         tp = f["correlations/t_pair_s"][()]
         assert np.all((tp[:, 0, 0] >= 0.5e-3) & (tp[:, 0, 0] < 1.5e-3 + 1e-6))
-        np.testing.assert_allclose(np.diff(tp, axis=2), 1e-3, rtol=1e-4)
+        # (each block ends at the tracked replica's next epoch: a sample more or less while
+        # the code loop pulls in)
+        np.testing.assert_allclose(np.diff(tp, axis=2), 1e-3, rtol=0, atol=1.01 / 4e6)
         i = ids.index("G29")
         assert np.mean(np.abs(P[i, 0])) == pytest.approx(1.0, rel=1e-5)
         assert np.all(np.abs(P[i, 0]) > 0.8)
@@ -612,3 +614,73 @@ def test_an_approaching_satellite_ingested_is_detected(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 0 and "C30 acquired, but the recording holds no whole code period" in err
     assert "no satellite above" not in err
+
+
+@pytest.mark.parametrize("fs", [1.6368e6, 4e6, 5e6])
+def test_fine_code_phase_between_the_samples(fs):
+    """The code epoch between the samples from the peak cell's neighbours: GPS C/A at
+    45 dB-Hz, 10 ms, the epoch at 20 fractions of a sample (an independent generator,
+    `_gps_record`). The triangle's inversion is within 0.15 sample rms and 0.3 at worst
+    (measured 0.06 to 0.10 and 0.14 to 0.17); the whole-sample cell is 0.29 rms (a uniform
+    error of a sample: 1 / sqrt(12)) and misses by up to half a sample."""
+    err = []
+    for j, frac in enumerate(np.linspace(0.0, 0.95, 20)):
+        k = 300.0 + frac
+        r = search(_gps_record(fs, 10, k0_s=k / fs, cn0=45.0, seed=j), fs, "gps-l1ca", 7,
+                   doppler_max_hz=3000.0)
+        assert r.detected and abs(r.code_phase_samples - k) <= 1.0
+        err.append(r.code_phase_fine_samples - k)
+    err = np.array(err)
+    assert np.sqrt(np.mean(err ** 2)) < 0.15 and np.max(np.abs(err)) < 0.3, err
+
+
+def test_fine_code_phase_at_whole_samples_a_chip():
+    """At 4 samples a chip (4.092 Msps, unfiltered) the sampled correlation does not move
+    while the epoch crosses the sample before the cell: the estimate is that sample's
+    middle, within half a sample of the truth at every fraction."""
+    fs = 4.092e6
+    for j, frac in enumerate(np.linspace(0.05, 0.95, 10)):
+        k = 300.0 + frac
+        r = search(_gps_record(fs, 10, k0_s=k / fs, cn0=45.0, seed=j), fs, "gps-l1ca", 7,
+                   doppler_max_hz=3000.0)
+        assert r.code_phase_samples == 301  # the epoch rounded up
+        assert r.code_phase_fine_samples == 300.5
+
+
+@needs_rec
+def test_fine_code_phase_of_the_noiseless_recording():
+    """The bundled synthetic file has no noise and its code delay is a whole number of
+    samples (131 us at 4 Msps): the fine code phase is on a sample, to 0.01."""
+    r = search(_load("GPS_L1_CA_ID_1_Fs_4Msps_2ms.dat"), 4e6, "gps-l1ca", 1,
+               doppler_max_hz=5000, doppler_step_hz=50)
+    assert abs(r.code_phase_fine_samples - r.code_phase_samples) < 0.01
+
+
+def test_tracking_starts_aligned_from_the_fine_code_phase():
+    """GPS C/A at 1.6368 Msps (1.6 samples a chip), 45 dB-Hz: the replica started from the
+    fine code phase, the first 20 ms of prompt are within 6 % of the settled |P| on
+    average (a code error of e chips costs e: measured 0.96; from the whole-sample cell,
+    as before, 0.89, 0.80 at worst)."""
+    import math
+
+    from fsrsim import codes, signals, tracking
+    from pipeline.ingest import _EpochBlocks
+
+    fs, sig = 1.6368e6, signals.get("gps-l1ca")
+    n_per, n_ch = 1637, 300
+    ratio = []
+    for j, frac in enumerate(np.linspace(0.05, 0.95, 6)):
+        k = 300.0 + frac
+        x = _gps_record(fs, n_ch + 10, k0_s=k / fs, cn0=45.0, seed=j)
+        a = search(x[:10 * n_per], fs, "gps-l1ca", 7, doppler_max_hz=3000.0)
+        a = search(x[:10 * n_per], fs, "gps-l1ca", 7, doppler_max_hz=300.0,
+                   doppler_step_hz=50.0, doppler_center_hz=a.doppler_hz)
+        k0 = int(math.ceil(a.code_phase_fine_samples - 1e-9))
+        blk = _EpochBlocks(x, fs, codes.bipolar("gps-l1ca", 7).astype(float), 1023, k0, n_ch)
+        r = tracking.track(blk, n_ch, 1e-3, 1023, sig.chip_rate_hz, sig.carrier_hz,
+                           a.doppler_hz, (k0 - a.code_phase_fine_samples) / 1.6,
+                           tracking.LoopConfig(pull_in_ms=200), bit_period=20,
+                           block_s=n_per / fs)
+        p = np.abs(r.prompt)
+        ratio.append(np.mean(p[:20]) / np.mean(p[200:]))
+    assert np.mean(ratio) > 0.94 and np.min(ratio) > 0.88, ratio
