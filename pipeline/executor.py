@@ -234,6 +234,7 @@ def _run_dask(fn, todo, n_workers, scheduler, done):
         raise ConfigError("--backend dask: dask.distributed is not installed "
                           "(pip install 'dask[distributed]')") from None
     cluster = None
+    quiet = _QuietDask()
     try:
         if scheduler:
             try:
@@ -253,3 +254,28 @@ def _run_dask(fn, todo, n_workers, scheduler, done):
     finally:
         if cluster is not None:
             cluster.close()
+        quiet.restore()
+
+
+class _QuietDask:
+    """Dask's loggers in this process held at ERROR until `restore` (a local cluster's
+    scheduler runs here, and its INFO lines, about 30 a run with a traceback when the
+    workers close, went to stderr whatever ``silence_logs`` said: its loggers have levels
+    of their own)."""
+
+    def __init__(self):
+        import logging
+
+        names = ["distributed"] + [n for n in logging.root.manager.loggerDict
+                                   if n.startswith("distributed.")]
+        self.saved = {}
+        for n in names:
+            lg = logging.getLogger(n)
+            self.saved[n] = lg.level
+            lg.setLevel(logging.ERROR)
+
+    def restore(self):
+        import logging
+
+        for n, level in self.saved.items():
+            logging.getLogger(n).setLevel(level)

@@ -43,6 +43,24 @@ def test_dask_local_cluster_identical_to_serial(tmp_path, capsys):
         np.testing.assert_array_equal(ta[m], tb[m])
 
 
+def test_dask_run_prints_no_dask_log(tmp_path):
+    """`fsr montecarlo --backend dask` as a command: stderr holds the progress and nothing
+    of Dask's own (about 30 INFO lines of its scheduler, which runs in the command's
+    process, and a CommClosedError traceback as the workers closed, before session 15)."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("dask.distributed")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-m", "pipeline.cli", "montecarlo", T3, "--trials",
+                        "200", "--backend", "dask", "--workers", "2", "-o",
+                        str(tmp_path / "d.h5")], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ, PYTHONPATH=root), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "distributed" not in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
 def test_interrupted_sweep_resumes_from_its_chunks(tmp_path, capsys, monkeypatch):
     ref = tmp_path / "ref.h5"
     assert run(capsys, "montecarlo", T3, *ARGS, "-o", ref)[0] == 0
