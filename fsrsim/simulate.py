@@ -458,3 +458,51 @@ def simulate(sc: scenemod.Scene, spec: SimSpec, tx_id, rx_id, progress=None):
                 progress(1)
     return dict(t_s=t_s, prompt=prompt, early=early, late=late, field=field, bits=bits_all,
                 bit_period_s=bp, crossings=cross, cn0_dbhz=cn0_arr)
+
+
+FIT_HALF_WINDOW_S = 2.0  # the detector's fit window: t0 +- min(2 s, 0.45 / (dt mu))
+
+
+def bound_window(t_s, t0_s, chirp_rate_hzps, half_s=FIT_HALF_WINDOW_S):
+    """The window (t1, t2) over which the detector fits a crossing at t0_s, and over which
+    its bound is stated: t0 +- W, W = min(half_s, 0.45 / (dt mu)) (mu the chirp rate, dt the
+    interval spacing), cut to the record."""
+    t = np.asarray(t_s, float)
+    dt = float(t[1] - t[0])
+    mu = float(chirp_rate_hzps)
+    W = min(half_s, 0.45 / (dt * mu)) if mu > 0 else half_s
+    return (max(t[0], t0_s - W), min(t[-1], t0_s + W))
+
+
+def pair_time_crlb(sc, spec, n, k, t0_s, chirp_rate_hzps, cn0_dbhz, t_s=None,
+                   constant_speed=False, amplitude_only=False):
+    """The crossing-time Cramer-Rao bound (1 sigma, s) of pair (n, k) of scene sc, as
+    ``fsr crlb`` states it: the exact correlator-level signal (`pair_signal`) shifted in
+    time by re-evaluating the scene, over the detector's fit window (`bound_window`), with
+    the direct path's degree-2 polynomial and, unless constant_speed, the along-track
+    acceleration (the target's state at the crossing kept) as nuisances. cn0_dbhz: float or
+    array (the bound scales as 10^(-cn0/20)). t_s: interval centres (default the spec's).
+    Returns (bound_s, window)."""
+    from .detection import crossing_time_crlb
+
+    t = interval_centres(spec) if t_s is None else np.asarray(t_s, float)
+    t0 = float(t0_s)
+    win = bound_window(t, t0, chirp_rate_hzps)
+    P0, V0 = sc.trajectory(np.array([t0]))
+    P0, V0 = P0[0], V0[0]
+    vhat = V0 / np.linalg.norm(V0)
+    a_true = np.asarray(sc.target_acc_mps2, float)
+
+    def exact_model(tt, tc, da=0.0):  # the signature shifted, the code phases kept
+        moved = sc
+        if da != 0.0:
+            a = a_true + da * vhat
+            moved = dataclasses.replace(sc, target_pos_m=P0 - V0 * t0 + 0.5 * a * t0**2,
+                                        target_vel_mps=V0 - a * t0, target_acc_mps2=a)
+        return pair_signal(moved, spec, n, k, tt - (tc - t0), code_t_s=tt)[0]
+
+    nuis = () if constant_speed else (0.0,)
+    bound = crossing_time_crlb(exact_model, t, cn0_dbhz, spec.t_int_s, t0_s=t0,
+                               amplitude_only=amplitude_only, window_s=win, direct_degree=2,
+                               nuisance=nuis, nuisance_steps=[0.05] if nuis else None)
+    return bound, win

@@ -714,6 +714,34 @@ def cmd_crlb(args):
     return 0
 
 
+def cmd_boundmap(args):
+    from . import boundmap
+    from . import plots
+
+    sc, _ = _scenario(args)
+    across = boundmap.parse_axis(args.across_m, "--across-m")
+    up = boundmap.parse_axis(args.up_m, "--up-m")
+    fig = args.figure or args.output.with_suffix(".png")
+    _check_outputs(args, [args.output, fig], [args.scenario])
+    plots.check_figure_path(fig)
+    out = boundmap.run(sc, across, up, args.time_sigma, args.model or sc.estimate["model"],
+                       progress=not args.quiet)
+    with plots.staged_figure(boundmap.figure, out, fig, ""):
+        boundmap.write(args.output, sc, out, args.overwrite)
+    obj = dict(out["summary"], output=str(args.output), figure=str(fig))
+    human = [f"motion bound over {up.size} x {across.size} offsets of the trajectory "
+             f"(crossing-time sigma: {args.time_sigma}, model {obj['model']})"]
+    for c in ("plane", "3d"):
+        h = obj[f"{c}_horizontal_pos_std_m"]
+        human.append(f"  {c:>5}: horizontal position sigma " + (
+            f"best {h['best']:.3g} m, median {h['median']:.3g} m over the {h['bounded']} "
+            "bounded offsets" if h["bounded"] else "not bounded anywhere")
+            + (f" ({obj['not_bounded'][c]})" if c in obj["not_bounded"] else ""))
+    human.append(f"written: {args.output}, {fig}")
+    _emit(args, obj, "\n".join(human))
+    return 0
+
+
 # --------------------------------------------------------------------- config / inspect
 
 
@@ -984,6 +1012,23 @@ def build_parser():
     cb.add_argument("-o", "--output", type=Path, required=True, help="crlb.h5")
     cb.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
     cb.set_defaults(func=cmd_crlb)
+
+    bm = sub.add_parser("boundmap", help="the motion's Cramer-Rao bound over where the "
+                        "target passes (the trajectory moved across its track and up)")
+    common(bm)
+    bm.add_argument("--across-m", default="0", help="horizontal offsets to the left of the "
+                    "track: START:STOP:COUNT or V1,V2,... (m; default 0)")
+    bm.add_argument("--up-m", default="0", help="vertical offsets: START:STOP:COUNT or "
+                    "V1,V2,... (m; default 0)")
+    bm.add_argument("--time-sigma", choices=("scenario", "signal"), default="scenario",
+                    help="crossing-time sigma: the scenario's [errors] crossing_time_s, or "
+                    "each pair's signal-level bound (planform, C/N0, miss distance)")
+    bm.add_argument("--model", choices=MODELS, default=None, help="motion model (default: "
+                    "[estimate] model)")
+    bm.add_argument("--quiet", action="store_true")
+    bm.add_argument("-o", "--output", type=Path, required=True, help="boundmap.h5")
+    bm.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
+    bm.set_defaults(func=cmd_boundmap)
 
     g = sub.add_parser("config", help="print the resolved scenario, or every key")
     g.add_argument("scenario", type=Path, nargs="?")

@@ -24,7 +24,7 @@ from fsrsim import simulate as simmod
 from . import h5io
 from .executor import progress_bar
 
-FIT_HALF_WINDOW_S = 2.0
+FIT_HALF_WINDOW_S = simmod.FIT_HALF_WINDOW_S
 
 
 def pair_index(sc, spec_pair, crossings):
@@ -57,30 +57,10 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
     cr = scenemod.crossings(scene, 0.0, sc.duration_s)
     n, k = pair_index(sc, pair, cr)
     t = simmod.interval_centres(spec)
-    dt = float(t[1] - t[0])
     t0 = float(cr.crossing_time_s[n, k])
     mu = float(cr.chirp_rate_hzps[n, k])
-    W = min(FIT_HALF_WINDOW_S, 0.45 / (dt * mu)) if mu > 0 else FIT_HALF_WINDOW_S
-    win = (max(t[0], t0 - W), min(t[-1], t0 + W))
+    win = simmod.bound_window(t, t0, mu)
     Sm = simmod.pair_signal(scene, spec, n, k, t)[0][None, None]  # this pair only
-
-    # the bound from the exact signal (shift by re-evaluating the scene, not interpolating);
-    # with the along-track acceleration as a nuisance (what the default detector fits): the
-    # target's state at the crossing kept, its acceleration changed by da along the velocity
-    P0, V0 = scene.trajectory(np.array([t0]))
-    P0, V0 = P0[0], V0[0]
-    vhat = V0 / np.linalg.norm(V0)
-    a_true = np.asarray(scene.target_acc_mps2, float)
-
-    def exact_model(tt, tc, da=0.0):  # the signature shifted, the code phases kept
-        moved = scene
-        if da != 0.0:
-            a = a_true + da * vhat
-            moved = dataclasses.replace(scene, target_pos_m=P0 - V0 * t0 + 0.5 * a * t0**2,
-                                        target_vel_mps=V0 - a * t0, target_acc_mps2=a)
-        return simmod.pair_signal(moved, spec, n, k, tt - (tc - t0), code_t_s=tt)[0]
-
-    nuis = () if constant_speed else (0.0,)
 
     sg = signals.get(spec.signal)
     ratio = sg.code_carrier_ratio
@@ -91,10 +71,12 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
     bar = progress_bar(len(cn0_list) * trials, "crlb", "trial", progress)
     for i, cn0 in enumerate(cn0_list):
         s_i = dataclasses.replace(spec, cn0_dbhz=tuple(float(cn0) for _ in spec.prn))
-        bound = detection.crossing_time_crlb(exact_model, t, cn0, spec.t_int_s, t0_s=t0,
-                                             amplitude_only=amplitude_only, window_s=win,
-                                             direct_degree=2, nuisance=nuis,
-                                             nuisance_steps=[0.05] if nuis else None)
+        # the bound from the exact signal (shifted by re-evaluating the scene, not by
+        # interpolating), the along-track acceleration a nuisance as the default detector
+        # fits it (`fsrsim.simulate.pair_time_crlb`)
+        bound = simmod.pair_time_crlb(scene, spec, n, k, t0, mu, cn0, t_s=t,
+                                      constant_speed=constant_speed,
+                                      amplitude_only=amplitude_only)[0]
         # the noise of a point is keyed by its C/N0 (milli-dB-Hz), not by its place in the
         # --cn0 list: 45 dB-Hz draws the same trials in "--cn0 45" and "--cn0 40,45"
         key = int(round(1000 * float(cn0)))

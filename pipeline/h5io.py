@@ -31,6 +31,7 @@ SCHEMAS = {
     "fsrsim/montecarlo": "1.0",
     "fsrsim/correlations": "1.0",
     "fsrsim/crlb": "1.0",
+    "fsrsim/boundmap": "1.0",
 }
 
 

@@ -1,0 +1,221 @@
+"""`fsr boundmap`: the Cramer-Rao bound of the target's motion over where it passes, for
+designing a network (DESIGN.md section 5; PHYSICS.md section 2.2 for the crossing times).
+
+The scenario's trajectory is moved, as a whole, by every offset of a grid across its
+track: ``across`` horizontally (to the left of the velocity's horizontal direction, m) and
+``up`` (m); its velocity and acceleration kept. (An offset along the track only moves the
+crossings in time.) At each offset: the pairs the moved trajectory crosses (the Doppler-zero
+instant within the record, the miss within the forward-scatter region:
+`fsrsim.scene.crossings`), each crossed pair's crossing-time sigma, and the bound of the
+estimators' reported state (`fsrsim.crlb.motion_crlb`: position and velocity at the first
+crossing and the acceleration, in the paper's plane and in 3-D, the stations' sigmas as
+nuisances).
+
+The crossing-time sigma is either the scenario's ``[errors] crossing_time_s`` (``scenario``:
+the paper's model, one sigma for every crossed pair, however far the target passes from
+the baseline) or each pair's own signal-level bound (``signal``:
+`fsrsim.simulate.pair_time_crlb`, the Fresnel signature of the scenario's planform on that
+baseline at its C/N0 and miss distance, over the detector's fit window with the along-track
+acceleration a nuisance, as `fsr crlb` states it). The signature weakens quickly as the
+target passes beside the baseline rather than through it (at 1 km from the paper's
+baselines its bound is 0.9 to 1.6 s against 0.41 ms through them), so the signal map shows
+the swath over which a network can time the crossings at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from fsrsim import scene as scenemod, simulate as simmod
+from fsrsim.crlb import motion_crlb
+from fsrsim.estimators import GeometryError
+
+from . import h5io
+from .config import ConfigError
+from .executor import progress_bar
+
+TIME_SIGMAS = ("scenario", "signal")
+MAX_POINTS = 100_000
+
+
+def parse_axis(spec: str, name: str) -> np.ndarray:
+    """'A:B:N' (N evenly spaced offsets from A to B, metres) or 'V1,V2,...'."""
+    try:
+        if ":" in spec:
+            a, b, n = spec.split(":")
+            a, b, n_f = float(a), float(b), float(n)
+            if n_f != int(n_f) or n_f < 1:
+                raise ValueError
+            vals = np.linspace(a, b, int(n_f))
+        else:
+            vals = np.array([float(x) for x in spec.split(",") if x.strip()])
+    except ValueError:
+        raise ConfigError(f"{name}: expected START:STOP:COUNT (COUNT a whole number >= 1) or "
+                          f"values separated by commas (metres), found {spec!r}") from None
+    if vals.size == 0 or not np.all(np.isfinite(vals)):
+        raise ConfigError(f"{name}: expected finite offsets in metres, found {spec!r}")
+    return vals
+
+
+def across_axis(vel_mps):
+    """The horizontal unit vector to the left of the velocity's horizontal direction."""
+    v = np.asarray(vel_mps, float)
+    h = np.hypot(v[0], v[1])
+    if not h > 0:
+        raise ConfigError("target.vel_mps: a vertical (or zero) velocity has no across-track "
+                          "direction")
+    return np.array([-v[1] / h, v[0] / h, 0.0])
+
+
+def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
+    """The bound at every offset of the grid (up rows, across columns); see the module
+    docstring. Returns a dict of arrays and the JSON summary."""
+    if time_sigma not in TIME_SIGMAS:
+        raise ConfigError(f"--time-sigma: expected one of {', '.join(TIME_SIGMAS)}, found "
+                          f"{time_sigma!r}")
+    across = np.asarray(across_m, float)
+    up = np.asarray(up_m, float)
+    if across.size * up.size > MAX_POINTS:
+        raise ConfigError(f"--across-m x --up-m: {across.size} x {up.size} offsets, more "
+                          f"than {MAX_POINTS}")
+    side = across_axis(sc.target_vel_mps)
+    spec = sc.sim_spec("correlator") if time_sigma == "signal" else None
+    err = sc.error_model()
+    n_tx, n_rx = len(sc.tx_id), len(sc.rx_id)
+    shape = (up.size, across.size)
+    std = {c: np.full(shape + (9,), np.nan) for c in ("plane", "3d")}
+    tcs = np.full(shape + (n_tx, n_rx), np.nan)
+    sig = np.full(shape + (n_tx, n_rx), np.nan)
+    miss = np.full(shape + (n_tx, n_rx), np.nan)
+    why = {}
+    p0 = np.asarray(sc.target_pos_m, float)
+    crlb_model = "cv" if model == "cv" else "ca"
+    bar = progress_bar(across.size * up.size, "boundmap", "offset", progress)
+    for i, du in enumerate(up):
+        for j, da in enumerate(across):
+            moved = dataclasses.replace(sc, target_pos_m=tuple(p0 + da * side + [0, 0, du]))
+            scene = moved.scene()
+            cr = scenemod.crossings(scene, 0.0, sc.duration_s)
+            tc = cr.crossing_time_s  # NaN: not crossed (outside the record or the region)
+            tcs[i, j] = tc
+            miss[i, j] = np.where(np.isfinite(tc), cr.miss_distance_m, np.nan)
+            if time_sigma == "scenario":
+                s = np.broadcast_to(err.crossing_time_s, tc.shape).astype(float)
+            else:
+                s = _signal_sigmas(scene, spec, cr)
+            s = np.where(np.isfinite(tc), s, np.nan)
+            sig[i, j] = s
+            use = np.where(np.isfinite(s), tc, np.nan)
+            if not np.any(np.isfinite(use)):  # nothing crossed here: no bound (NaN)
+                bar.update()
+                continue
+            for c in std:
+                try:
+                    r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, moved.target_pos_m,
+                                    sc.target_vel_mps, sc.target_acc_mps2, 0.0, use, s,
+                                    err.receiver_pos_m, err.transmitter_pos_m,
+                                    model=crlb_model, constraint=c)
+                    std[c][i, j] = np.where(np.isfinite(r["std"]), r["std"], np.inf)
+                except (GeometryError, ValueError) as exc:
+                    why.setdefault(c, str(exc))
+            bar.update()
+    bar.close()
+    n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
+    summary = dict(time_sigma=time_sigma, model=crlb_model, across_m=across.tolist(),
+                   up_m=up.tolist(), across_axis_enu=side.tolist(), n_tx=n_tx, n_rx=n_rx,
+                   signal=sc.signal["name"] if time_sigma == "signal" else None,
+                   planform=(sc.target_planform if not sc.parts else "parts")
+                   if time_sigma == "signal" else None, not_bounded=why)
+    for c in std:
+        h = np.hypot(std[c][..., 0], std[c][..., 1])
+        fin = np.isfinite(h)
+        summary[f"{c}_horizontal_pos_std_m"] = dict(
+            best=float(np.min(h[fin])) if np.any(fin) else None,
+            median=float(np.median(h[fin])) if np.any(fin) else None,
+            bounded=int(np.sum(fin)))
+        if not np.any(fin) and np.any(np.isinf(h)) and c not in why:
+            why[c] = ("unobservable at every offset (3-D: stations in one plane)" if c == "3d"
+                      else "unobservable at every offset")
+    return dict(across_m=across, up_m=up, std=std, crossing_time_s=tcs, sigma_s=sig,
+                miss_m=miss, n_crossed=n_crossed, summary=summary, tx_id=list(sc.tx_id),
+                rx_id=list(sc.rx_id))
+
+
+def _signal_sigmas(scene, spec, cr):
+    """Each crossed pair's signal-level crossing-time bound (s; NaN where not crossed, or
+    where the fit window holds fewer than 2 intervals: the record's edge)."""
+    tc = cr.crossing_time_s
+    out = np.full(tc.shape, np.nan)
+    for n, k in zip(*np.nonzero(np.isfinite(tc))):
+        try:
+            out[n, k] = simmod.pair_time_crlb(scene, spec, n, k, float(tc[n, k]),
+                                              float(cr.chirp_rate_hzps[n, k]),
+                                              float(spec.cn0_dbhz[n]))[0]
+        except ValueError:
+            pass
+    return out
+
+
+def write(path, sc, out, overwrite=False):
+    with h5io.atomic_h5(path, overwrite) as f:
+        h5io.write_header(f, "fsrsim/boundmap", "boundmap", "simulation", sc, None,
+                          extra=dict(time_sigma=out["summary"]["time_sigma"],
+                                     model=out["summary"]["model"]))
+        g = f.create_group("boundmap")
+        h5io.put(g, "across_m", out["across_m"], "m", "horizontal offset of the trajectory "
+                 "to the left of its track (attribute across_axis_enu)", ["across"])
+        g["across_m"].attrs["across_axis_enu"] = out["summary"]["across_axis_enu"]
+        h5io.put(g, "up_m", out["up_m"], "m", "vertical offset of the trajectory", ["up"])
+        for c, what in (("plane", "the paper's plane (paper, wls, gls, mlplane)"),
+                        ("3d", "3-D (line3d, ml3d)")):
+            h5io.put(g, f"std_{c}", out["std"][c], "m, m/s, m/s^2",
+                     f"bound (1 sigma) of position at the first crossing (E, N, U), velocity "
+                     f"there, acceleration; {what}; NaN: not enough crossings, inf: "
+                     "unobservable", ["up", "across", "state"])
+        h5io.put(g, "crossing_time_s", out["crossing_time_s"], "s",
+                 "true crossing time of each pair (NaN: not crossed)",
+                 ["up", "across", "tx", "rx"])
+        h5io.put(g, "sigma_s", out["sigma_s"], "s", "crossing-time sigma the bound used",
+                 ["up", "across", "tx", "rx"])
+        h5io.put(g, "miss_m", out["miss_m"], "m", "miss distance of each crossed pair "
+                 "(closest approach to the baseline)", ["up", "across", "tx", "rx"])
+        h5io.put(g, "n_crossed", out["n_crossed"].astype(np.int64), "1",
+                 "pairs crossed", ["up", "across"])
+        h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")
+
+
+def figure(out, path, title=""):
+    from .plots import _plt
+
+    plt = _plt()
+    e, n = out["across_m"], out["up_m"]
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
+    s = out["std"]["plane"]
+    panels = ((np.hypot(s[..., 0], s[..., 1]), "horizontal position sigma (m), plane"),
+              (s[..., 2], "up sigma (m), plane"),
+              (out["n_crossed"].astype(float), "pairs crossed"))
+    ext = [e[0], e[-1], n[0], n[-1]] if e.size > 1 and n.size > 1 else None
+    for a, (z, label) in zip(ax, panels):
+        zz = np.where(np.isfinite(z), z, np.nan)
+        if label.endswith("plane"):  # sigmas span decades: their logarithm
+            with np.errstate(divide="ignore", invalid="ignore"):
+                zz = np.log10(zz)
+            label = "log10 " + label
+        if ext is None:
+            a.plot(e if e.size > 1 else n, zz.ravel(), "C0o-")
+            a.set_xlabel("across-track offset (m)" if e.size > 1 else "up offset (m)")
+            a.set_ylabel(label)
+        else:
+            im = a.imshow(zz, origin="lower", extent=ext, aspect="auto", cmap="viridis")
+            fig.colorbar(im, ax=a)
+            a.set_xlabel("across-track offset (m, left of the track)")
+            a.set_ylabel("up offset (m)")
+            a.set_title(label, fontsize=9)
+    fig.suptitle(title or f"motion bound over the trajectory's offset (crossing-time sigma: "
+                 f"{out['summary']['time_sigma']})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

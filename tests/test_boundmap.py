@@ -1,0 +1,95 @@
+"""`fsr boundmap`: the motion bound over the trajectory's offsets (pipeline/boundmap.py)."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from pipeline import boundmap, cli, config
+from pipeline import crlb as crlbstage
+
+from conftest import SCENARIOS
+
+RUN = SCENARIOS / "paper_run.toml"
+T3 = SCENARIOS / "paper_table3.toml"
+
+
+def test_scenario_sigma_at_zero_offset_is_the_monte_carlo_bound(tmp_path, capsys):
+    """With the scenario's crossing-time sigma, the map at offset 0 is the bound that `fsr
+    montecarlo` reports for the same scenario (Table 3: z 208 m), and with time errors
+    alone the bound is linear in the sigma (a closed form of the Fisher information:
+    F = H^T H / sigma^2)."""
+    sc = config.load(T3)
+    out = boundmap.run(sc, [0.0], [0.0], "scenario", progress=False)
+    mc_out = tmp_path / "mc.h5"
+    assert cli.main(["montecarlo", str(T3), "--trials", "100", "--method", "paper", "-o",
+                     str(mc_out), "--json"]) == 0
+    capsys.readouterr()
+    with h5py.File(mc_out) as f:
+        want = f["crlb/plane_std"][0]
+    z = out["std"]["plane"][0, 0, 2]
+    assert z == pytest.approx(208.0, abs=1.0), z
+    np.testing.assert_allclose(out["std"]["plane"][0, 0], want, rtol=1e-9)
+    ov = [("errors.receiver_pos_m", "0.0"), ("errors.transmitter_pos_m", "0.0")]
+    a = boundmap.run(config.load(T3, ov + [("errors.crossing_time_s", "1e-4")]), [0.0],
+                     [0.0], progress=False)["std"]["plane"][0, 0]
+    b = boundmap.run(config.load(T3, ov + [("errors.crossing_time_s", "3e-4")]), [0.0],
+                     [0.0], progress=False)["std"]["plane"][0, 0]
+    np.testing.assert_allclose(b, 3 * a, rtol=1e-6)
+
+
+def test_signal_sigma_is_each_pairs_crossing_time_bound():
+    """With the signal-level sigma, each pair's sigma at offset 0 is the bound `fsr crlb`
+    states for that pair (B3I, A320, 45 dB-Hz: 0.41 ms on the paper's scenario), and a
+    trajectory passing 100 m beside the baselines, outside their Fresnel zones (about
+    40 m), is timed far worse on every pair (the signature's across-track integral
+    cancels)."""
+    sc = config.load(RUN)
+    out = boundmap.run(sc, [-100.0, 0.0, 100.0], [0.0], "signal", progress=False)
+    sig = out["sigma_s"][0]
+    assert np.all(np.isfinite(sig[1])) and out["n_crossed"][0, 1] == 6
+    for n in range(2):
+        for k in range(3):
+            r = crlbstage.run(sc, [45.0], 1, 0, pair=f"{sc.tx_id[n]},{sc.rx_id[k]}",
+                              progress=False)
+            assert sig[1, n, k] == pytest.approx(r["points"][0]["crlb_s"], rel=1e-9)
+    assert np.all((sig[1] > 3.5e-4) & (sig[1] < 4.7e-4)), sig[1]
+    assert np.all(sig[0] > 2 * sig[1]) and np.all(sig[2] > 2 * sig[1]), sig
+    # and the map's position bound follows: worst where the pairs are timed worst
+    h = np.hypot(out["std"]["plane"][0, :, 0], out["std"]["plane"][0, :, 1])
+    assert h[1] < h[0] and h[1] < h[2], h
+
+
+def test_offsets_beyond_the_forward_scatter_region_cross_nothing():
+    """Far beside the baselines (beyond 10 degrees from the receiver, the scene's
+    forward-scatter region) nothing is crossed and nothing is bounded (NaN)."""
+    sc = config.load(T3)
+    out = boundmap.run(sc, [0.0, 5000.0], [0.0], progress=False)
+    assert out["n_crossed"][0, 0] == 6 and out["n_crossed"][0, 1] == 0
+    assert np.all(np.isnan(out["std"]["plane"][0, 1]))
+    assert np.all(np.isfinite(out["std"]["plane"][0, 0]))
+
+
+def test_boundmap_command(tmp_path, capsys):
+    o = tmp_path / "bm.h5"
+    rc = cli.main(["boundmap", str(T3), "--across-m=-50:50:3", "--up-m", "0,500", "-o",
+                   str(o), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and s["plane_horizontal_pos_std_m"]["bounded"] == 6
+    assert (tmp_path / "bm.png").is_file()
+    with h5py.File(o) as f:
+        assert f.attrs["schema"] == "fsrsim/boundmap"
+        assert f["boundmap/std_plane"].shape == (2, 3, 9)
+        assert f["boundmap/sigma_s"].shape == (2, 3, 2, 3)
+    assert cli.main(["inspect", str(o)]) == 0
+    capsys.readouterr()
+    # refused before any work: an existing output, a bad axis (exit 2, named)
+    before = o.read_bytes()
+    assert cli.main(["boundmap", str(T3), "-o", str(o)]) == 2
+    assert "exists" in capsys.readouterr().err and o.read_bytes() == before
+    for bad, words in (("--across-m=1:2", "--across-m"), ("--up-m=a,b", "--up-m"),
+                       ("--up-m=0:1:2.5", "--up-m"), ("--across-m=nan", "--across-m")):
+        p = tmp_path / "bad.h5"
+        assert cli.main(["boundmap", str(T3), bad, "-o", str(p)]) == 2
+        assert words in capsys.readouterr().err and not p.exists()
