@@ -146,13 +146,27 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     g = threshold(p_fa, power.size, n_noncoh)
     m = float(metric_grid[i, k])
     q = fs_hz / sig.chip_rate_hz
-    alt = tuple((f, kk, mm, fine_code_phase(power[ii], kk, q)) for ii, f, kk, mm in
+    n_s = blk * n_noncoh  # samples integrated
+
+    # where the replica's chips start within the samples: chip j's first sample s_j lies
+    # c_j = s_j - j q after its edge (0 at a whole q; just under 1 just above a whole q)
+    idx = np.floor(np.arange(blk) * (sig.chip_rate_hz / fs_hz))
+    first = np.flatnonzero(np.diff(idx)) + 1
+    lag = float(np.mean(first - idx[first] * q)) if first.size else 0.0
+
+    def fine_at(ii, kk):
+        # how far the chip edges move through the sample grid over the integration: the
+        # rate's own slip (q - round(q) a chip) and the code Doppler
+        walk = abs(q - round(q)) * n_s / q + abs(dopplers[ii] / sig.carrier_hz) * n_s
+        return fine_code_phase(power[ii], kk, q, walk, lag)
+
+    alt = tuple((f, kk, mm, fine_at(ii, kk)) for ii, f, kk, mm in
                 _local_peaks(metric_grid, g, i, k, dopplers)) if m > g else ()
-    fine = fine_code_phase(power[i], int(k), q)
+    fine = fine_at(i, int(k))
     return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g, alt, fine)
 
 
-def fine_code_phase(row, k, samples_per_chip):
+def fine_code_phase(row, k, samples_per_chip, edge_walk_samples=None, replica_lag=0.0):
     """The code phase between the samples, from the peak cell k of one Doppler's row of
     powers (n_per,) and its two neighbours (circular).
 
@@ -160,16 +174,24 @@ def fine_code_phase(row, k, samples_per_chip):
     the epoch; sampled at a delay delta (samples) from cell k, the amplitudes a(k - 1),
     a(k), a(k + 1) (the noise's mean power, the row's median, taken off) give
     delta = (a+ - a-) / (2 (a0 - min(a+, a-))), exact for the triangle (q > 1.5) and within
-    [-1/2, 1/2]. At a whole number of samples a chip (an unfiltered signal) the sampled
-    correlation does not change while the epoch moves through the sample before cell k
-    (sample n holds the chip that started at or before it: the cell is the epoch rounded
-    up), and the estimate is that sample's middle, k - 1/2."""
+    [-1/2, 1/2]. That needs the chip edges to fall at every phase of the sample grid over
+    the integration. Where they do not, at a whole number of samples a chip or within
+    about 1 / n_chips of one (an unfiltered signal: edge_walk_samples, how far the edges
+    move through the grid over the integration, below 1), the sampled correlation does not
+    change while the epoch moves through a sample: the one whose end is where the replica's
+    chips start (sample n holds the chip that started at or before it), and the estimate is
+    its middle, k + replica_lag - 1/2, replica_lag the mean delay (samples) from the
+    replica's chip edges to their first samples (0 at a whole q, where the cell is the epoch
+    rounded up; just under 1 just above a whole q, where it is a sample less).
+    edge_walk_samples None: the rate's own, infinite unless q is whole (to 1e-9)."""
     n = row.size
     noise = float(np.median(row))
     a_m, a0, a_p = (np.sqrt(max(float(row[(k + d) % n]) - noise, 0.0)) for d in (-1, 0, 1))
     q = float(samples_per_chip)
-    if abs(q - round(q)) < 1e-9:
-        return k - 0.5
+    walk = (0.0 if abs(q - round(q)) < 1e-9 else np.inf) if edge_walk_samples is None \
+        else float(edge_walk_samples)
+    if walk < 1.0:
+        return k + float(replica_lag) - 0.5
     den = 2.0 * (a0 - min(a_m, a_p))
     delta = (a_p - a_m) / den if den > 0 else 0.0
     return k + float(np.clip(delta, -0.5, 0.5))

@@ -634,17 +634,24 @@ def test_fine_code_phase_between_the_samples(fs):
     assert np.sqrt(np.mean(err ** 2)) < 0.15 and np.max(np.abs(err)) < 0.3, err
 
 
-def test_fine_code_phase_at_whole_samples_a_chip():
-    """At 4 samples a chip (4.092 Msps, unfiltered) the sampled correlation does not move
-    while the epoch crosses the sample before the cell: the estimate is that sample's
-    middle, within half a sample of the truth at every fraction."""
-    fs = 4.092e6
+@pytest.mark.parametrize("fs", [4.092e6, 4.0920004e6, 4.0919996e6])
+def test_fine_code_phase_at_whole_samples_a_chip(fs):
+    """At 4 samples a chip (4.092 Msps, unfiltered), and within 1 / n_chips of it (a clock
+    0.1 ppm off either way), the chip edges keep one phase of the sample grid over the 10 ms,
+    and the sampled correlation does not move while the epoch crosses a sample: the
+    estimate is that sample's middle, within half a sample of the truth at every fraction.
+    (Just above a whole rate the replica's chips start a sample late, so the cell is a
+    sample less: the fine phase had been a sample off there, rms 1.03 at 0.1 ppm. At
+    10 ppm, 4.09204 Msps, the edges walk 0.4 sample over the 10 ms: between the regimes,
+    errors up to 0.63 sample.)"""
+    err = []
     for j, frac in enumerate(np.linspace(0.05, 0.95, 10)):
         k = 300.0 + frac
         r = search(_gps_record(fs, 10, k0_s=k / fs, cn0=45.0, seed=j), fs, "gps-l1ca", 7,
                    doppler_max_hz=3000.0)
-        assert r.code_phase_samples == 301  # the epoch rounded up
-        assert r.code_phase_fine_samples == 300.5
+        err.append(r.code_phase_fine_samples - k)
+    assert np.max(np.abs(err)) <= 0.5 + 0.02, err
+    assert abs(np.mean(err)) < 0.1, err  # (uniform over the sample: mean 0)
 
 
 @needs_rec
