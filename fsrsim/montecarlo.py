@@ -243,12 +243,14 @@ def signal_chunk(payload):
                                      chirp_slope=p.get("chirp_slope", True),
                                      code_chip_ratio=p.get("code_chip_ratio"),
                                      **p.get("prior", {}))
-                if d.detected and np.isfinite(d.time_s) and np.isfinite(d.sigma_s):
+                if d.detected and np.isfinite(d.time_s):  # (a failed fit: sigma NaN)
                     times[j, a, b] = d.time_s
                     sigmas[j, a, b] = d.sigma_s
         rx, tx = surveyed_stations(p["seed"], i0 + j, p["rx_pos_m"], p["tx_pos_m"],
                                    p["rx_sigma_m"], p["tx_sigma_m"])
-        ok = np.isfinite(times[j])
+        # the estimators take the detections with a sigma, as `fsr estimate` does (a failed
+        # fit's detection had been dropped as a miss: pd and sigma_missing were wrong)
+        ok = np.isfinite(times[j]) & np.isfinite(sigmas[j])
         cr = single(tx, rx, np.where(ok, times[j], np.nan), np.where(ok, sigmas[j], 1.0),
                     p["rx_sigma_m"], p["tx_sigma_m"], p["tx_vel_mps"], tx_id, rx_id)
         # the estimates are scored where they cross the true first pair's baseline (the

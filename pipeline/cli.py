@@ -134,6 +134,10 @@ def cmd_montecarlo(args):
     trials = sc.montecarlo["trials"] if args.trials is None else args.trials
     _check_trials_workers(trials, args.workers)
     seed = sc.seed if args.seed is None else args.seed
+    if (args.seed is not None and args.sweep
+            and cfgmod.parse_sweep(args.sweep)[0] == mcstage.SEED_KEY):
+        raise cfgmod.ConfigError(f"--seed and --sweep {mcstage.SEED_KEY}: both set the root "
+                                 "seed; give one")
     sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
     if sweep is not None:
         # validate every point's scenario before any work
@@ -167,6 +171,8 @@ def _check_outputs(args, paths, inputs=()):
     res = [Path(p).resolve() for p in paths]
     if len(set(res)) != len(res):
         raise cfgmod.ConfigError(f"outputs {', '.join(map(str, paths))}: the same file twice")
+    for q in inputs:  # (a missing input had raised FileNotFoundError here, exit 1, when
+        h5io.check_input_file(q)  # the output existed: the --overwrite rerun)
     for p in paths:
         for q in inputs:
             if Path(p).exists() and os.path.samefile(p, q):
@@ -267,6 +273,9 @@ def cmd_estimate(args):
     est = eststage.from_detections(d, args.method, args.model, args.alpha)
     s = eststage.summary(d, est)
     h5io.write_estimate(args.output, d, est, s, args.overwrite, parent_path=args.detections)
+    if s["left_out"]:
+        print(f"warning: {', '.join(s['left_out'])}: detected without a 1-sigma (the fit "
+              "failed): left out of the estimate", file=sys.stderr)
     s["output"] = str(args.output)
     human = [f"method {s['method']} (model {s['model']}), t_ref = {s['t_ref_s']:.6f} s",
              "pos_m   " + " ".join(f"{x:12.3f}" for x in s["pos_m"]) + "   1-sigma "

@@ -9,10 +9,29 @@ from fsrsim.estimators import GeometryError, estimate, single
 from fsrsim.geometry import target_state
 
 
+def usable(d):
+    """The detections the estimators take: detected with a finite time and a finite,
+    non-negative 1-sigma. A detection whose fit failed (the matched filter's time, sigma
+    NaN: `fsrsim.detection.Detection`) has no weight to give, and is left out (named in the
+    summary's ``left_out``); until session 15 it made the whole estimate fail."""
+    sig = np.asarray(d["crossing_time_sigma_s"], float)
+    with np.errstate(invalid="ignore"):
+        return (np.asarray(d["detected"], bool) & np.isfinite(d["crossing_time_s"])
+                & np.isfinite(sig) & (sig >= 0))
+
+
+def left_out(d):
+    """Ids 'TX-RX' of the detections `usable` leaves out."""
+    bad = np.asarray(d["detected"], bool) & ~usable(d)
+    return [f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(bad)]
+
+
 def from_detections(d, method, model, alpha=0.01):
-    """The estimate (B = 1) of a detections dict (``h5io.read_detections``)."""
-    t = np.where(d["detected"], d["crossing_time_s"], np.nan)
-    sig = np.where(d["detected"], d["crossing_time_sigma_s"], 0.0)
+    """The estimate (B = 1) of a detections dict (``h5io.read_detections``), from its
+    `usable` detections."""
+    ok = usable(d)
+    t = np.where(ok, d["crossing_time_s"], np.nan)
+    sig = np.where(ok, d["crossing_time_sigma_s"], 0.0)
     cr = single(d["tx_pos_m"], d["rx_pos_m"], t, sig, d["rx_pos_sigma_m"], d["tx_pos_sigma_m"],
                 d["tx_vel_mps"], d["tx_id"], d["rx_id"])
     try:
@@ -29,7 +48,8 @@ def summary(d, est):
              acc_mps2=est.acc_mps2[0].tolist(), cov=est.cov[0].tolist(),
              std_pos_m=np.sqrt(np.diag(est.cov[0])[0:3]).tolist(),
              chi2=float(est.chi2[0]), dof=int(est.dof),
-             used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)])
+             used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)],
+             left_out=left_out(d))
     tr = d.get("truth")
     if tr is not None and not ("crossing_time_s" in tr and "target_pos_m" in tr):
         tr = None  # (a partial truth: no first crossing or no state to score against)

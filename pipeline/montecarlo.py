@@ -62,6 +62,17 @@ def sweep_points(base: Scenario, raw: dict, sweep, methods, model):
     return names, model, values, points
 
 
+SEED_KEY = "scenario.seed"
+
+
+def point_seeds(points, seed, sweep):
+    """The root seed of each point: its own scenario's under ``--sweep scenario.seed=...``
+    (independent replicates; every point had drawn the same trials), else `seed`."""
+    if sweep is not None and sweep[0] == SEED_KEY:
+        return [int(p["sc"].seed) for p in points]
+    return [seed] * len(points)
+
+
 def sweep_scenarios(base: Scenario, raw: dict, sweep):
     """The scenario of each sweep point (the base alone when there is no sweep)."""
     if sweep is None:
@@ -99,7 +110,9 @@ def run(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, methods="
     names, model, values, points = sweep_points(base, raw, sweep, methods, model)
     sizes = mc.chunk_sizes(trials, base.montecarlo["chunk_trials"])
     alpha = base.estimate["alpha"]
-    tasks = [((pi, ci), (pt["net"], pt["tr"], pt["err"], pt["ok"], model, seed, ci, n, alpha))
+    seeds = point_seeds(points, seed, sweep)
+    tasks = [((pi, ci), (pt["net"], pt["tr"], pt["err"], pt["ok"], model, seeds[pi], ci, n,
+                         alpha))
              for pi, pt in enumerate(points) for ci, n in enumerate(sizes)]
     ck = None
     if checkpoint is not None:
@@ -154,7 +167,8 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
 
     names, model, values, points = sweep_points(base, raw, sweep, methods, model)
     sizes = mc.chunk_sizes(trials, base.montecarlo["signal_chunk_trials"])
-    for pt in points:
+    seeds = point_seeds(points, seed, sweep)
+    for pi, pt in enumerate(points):
         sc, err, tr, ok = pt["sc"], pt["err"], pt["tr"], pt["ok"]
         spec = sc.sim_spec("correlator")
         scene = sc.scene()
@@ -174,7 +188,7 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
                        rx_pos_m=sc.rx_pos_m, tx_pos_m=sc.tx_pos_m, tx_vel_mps=sc.tx_vel_mps,
                        rx_sigma_m=float(err.receiver_pos_m),
                        tx_sigma_m=float(err.transmitter_pos_m), methods=sorted(ok),
-                       model=model, alpha=base.estimate["alpha"], seed=seed,
+                       model=model, alpha=base.estimate["alpha"], seed=seeds[pi],
                        t_first_s=tr.t_first_s,
                        first_pair=tuple(int(i) for i in np.unravel_index(
                            np.nanargmin(np.where(np.isfinite(tr.crossing_time_s),
@@ -214,11 +228,11 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     st = mc.detection_stats(e, det_s, axis=1)
     bias, rmse, msig, nmiss = st["bias_s"], st["rmse_s"], st["mean_sigma_s"], st["sigma_missing"]
     pd = np.mean(np.isfinite(det_t), axis=1)  # a pair that is not crossed: its false alarms
-    # the motion bound with the detector's own timing errors (RMS against the truth; a pair
-    # never detected contributes nothing: 1 s)
+    # the motion bound with the detector's own timing errors (RMS against the truth); a pair
+    # never detected is not a measurement (NaN: left out of the bound; it had been counted
+    # as a 1 s one, which kept a bound of 76 km where nothing was detected)
     for pi, p in enumerate(points):
-        ct = np.where(np.isfinite(rmse[pi]), rmse[pi], 1.0)
-        p["err"] = mc.Errors(ct, p["err"].receiver_pos_m, p["err"].transmitter_pos_m)
+        p["err"] = mc.Errors(rmse[pi], p["err"].receiver_pos_m, p["err"].transmitter_pos_m)
     out = _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base,
                     nan_ok=True)
     out["signal"] = dict(detected_time_s=det_t, detected_sigma_s=det_s, true_time_s=tc,
@@ -263,10 +277,26 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                                  f"{np.linalg.norm(sc.target_acc_mps2):g} m/s^2; no bound "
                                  "(the estimates are biased)")
                 continue
+            ct = np.broadcast_to(np.asarray(p["err"].crossing_time_s, float),
+                                 tr.crossing_time_s.shape)
+            used = np.where(np.isfinite(ct), tr.crossing_time_s, np.nan)
+            if not np.any(np.isfinite(used)):
+                if constraint == "plane":
+                    notes.append(f"point {pi}: no pair was ever detected; no bound")
+                continue
+            if constraint == "plane":
+                off = _off_plane(sc, used)
+                if off is not None:
+                    notes.append(f"point {pi}: the true trajectory is {off[0]:.3g} m off the "
+                                 f"stations' plane (its crossing times {off[1] * 1e3:.3g} ms "
+                                 "from those of its projection): no plane bound, and no "
+                                 "efficiency for the plane's methods (their model does not "
+                                 "hold)")
+                    continue
             try:
                 r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, sc.target_pos_m,
-                                sc.target_vel_mps, sc.target_acc_mps2, 0.0, tr.crossing_time_s,
-                                p["err"].crossing_time_s, p["err"].receiver_pos_m,
+                                sc.target_vel_mps, sc.target_acc_mps2, 0.0, used,
+                                ct, p["err"].receiver_pos_m,
                                 p["err"].transmitter_pos_m, model=crlb_model,
                                 constraint=constraint)
                 std[pi] = r["std"]
@@ -306,6 +336,19 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
             notes.append("line3d: no efficiency (it assumes the target meets every "
                          "baseline, which the 3-D bound does not)")
         solved = np.isfinite(th[..., 0])
+        frac = np.mean(solved, axis=1)
+        for pi, p in enumerate(points):
+            zero = _all_errors_zero(p["err"])
+            if zero or (nan_ok and 0 < frac[pi] < MIN_SOLVED_FOR_EFFICIENCY):
+                eff[pi] = np.nan
+                if zero and m == names[0]:
+                    notes.append(f"point {pi}: every error sigma is 0, so the bound is the "
+                                 "solver's floor and the RMSE rounding: no efficiency")
+                elif not zero:
+                    notes.append(f"point {pi}: {m} solved {frac[pi]:.0%} of the trials; its "
+                                 "RMSE is over those alone (a selected sample) and no "
+                                 "efficiency is given below "
+                                 f"{MIN_SOLVED_FOR_EFFICIENCY:.0%}")
         cv_frac = np.sum(cv & solved, axis=1) / np.maximum(np.sum(solved, axis=1), 1)
         for pi in np.flatnonzero(~np.any(solved, axis=1)):
             if m in points[pi]["ok"]:
@@ -317,6 +360,8 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
     refused = {m: why for p in points for m, why in p["refused"].items()}
     primary = next(m for m in names if m in out["methods"])
     summary = dict(trials=trials, seed=seed, sweep=None if sweep is None else sweep[0],
+                   point_seeds=point_seeds(points, seed, sweep)
+                   if sweep is not None and sweep[0] == SEED_KEY else None,
                    primary_method=primary, model=model,
                    points=_points(out, primary), refused=refused,
                    methods={m: _points(out, m) for m in out["methods"]}, notes=notes,
@@ -327,6 +372,48 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
     out["summary"] = summary
     out["scenarios"] = [p["sc"] for p in points]
     return out
+
+
+MIN_SOLVED_FOR_EFFICIENCY = 0.9
+OFF_PLANE_TOL_S = 1e-6  # a projection that moves a crossing by more is another trajectory
+
+
+def _all_errors_zero(err):
+    return all(np.all(np.asarray(x, float) == 0) for x in (
+        err.crossing_time_s, err.receiver_pos_m, err.transmitter_pos_m))
+
+
+def _off_plane(sc, used):
+    """(distance m, largest crossing-time change s) when the true trajectory is off the
+    plane of the stations of the used pairs by enough to move a crossing by more than
+    OFF_PLANE_TOL_S once projected on it (the plane bound is of that projection), else
+    None."""
+    from fsrsim.estimators import plane_basis
+    from fsrsim.geometry import PairGeometry, crossing_times_s
+
+    n_idx, k_idx = np.nonzero(np.isfinite(used))
+    if np.unique(k_idx).size < 2:
+        return None  # (no plane: the plane bound refuses it by itself)
+    tx, rx = np.asarray(sc.tx_pos_m, float), np.asarray(sc.rx_pos_m, float)
+    txv = np.asarray(sc.tx_vel_mps, float)
+    o, ex, ey = (x[0] for x in plane_basis(rx[np.unique(k_idx)][None],
+                                           (tx + txv * np.nanmean(used))[np.unique(n_idx)][None]))
+    nrm = np.cross(ex, ey)
+    p, v, a = (np.asarray(x, float) for x in (sc.target_pos_m, sc.target_vel_mps,
+                                              sc.target_acc_mps2))
+
+    def proj(x, point):
+        return x - ((x - o) @ nrm) * nrm if point else x - (x @ nrm) * nrm
+    geom = PairGeometry(tx, txv, rx)
+    t1 = crossing_times_s(geom, proj(p, True), proj(v, False), proj(a, False), 0.0, 0.0,
+                          float(np.nanmax(used)) + 10.0)
+    with np.errstate(invalid="ignore"):
+        dt = np.abs(np.where(np.isfinite(used), t1 - used, 0.0))
+    dt = np.where(np.isnan(dt), np.inf, dt)  # a crossing the projection loses
+    worst = float(np.max(dt))
+    if worst <= OFF_PLANE_TOL_S:
+        return None
+    return float(abs((p - o) @ nrm)), worst
 
 
 def _l(x):

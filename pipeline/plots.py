@@ -147,12 +147,21 @@ def sweep_figure(out, path, title=""):
     for a in ax:
         a.set_xlabel(label)
         a.grid(alpha=0.3)
-        a.legend(fontsize=7)
+        _legend(a, fontsize=7)
     fig.suptitle(f"{title}  ({s['trials']} trials, seed {s['seed']})", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _legend(a, **kw):
+    """A legend where something is drawn; else a word that nothing is (no solved trial, no
+    bound: matplotlib warns on an empty legend, which failed the command under -W error)."""
+    if a.get_legend_handles_labels()[0]:
+        a.legend(**kw)
+    else:
+        a.text(0.5, 0.5, "no solved trial", ha="center", va="center", transform=a.transAxes)
 
 
 def point_figure(out, path, title=""):
@@ -169,13 +178,15 @@ def point_figure(out, path, title=""):
             ax[j].hist(err[:, j], bins=60, range=(-lim, lim), histtype="step",
                        label=f"{m} (RMSE {rr['rmse'][0, j]:.3g} m)")
     for j, c in enumerate("xyz"):
-        b = out["crlb"]["plane"][0, j]
-        if np.isfinite(b):
-            ax[j].axvline(b, color="k", ls="--", lw=1, label=f"+-CRLB plane {b:.3g} m")
-            ax[j].axvline(-b, color="k", ls="--", lw=1)
+        for kind in ("plane", "3d"):  # (no plane bound for a truth off the plane)
+            b = out["crlb"][kind][0, j]
+            if np.isfinite(b):
+                ax[j].axvline(b, color="k", ls="--", lw=1, label=f"+-CRLB {kind} {b:.3g} m")
+                ax[j].axvline(-b, color="k", ls="--", lw=1)
+                break
         ax[j].set_xlabel(f"error of {c}0 at the first crossing (m)")
         ax[j].set_ylabel("trials")
-        ax[j].legend(fontsize=7)
+        _legend(ax[j], fontsize=7)
         ax[j].grid(alpha=0.3)
     fig.suptitle(f"{title}  ({s['trials']} trials, seed {s['seed']})", fontsize=10)
     fig.tight_layout()

@@ -830,3 +830,47 @@ def test_flags_ids_and_units_checked(tmp_path, capsys):
     sc.write_text(T3.read_text().replace('id = "R2"', 'id = "R/2"'))
     rc, _, err = run(capsys, "simulate", sc, "-o", tmp_path / "s.h5", "--quiet")
     assert rc == 2 and "'R/2'" in err, err
+
+
+def test_signal_level_without_detections_reports_no_bound(tmp_path, capsys):
+    """At 30 dB-Hz the paper's scenario detects nothing: no trial solved, and no bound (a
+    never-detected pair had been counted as a 1 s measurement: a z0 "bound" of 76 km at
+    34 dB-Hz), with notes saying so."""
+    rc, out, err = run(capsys, "montecarlo", SCENARIOS / "paper_run.toml", "--level", "signal",
+                       "--trials", "2", "--method", "paper", "--workers", "1", "--quiet",
+                       "--json", "--set", "signal.cn0_dbhz=25", "-o", tmp_path / "m.h5")
+    assert rc == 0, err
+    s = json.loads(out)
+    assert all(p["pd"] == 0.0 for p in s["detection"][0]["pairs"])
+    assert s["crlb"]["plane"][0]["std_pos_m"] == [None, None, None]
+    assert any("no pair was ever detected" in n for n in s["notes"])
+
+
+def test_signal_level_keeps_a_detection_whose_fit_failed(tmp_path, monkeypatch, a320_t3):
+    """A detection whose fit failed (the matched filter's time, sigma NaN) is a detection:
+    it counts in pd and in sigma_missing (it had been dropped as a miss: pd 0,
+    sigma_missing always 0); the estimators leave it out, as `fsr estimate` does."""
+    import dataclasses
+    import tomllib
+
+    from fsrsim import detection
+    from pipeline import montecarlo as mcstage
+    from pipeline.config import load
+
+    real = detection.detect
+    calls = []
+
+    def failing(t, y, *a, **kw):
+        d = real(t, y, *a, **kw)
+        calls.append(1)
+        if len(calls) % 6 == 1:  # the first pair of every trial
+            d = dataclasses.replace(d, sigma_s=float("nan"))
+        return d
+
+    monkeypatch.setattr(detection, "detect", failing)
+    sc = load(a320_t3)
+    out = mcstage.run_signal(sc, tomllib.loads(sc.text), 2, 1, None, "gls", None, workers=1,
+                             progress=False)
+    sig = out["signal"]
+    assert sig["pd"][0, 0, 0] == 1.0 and sig["sigma_missing"][0, 0, 0] == 2
+    assert np.all(sig["sigma_missing"][0].ravel()[1:] == 0)

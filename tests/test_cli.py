@@ -276,3 +276,21 @@ def test_mean_sigma_text_counts_the_detections_without_one():
     assert _sigma_ms(dict(mean_sigma_s=1.234e-3, sigma_missing=2)) == "1.23; 2 without"
     assert _sigma_ms(dict(mean_sigma_s=None, sigma_missing=3)) == "n/a; 3 without"
     assert _sigma_ms(dict(mean_sigma_s=2e-3)) == "2"  # a summary written before the count
+
+
+def test_missing_input_with_an_existing_output_exits_2(tmp_path, capsys):
+    """A missing input named, exit 2, when the output already exists (the usual
+    --overwrite rerun): it had raised FileNotFoundError in the outputs' check, exit 1."""
+    out = tmp_path / "o.h5"
+    out.write_bytes(b"keep")
+    st = tmp_path / "st.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    for argv in (["detect", str(tmp_path / "none.h5"), "-o", str(out), "--overwrite"],
+                 ["estimate", str(tmp_path / "none.h5"), "-o", str(out), "--overwrite"],
+                 ["ingest", str(tmp_path / "none.dat"), "--signal", "gps-l1ca",
+                  "--sample-rate-hz", "4e6", "--stations", str(st), "-o", str(out),
+                  "--overwrite"]):
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "none." in err and "no such file" in err, err
+        assert out.read_bytes() == b"keep"

@@ -103,3 +103,46 @@ def test_detection_stats_count_the_detections_without_a_sigma():
     assert none["sigma_missing"] == 0
     with pytest.raises(ValueError, match="shape"):
         detection_stats(np.zeros(3), np.zeros(4))
+
+
+def test_plane_bound_refused_for_a_truth_off_the_stations_plane():
+    """network_4x4's truth is 30 m off the plane of its stations: the plane bound would be
+    of the projected trajectory, whose crossings are 1 ms (one sigma) from the truth's, and
+    the plane methods were scored against it (mlplane z0 "efficiency" 1.05 with x, y 23 x
+    the bound). Now no plane bound, no plane efficiency, a note; the 3-D bound stays, and
+    Table 3's coplanar truth keeps its plane bound."""
+    out = _run("network_4x4", 50, "paper,ml3d")
+    assert np.all(np.isnan(out["crlb"]["plane"][0]))
+    assert np.all(np.isfinite(out["crlb"]["3d"][0][:3]))
+    assert np.all(np.isnan(out["methods"]["paper"]["efficiency"][0]))
+    assert any("off the stations' plane" in n for n in out["summary"]["notes"])
+    t3 = _run("paper_table3", 50, "paper")
+    assert np.all(np.isfinite(t3["crlb"]["plane"][0]))
+    assert not any("off the stations' plane" in n for n in t3["summary"]["notes"])
+
+
+def test_no_efficiency_where_every_error_is_zero():
+    """With every sigma zero the bound is the solver's 1 ns floor and the RMSE rounding: the
+    efficiency had been stored there (5 to 1040); now NaN with a note, the other point's
+    kept."""
+    ov = [("errors.receiver_pos_m", "0.0"), ("errors.transmitter_pos_m", "0.0")]
+    out = _run("paper_table3", 50, "paper", ov, ("errors.crossing_time_s", [0.0, 3e-4]))
+    eff = out["methods"]["paper"]["efficiency"]
+    assert np.all(np.isnan(eff[0])) and np.all(np.isfinite(eff[1]))
+    assert any("every error sigma is 0" in n for n in out["summary"]["notes"])
+
+
+def test_seed_sweep_draws_independent_replicates():
+    """--sweep scenario.seed=1,2: each point draws from its own root seed (every point had
+    drawn the same trials from the base seed: bit-identical points); point i equals a run
+    with that seed."""
+    sc = load(SCENARIOS / "paper_table3.toml")
+    raw = tomllib.loads(sc.text)
+    sw = mcstage.run(sc, raw, 60, 7, ("scenario.seed", [1, 2]), "paper", "ca", 1,
+                     progress=False)
+    th = sw["methods"]["paper"]["theta"]
+    assert not np.array_equal(th[0], th[1])
+    for i, s in enumerate((1, 2)):
+        one = mcstage.run(sc, raw, 60, s, None, "paper", "ca", 1, progress=False)
+        np.testing.assert_array_equal(th[i], one["methods"]["paper"]["theta"][0])
+    assert sw["summary"]["point_seeds"] == [1, 2]
