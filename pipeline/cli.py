@@ -561,8 +561,8 @@ def cmd_detect(args):
     obj = detstage.summary(c, det)
     obj["output"] = str(args.output)
     obj.update(prior, accel_over_v_limit_per_s=_prior_limit(prior))
-    for w in detstage.taper_warnings(c) + detstage.phase_warnings(c, det):  # (stderr: the
-        print(f"fsr detect: {w}", file=sys.stderr)  # JSON stays on stdout)
+    for w in detstage.warnings_of(c, det):  # (stderr: the JSON stays on stdout)
+        print(f"fsr detect: {w}", file=sys.stderr)
     human = [f"stated prior {_prior_text(prior)}"] if _prior_text(prior) else []
     for r in obj["crossings"]:
         if r["detected"]:
@@ -605,7 +605,7 @@ def _chain_common(args, folder, corr, with_corr, prior):
                                                   final_folder=args.out,
                                                   workers=args.workers, **prior)
     obj = chain.summary(c, d, det, s, why)
-    for w in detstage.taper_warnings(c) + detstage.phase_warnings(c, det):
+    for w in detstage.warnings_of(c, det):
         print(f"fsr {args.command}: {w}", file=sys.stderr)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")

@@ -181,6 +181,12 @@ def _finite(a, n, k):
     return float(a[n, k]) if a is not None and math.isfinite(a[n, k]) else None
 
 
+def warnings_of(c, det):
+    """Every warning line of a detection run (`taper_warnings`, `bit_warnings`,
+    `phase_warnings`)."""
+    return taper_warnings(c) + bit_warnings(c) + phase_warnings(c, det)
+
+
 def taper_warnings(c):
     """A line when the correlations file names no signal we know (its ``/correlations``
     attribute ``signal``): the signature's code taper, which depends on the chip rate,
@@ -195,6 +201,26 @@ def taper_warnings(c):
     return [f"warning: {c['path']}: /correlations {what}: the signature's code taper is not "
             "modelled (crossing times off by up to about half a sigma); set the attribute "
             f"signal to one of {', '.join(signals.SIGNALS)} (docs/FORMAT.md)"]
+
+
+LONG_BIT_PERIOD_S = 0.1  # GNSS data bits last 2 ms (BeiDou D2) to 20 ms (GPS C/A, D1)
+
+
+def bit_warnings(c):
+    """Lines naming the transmitters whose ``/correlations/bit_period_s`` is longer than
+    any GNSS data bit (LONG_BIT_PERIOD_S): the detector then wipes no bits there (a pilot
+    channel), and bits left in the prompt make every crossing time wrong. 20 there is
+    most likely the API's bit period in intervals written where FORMAT.md asks for
+    seconds (0.02): it had gone through silently (a target 8300 km up, exit 0)."""
+    bp = c.get("bit_period_s")
+    if bp is None:
+        return []
+    bp = np.asarray(bp, float)
+    return [f"warning: {c['path']}: /correlations/bit_period_s is {bp[n]:g} s for "
+            f"{c['tx_id'][n]}: longer than any GNSS data bit (2 to 20 ms), so no bits are "
+            "wiped there (right only for a pilot signal); the dataset is in seconds (0.02 "
+            "for GPS C/A, not 20)" for n in range(bp.size)
+            if np.isfinite(bp[n]) and bp[n] > LONG_BIT_PERIOD_S]
 
 
 def phase_warnings(c, det):

@@ -767,6 +767,11 @@ def test_files_a_review_found_mishandled(tmp_path, capsys):
         assert rc == rc_want, err
         if rc_want:
             assert "shorter than an interval" in err
+        else:  # (no bits wiped: right for a pilot, and said; 20 for 0.02 went through
+            # silently, a target 8300 km up)
+            assert "longer than any GNSS data bit" in err and "not 20" in err, err
+    rc, _, err = run(capsys, "detect", src, "-o", tmp_path / "d_ok.h5", "--quiet")
+    assert rc == 0 and "bit_period_s" not in err, err
     rc, _, err = run(capsys, "crossings", T3, "-o", tmp_path / "x.h5")
     assert rc == 0, err
     with h5py.File(tmp_path / "x.h5", "a") as f:
