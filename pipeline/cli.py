@@ -386,9 +386,13 @@ def cmd_ingest(args):
     if not (math.isfinite(args.carrier_smoothing_s) and args.carrier_smoothing_s >= 0):
         raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a finite value >= 0, found "
                                  f"{args.carrier_smoothing_s}")
+    if args.acquisition_periods < 1:
+        raise cfgmod.ConfigError(f"--acquisition-periods: expected a whole number >= 1, found "
+                                 f"{args.acquisition_periods}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s,
-                      prns=prns, swap_iq=args.swap_iq)
+                      prns=prns, swap_iq=args.swap_iq,
+                      acquisition_periods=args.acquisition_periods)
     ingest.write(args.output, c, args.overwrite)
     for w in c.get("warnings", []):
         print(f"fsr ingest: warning: {w}", file=sys.stderr)
@@ -916,6 +920,9 @@ def build_parser():
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")
+    n.add_argument("--acquisition-periods", type=int, default=10, help="code periods of "
+                   "each recording's start searched (non-coherently) for its satellites "
+                   "(default 10: GPS C/A from about 38 dB-Hz; 100 from about 32)")
     _swap_iq_argument(n)
     n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
     n.add_argument("--json", action="store_true")

@@ -3,8 +3,8 @@
 Per recording: acquisition of every PRN of the signal, then tracking of each one found
 (``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
 replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
-of each (satellite, receiver) pair is normalised by its mean magnitude (direct amplitude
-1); C/N0 from the tracking's estimator (`tracking.cn0_quadrature`, on the prompt with
+of each (satellite, receiver) pair is normalised to a direct amplitude of 1 (its rms less
+the noise power the C/N0 gives, `direct_amplitude`); C/N0 from the tracking's estimator (`tracking.cn0_quadrature`, on the prompt with
 BeiDou's NH20 wiped off) when it has a whole window (`LoopConfig.cn0_window_ms`, 1 s)
 after pull-in, bit sync and PLL settling (about 1.6 s of recording), else from the coarse
 acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
@@ -118,11 +118,16 @@ def _settled(r, n_t):
 LOCK_WAIT_S = 1.5  # a channel tracked this long without settling (`_settled`) is left out
 
 
+ACQUISITION_PERIODS = 10
+
+
 def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
-           carrier_smoothing_s=2.0, prns=None, swap_iq=False):
+           carrier_smoothing_s=2.0, prns=None, swap_iq=False,
+           acquisition_periods=ACQUISITION_PERIODS):
     """The correlations of recordings `files` (one per receiver of `stations`): per file,
-    acquisition of `prns` (None: all of the signal's) on its first 10 code periods, then
-    tracking of every satellite found; returns the correlations dict of `write`."""
+    acquisition of `prns` (None: all of the signal's) on its first `acquisition_periods`
+    code periods (non-coherently; 10 find GPS C/A from about 38 dB-Hz, docs/signals.md),
+    then tracking of every satellite found; returns the correlations dict of `write`."""
     sig = signals.get(signal)
     rx, tx_known = read_stations(stations, len(files), signal)
     n_per = int(round(fs_hz * sig.code_period_s))
@@ -134,7 +139,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
         if n_blocks < 1:
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
                                      f"({n_per} samples)")
-        head = x[: n_per * min(n_blocks, 10)]
+        head = x[: n_per * min(n_blocks, int(acquisition_periods))]
         found, _ = acquire(head, fs_hz, signal, prns, doppler_max_hz=doppler_max_hz,
                            p_fa=p_fa)
         chans = {}
@@ -221,7 +226,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], durations[:n_t], start,
                                              carrier_smoothing_s)[start:]
                    if carrier_smoothing_s > 0 else 1.0)
-            scale = np.mean(np.abs(r.prompt[start:n_t]))
+            scale = direct_amplitude(r.prompt[start:n_t], c, n_per / fs_hz)
             prompt[n, k] = r.prompt[start:n_t] * rot / scale
             early[n, k] = r.early[start:n_t] * rot / scale
             late[n, k] = r.late[start:n_t] * rot / scale
@@ -244,9 +249,21 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                 t_s=t_s, prompt=prompt, early=early, late=late,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(
-                    [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (mean |prompt|)",
+                    [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (rms |prompt| less the noise, from the C/N0)",
                 source="recording:" + ",".join(Path(f).name for f in files),
                 warnings=warnings)
+
+
+def direct_amplitude(prompt, cn0_dbhz, t_s):
+    """The direct path's amplitude in a channel's prompts: E|P|^2 = A^2 + sigma^2 with
+    A^2 / sigma^2 = C/N0 T, so A = rms|P| sqrt(C/N0 T / (1 + C/N0 T)). The mean |P|, used
+    until session 15, holds the noise's Rician excess: the written direct amplitude was
+    0.780, 0.940, 0.976 and 0.992 at 30, 36, 40 and 45 dB-Hz instead of 1."""
+    ct = 10.0 ** (float(cn0_dbhz) / 10.0) * float(t_s)
+    rms = float(np.sqrt(np.mean(np.abs(np.asarray(prompt)) ** 2)))
+    if not (np.isfinite(ct) and ct > 0):
+        return rms
+    return rms * math.sqrt(ct / (1.0 + ct))
 
 
 class _EpochBlocks:

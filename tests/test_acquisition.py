@@ -135,7 +135,9 @@ def test_ingest_gsoc_to_correlations_file(tmp_path, capsys):
         # the code loop pulls in)
         np.testing.assert_allclose(np.diff(tp, axis=2), 1e-3, rtol=0, atol=1.01 / 4e6)
         i = ids.index("G29")
-        assert np.mean(np.abs(P[i, 0])) == pytest.approx(1.0, rel=1e-5)
+        # (normalised by the direct amplitude, the rms less the noise: mean |P| within the
+        # noise's 1 % of 1 on these three prompts at about 50 dB-Hz)
+        assert np.mean(np.abs(P[i, 0])) == pytest.approx(1.0, rel=0.01)
         assert np.all(np.abs(P[i, 0]) > 0.8)
         assert f["correlations/cn0_dbhz"][i, 0] > 45  # the strongest satellite
         np.testing.assert_array_equal(f["geometry/tx_pos_m"][i], [1e6, 2e6, 2.0e7])
@@ -156,7 +158,7 @@ def test_ingest_bad_input(tmp_path, capsys):
     base = ["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4e6", "-o",
             str(tmp_path / "c.h5")]
     for stations, words in ((two, "2 [[receiver]] tables for 1 recordings"),
-                            (bad, "pos_m"), (tmp_path / "none.toml", "cannot read")):
+                            (bad, "pos_m"), (tmp_path / "none.toml", "none.toml: no such file")):
         rc = cli.main(base + ["--stations", str(stations)])
         assert rc == 2 and words in capsys.readouterr().err
     assert not (tmp_path / "c.h5").exists()
@@ -691,3 +693,49 @@ def test_tracking_starts_aligned_from_the_fine_code_phase():
         p = np.abs(r.prompt)
         ratio.append(np.mean(p[:20]) / np.mean(p[200:]))
     assert np.mean(ratio) > 0.94 and np.min(ratio) > 0.88, ratio
+
+
+def test_ingest_acquisition_periods_reach_fainter_satellites(tmp_path, capsys):
+    """GPS C/A at 33 dB-Hz: ingest's default 10 code periods of acquisition find it in
+    about 1 of 20 records (measured 0/20 at 32, 2/20 at 34, 20/20 at 38 dB-Hz), 100
+    periods always (20/20 from 32 dB-Hz, 17/20 at 30); the option is checked."""
+    import h5py
+
+    rec = tmp_path / "g.dat"
+    _gps_record(4e6, 300, cn0=33.0, seed=3).tofile(rec)
+    st = tmp_path / "st.toml"
+    st.write_text('[[receiver]]\nid = "R"\npos_m = [0.0, 0.0, 0.0]\n')
+    base = ["ingest", str(rec), "--signal", "gps-l1ca", "--sample-rate-hz", "4e6",
+            "--stations", str(st), "--prn", "7", "--doppler-max-hz", "3000"]
+    assert cli.main(base + ["-o", str(tmp_path / "a.h5")]) == 0
+    with h5py.File(tmp_path / "a.h5") as f:
+        assert f["geometry/tx_id"].size == 0
+    assert "no satellite above the acquisition threshold" in capsys.readouterr().err
+    assert cli.main(base + ["--acquisition-periods", "100", "-o", str(tmp_path / "b.h5")]) == 0
+    with h5py.File(tmp_path / "b.h5") as f:
+        assert [x.decode() for x in f["geometry/tx_id"][()]] == ["G07"]
+    capsys.readouterr()
+    assert cli.main(base + ["--acquisition-periods", "0", "-o", str(tmp_path / "c.h5")]) == 2
+    assert "--acquisition-periods" in capsys.readouterr().err
+    assert not (tmp_path / "c.h5").exists()
+
+
+@pytest.mark.parametrize("cn0", [30.0, 36.0, 45.0])
+def test_direct_amplitude_takes_the_noise_out(cn0):
+    """Prompts of a unit direct path in complex noise of variance 1 / (C/N0 T): the
+    amplitude ingest normalises by is 1 within 4 standard errors (20000 prompts, about
+    0.6 % at 30 dB-Hz); the mean |P| it used had the Rician excess (1.28 at 30 dB-Hz:
+    written amplitudes of 0.78)."""
+    from pipeline.ingest import direct_amplitude
+
+    rng = np.random.default_rng(int(cn0))
+    n, T = 20000, 1e-3
+    ct = 10 ** (cn0 / 10) * T
+    bits = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    p = bits * np.exp(0.3j) + (rng.standard_normal(n) + 1j * rng.standard_normal(n)) \
+        * np.sqrt(0.5 / ct)
+    a = direct_amplitude(p, cn0, T)
+    se = np.sqrt((1 + 1 / ct) / ct / n) / 2 + 1e-4  # (the rms's standard error, roughly)
+    assert abs(a - 1.0) < 4 * se, (a, se)
+    if cn0 == 30.0:
+        assert np.mean(np.abs(p)) > 1.2  # what the old normalisation divided by
