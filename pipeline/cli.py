@@ -1096,6 +1096,18 @@ def _run(args):
     except h5io.SchemaError as exc:
         print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
         return 3
+    except BrokenPipeError:
+        # stdout closed by its reader (`| head`): the command's files are complete (every
+        # stage writes before it prints); end quietly, as Unix tools do, with stdout sent
+        # to /dev/null so that the interpreter's final flush does not fail again
+        import os
+
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
     except KeyboardInterrupt as exc:
         print(f"fsr {args.command}: "
               f"{'terminated' if isinstance(exc, Terminated) else 'interrupted'}",

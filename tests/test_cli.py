@@ -294,3 +294,20 @@ def test_missing_input_with_an_existing_output_exits_2(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "none." in err and "no such file" in err, err
         assert out.read_bytes() == b"keep"
+
+
+def test_closed_stdout_ends_quietly():
+    """`fsr config --keys | head -1`: the reader gone before the command prints, it ends
+    quietly with 0 (it had said "failed: BrokenPipeError", exit 1)."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "config", "--keys"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env=dict(os.environ, PYTHONPATH=root))
+    p.stdout.close()  # before the interpreter has even imported the package
+    with p.stderr:
+        err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0 and "BrokenPipe" not in err, err
