@@ -224,6 +224,32 @@ def _mc_table(s):
 # ------------------------------------------------------------------- crossings / estimate
 
 
+def _plane_warnings(sc, method=None, who="run"):
+    """A line when the scenario's target is off the plane of the baselines it crosses by
+    more than 1 m, or enough to move a crossing by 1 us (`montecarlo._off_plane`): the plane's
+    methods (paper, wls, gls, mlplane) assume it is in the plane, and their estimates carry
+    that model error unnoticed (an edited height: 17.5 m off, 75 of its sigmas wrong with
+    exit 0). None for a 3-D method."""
+    from fsrsim import montecarlo as mc
+    from fsrsim.estimators import DIM
+
+    from .montecarlo import _off_plane
+
+    if method is not None and DIM.get(method) != 2:
+        return []
+    tr = mc.truth(sc.network(), sc.target(), sc.duration_s)
+    if not np.any(np.isfinite(tr.crossing_time_s)):
+        return []
+    off = _off_plane(sc, tr.crossing_time_s, tol_m=1.0)
+    if off is None:
+        return []
+    return [f"warning: the target is {off[0]:.3g} m off the plane of the baselines it "
+            f"crosses (its crossings {off[1] * 1e3:.3g} ms from those of its projection): "
+            f"the plane's methods{'' if method is None else ' (' + method + ')'} assume it "
+            "is in the plane; move it with --set target.height_m=H (docs/scenarios.md) or "
+            "use ml3d / line3d"]
+
+
 def cmd_crossings(args):
     """Detections from the geometry (true crossing times), optionally perturbed."""
     from fsrsim import montecarlo as mc
@@ -233,6 +259,8 @@ def cmd_crossings(args):
     _check_outputs(args, [args.output], [args.scenario])
     net, tgt, err = sc.network(), sc.target(), sc.error_model()
     tr = mc.truth(net, tgt, sc.duration_s)
+    for w in _plane_warnings(sc, None):
+        print(f"fsr crossings: {w}", file=sys.stderr)
     seed = sc.seed if args.seed is None else args.seed
     n_tx, n_rx = tr.crossing_time_s.shape
     if args.perturb:
@@ -643,6 +671,8 @@ def cmd_run(args):
     args.method = args.method or sc.estimate["method"]
     args.model = args.model or sc.estimate["model"]
     args.alpha = _check_alpha(sc.estimate["alpha"] if args.alpha is None else args.alpha)
+    for w in _plane_warnings(sc, args.method):
+        print(f"fsr run: {w}", file=sys.stderr)
     with chain.staging(args.out, with_correlations=True) as stage:
         c, truth = simstage.run(sc, args.fidelity, truth_field=False, progress=not args.quiet,
                                 exact_stations=args.exact_stations)

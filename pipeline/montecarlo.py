@@ -383,11 +383,11 @@ def _all_errors_zero(err):
         err.crossing_time_s, err.receiver_pos_m, err.transmitter_pos_m))
 
 
-def _off_plane(sc, used):
-    """(distance m, largest crossing-time change s) when the true trajectory is off the
-    plane of the stations of the used pairs by enough to move a crossing by more than
-    OFF_PLANE_TOL_S once projected on it (the plane bound is of that projection), else
-    None."""
+def _off_plane(sc, used, tol_s=OFF_PLANE_TOL_S, tol_m=np.inf):
+    """(distance m, largest crossing-time change s) when the true trajectory (at t = 0) is
+    off the plane of the stations of the used pairs by more than tol_m, or by enough to
+    move a crossing by more than tol_s once projected on it (the plane bound is of that
+    projection), else None."""
     from fsrsim.estimators import plane_basis
     from fsrsim.geometry import PairGeometry, crossing_times_s
 
@@ -411,9 +411,10 @@ def _off_plane(sc, used):
         dt = np.abs(np.where(np.isfinite(used), t1 - used, 0.0))
     dt = np.where(np.isnan(dt), np.inf, dt)  # a crossing the projection loses
     worst = float(np.max(dt))
-    if worst <= OFF_PLANE_TOL_S:
+    dist = float(abs((p - o) @ nrm))
+    if worst <= tol_s and dist <= tol_m:
         return None
-    return float(abs((p - o) @ nrm)), worst
+    return dist, worst
 
 
 def _l(x):

@@ -879,3 +879,25 @@ def test_signal_level_keeps_a_detection_whose_fit_failed(tmp_path, monkeypatch, 
     sig = out["signal"]
     assert sig["pd"][0, 0, 0] == 1.0 and sig["sigma_missing"][0, 0, 0] == 2
     assert np.all(sig["sigma_missing"][0].ravel()[1:] == 0)
+
+
+def test_target_off_the_baselines_plane_is_warned(tmp_path, capsys):
+    """The paper's target edited by hand 20 m to the side (its pos_m, not target.height_m):
+    it is
+    then off the plane of the baselines, which the plane's methods assume, and `fsr
+    crossings` and `fsr run` say so (a new user's edit had given an estimate 75 of its
+    sigmas off, silently); moved in the plane (target.height_m), or with a 3-D method,
+    no warning."""
+    from pipeline import cli as climod
+    from pipeline.config import load
+
+    scen = SCENARIOS / "paper_run.toml"
+    up = ["--set", "target.pos_m=[-827.1339819, -764.1992782, 7003.712705068383]"]
+    rc, _, err = run(capsys, "crossings", scen, *up, "-o", tmp_path / "a.h5")
+    assert rc == 0 and "off the plane of the baselines" in err, err
+    rc, _, err = run(capsys, "crossings", scen, "--set", "target.height_m=7100", "-o",
+                     tmp_path / "b.h5")
+    assert rc == 0 and "off the plane" not in err, err
+    sc = load(scen, [("target.pos_m", up[1].split("=", 1)[1])])
+    assert climod._plane_warnings(sc, "gls") and not climod._plane_warnings(sc, "ml3d")
+    assert not climod._plane_warnings(load(scen), "gls")
