@@ -857,19 +857,43 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
                    extra=dict(converged=converged, residual_s=st["r"]))
 
 
+COPLANAR_P = 1e-3
+
+
 def _check_not_coplanar(cr, n_idx, k_idx, what):
     """Refuse the 3-D model when every baseline lies in one plane (element 0): the times
-    then carry no information on motion out of it (first order)."""
-    R = cr.rx_pos_m[0][k_idx]
-    u = _unit(cr.tx_pos_m[0][n_idx] - R)
-    o, ex, ey = (x[0] for x in plane_basis(cr.rx_pos_m[:1, np.unique(k_idx)],
-                                           cr.tx_pos_m[:1, np.unique(n_idx)]))
-    nrm = np.cross(ex, ey)
-    off_rx = np.abs((R - o) @ nrm)  # metres
-    off_dir = np.abs(u @ nrm)  # radians
-    if np.all(off_rx < 1e-6) and np.all(off_dir < 1e-12):
-        raise GeometryError(f"{what}: all baselines lie in one plane, so the crossing times "
-                            "cannot see motion out of it; use 'mlplane' or 'line3d'")
+    then carry no information on motion out of it (first order). "In one plane" is a test
+    of the used stations against their stated errors: the plane that best fits them,
+    weighted by 1 / sigma^2 (the smallest principal axis of their weighted scatter), leaves
+    a chi-square with n_stations - 3 degrees of freedom if the true stations are coplanar,
+    and the model is refused unless that is rejected at COPLANAR_P. (Exactly coplanar
+    stations measured with errors had passed the exact test, and ml3d returned a position
+    3.2 km off with a stated sigma of 745 m.) Stations stated exact count with a sigma of
+    1e-6 m (receivers) or 1e-12 of their distance (satellites): the exact test as before."""
+    from scipy import stats
+
+    uk, un = np.unique(k_idx), np.unique(n_idx)
+    R = cr.rx_pos_m[0][uk]
+    T = cr.tx_pos_m[0][un]
+    X = np.concatenate([R, T])
+    sig = np.concatenate([np.asarray(cr.rx_sigma_m, float)[uk],
+                          np.asarray(cr.tx_sigma_m, float)[un]])
+    floor = np.concatenate([np.full(uk.size, 1e-6),
+                            1e-12 * np.maximum(np.linalg.norm(T - R[0], axis=-1), 1.0)])
+    stated = np.any(sig > 0)
+    w = 1.0 / np.maximum(sig, floor) ** 2
+    c = np.sum(w[:, None] * X, axis=0) / np.sum(w)
+    D = X - c
+    lam, V = np.linalg.eigh(np.einsum("i,ij,ik->jk", w, D, D))
+    chi2 = float(np.sum(w * (D @ V[:, 0]) ** 2))  # (lam[0], from its own residuals)
+    dof = X.shape[0] - 3
+    if dof > 0 and chi2 > stats.chi2.isf(COPLANAR_P, dof):
+        return
+    within = "" if not stated else (
+        f" (within the stations' stated errors: chi-square {chi2:.3g} on {dof} degrees of "
+        "freedom)" if dof > 0 else " (3 stations or fewer: always in one plane)")
+    raise GeometryError(f"{what}: all baselines lie in one plane{within}, so the crossing "
+                        "times cannot see motion out of it; use 'mlplane' or 'line3d'")
 
 
 def _tile(cr: Crossings, n: int) -> Crossings:

@@ -1132,11 +1132,11 @@ def _run(args):
         # to /dev/null so that the interpreter's final flush does not fail again
         import os
 
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-        except (OSError, ValueError):
-            pass
+        if sys.stdout is sys.__stdout__:  # (not a caller's own stream)
+            try:
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            except (OSError, ValueError):
+                pass
         return 0
     except KeyboardInterrupt as exc:
         print(f"fsr {args.command}: "

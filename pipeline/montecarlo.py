@@ -302,6 +302,23 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                 std[pi] = r["std"]
             except GeometryError:
                 pass
+        if constraint == "3d":
+            for pi, p in enumerate(points):
+                # a 3-D bound far beyond the geometry: the out-of-plane motion is
+                # unobservable in practice (nearly coplanar stations); an estimator that
+                # "beats" it is biased towards the plane (paper_3t3r: 5.6e8 m, and ml3d's
+                # efficiency printed as 1.3e10)
+                scale = float(np.min(np.linalg.norm(np.asarray(p["sc"].rx_pos_m, float)
+                                                    - np.asarray(p["sc"].target_pos_m,
+                                                                 float), axis=1)))
+                if np.any(std[pi, :3] > UNOBSERVABLE_FACTOR * scale) and any(
+                        DIM[m] == 3 for m in p["ok"]):
+                    notes.append(f"point {pi}: the 3-D bound of the position is "
+                                 f"{np.max(std[pi, :3]):.3g} m, beyond "
+                                 f"{UNOBSERVABLE_FACTOR:g} x the target's distance to the "
+                                 "receivers: motion out of the stations' plane is not "
+                                 "observable in practice; no efficiency for the 3-D methods")
+                    std[pi] = np.inf
         out["crlb"][constraint] = std
     for m in names:
         if not any(m in p["ok"] for p in points):
@@ -375,6 +392,7 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
 
 
 MIN_SOLVED_FOR_EFFICIENCY = 0.9
+UNOBSERVABLE_FACTOR = 100.0
 OFF_PLANE_TOL_S = 1e-6  # a projection that moves a crossing by more is another trajectory
 
 

@@ -727,7 +727,7 @@ def test_replay_over_a_run_folder_and_a_closed_pipe(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(cli, "_emit", closed)
     rp = tmp_path / "piped"
     rc, _, err = run(capsys, "replay", other, "--out", rp, "--quiet", "--json")
-    assert rc == 1 and "Broken pipe" in err
+    assert rc == 0 and err == ""  # (quietly, as Unix tools end on a closed pipe)
     assert sorted(p.name for p in rp.iterdir()) == ["detections.h5", "estimate.h5",
                                                    "report.png", "summary.json"]
 

@@ -588,3 +588,44 @@ def test_error_mahalanobis_in_the_covariance_range():
     with pytest.raises(ValueError, match=r"cov \(3, 3\)"):
         error_mahalanobis(e, np.eye(2))
     assert error_mahalanobis(e[None, :], C) == error_mahalanobis(e, C)
+
+
+def test_ml3d_refused_on_stations_coplanar_within_their_errors():
+    """Exactly coplanar stations measured with their errors (receivers 5 m, satellites
+    1000 m per axis) are no longer exactly coplanar, and ml3d had run on them: a position
+    kilometres off with a confident sigma. The distances from the plane in units of the
+    sigmas are then a chi-square the test does not reject: refused, saying so, in every
+    one of 50 draws (the chi-square's 1e-3 tail: about 0.05 refusals expected to fail);
+    network_4x4, whose stations are tens of metres and kilometres off any plane, is
+    solved; the same coplanar stations stated exact are refused as before."""
+    from fsrsim.estimators import Crossings
+    from pipeline.config import load
+
+    sc = load(SCENARIOS / "paper_3t3r.toml")
+    tx, rx = np.array(sc.tx_pos_m), np.array(sc.rx_pos_m)
+    o, ex, ey = (x[0] for x in plane_basis(rx[None], tx[None]))
+    nrm = np.cross(ex, ey)
+    rx = rx - np.outer((rx - o) @ nrm, nrm)  # exactly in the plane
+    tx = tx - np.outer((tx - o) @ nrm, nrm)
+    p, v = np.array(sc.target_pos_m), np.array(sc.target_vel_mps)
+    p = p - ((p - o) @ nrm) * nrm
+    v = v - (v @ nrm) * nrm
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, np.zeros(3), 0.0,
+                          0.0, 60.0)
+    cr = _batch(tx, rx, tc, 3e-4, 5.0, 1000.0, 50, 3)
+    for b in range(50):
+        one = Crossings(cr.tx_pos_m[b:b + 1], cr.tx_vel_mps, cr.rx_pos_m[b:b + 1],
+                        cr.time_s[b:b + 1], cr.sigma_s, cr.rx_sigma_m, cr.tx_sigma_m)
+        with pytest.raises(GeometryError, match="within the stations' stated errors"):
+            estimate(one, "ml3d", "ca")
+    exact = Crossings(tx[None], np.zeros_like(tx), rx[None], tc[None], cr.sigma_s,
+                      np.zeros(rx.shape[0]), np.zeros(tx.shape[0]))
+    with pytest.raises(GeometryError, match="one plane"):
+        estimate(exact, "ml3d", "ca")
+    s4 = load(SCENARIOS / "network_4x4.toml")
+    tx4, rx4 = np.array(s4.tx_pos_m), np.array(s4.rx_pos_m)
+    tc4 = crossing_times_s(PairGeometry(tx4, np.zeros_like(tx4), rx4),
+                           np.array(s4.target_pos_m), np.array(s4.target_vel_mps),
+                           np.array(s4.target_acc_mps2), 0.0, 0.0, s4.duration_s)
+    e = estimate(_batch(tx4, rx4, tc4, 1e-3, 0.1, 2.0, 5, 4), "ml3d", "ca")
+    assert np.all(np.isfinite(e.pos_m))
