@@ -368,8 +368,11 @@ def _table(src, name, spec, raw, allow_sub=()):
     known = {k.name for k in spec} | set(allow_sub)
     for k in raw:
         if k not in known:
+            derived = sorted(d for d in DERIVED_KEYS if d.startswith(name + "."))
             raise ConfigError(f"{src}: [{name}] unknown key '{k}' (known: "
-                              f"{', '.join(sorted(known))})")
+                              f"{', '.join(sorted(known))}" + (
+                                  f"; derived, for --set / --sweep only: {', '.join(derived)}"
+                                  if derived else "") + ")")
     out = {}
     for key in spec:
         if key.name in raw:
@@ -645,14 +648,30 @@ def loads(text: str, src="<string>", overrides=()) -> Scenario:
 
 
 def with_overrides_raw(raw, src, text, overrides) -> Scenario:
+    original = raw
     raw = copy.deepcopy(raw)
     derived = []
     for key, value in overrides:
         if key in DERIVED_KEYS:
             derived.append((key, value))
         else:
+            if key == "target.planform" and isinstance(raw.get("target"), dict):
+                # a named planform given on the command line replaces the file's parts
+                # (there was no way to switch a file of [[target.part]] tables to one)
+                raw["target"].pop("part", None)
             _set_raw(raw, key, parse_value(value, key) if isinstance(value, str) else value)
-    sc = from_dict(raw, src, text, overrides)
+    try:
+        sc = from_dict(raw, src, text, overrides)
+    except ConfigError as exc:
+        given = [k for k, _ in overrides if k not in DERIVED_KEYS]
+        if not given:
+            raise
+        try:  # the file itself valid: the override is what is wrong, say so
+            from_dict(copy.deepcopy(original), src, text, ())
+        except ConfigError:
+            raise exc from None
+        raise ConfigError(f"{exc} (from --set {', '.join(given)}: {src} itself is "
+                          "valid)") from None
     for key, value in derived:
         v = parse_value(value, key) if isinstance(value, str) else value
         sc = apply_derived(sc, key, v)

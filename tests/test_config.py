@@ -188,3 +188,23 @@ def test_sweep_values_keep_integers():
     assert [s.seed for s in scs] == [3, 4]
     _, scs = sweep_scenarios(base, raw, ("errors.receiver_pos_m", [0, 2.5]))
     assert [s.errors["receiver_pos_m"] for s in scs] == [0.0, 2.5]
+
+
+def test_override_errors_name_the_override_and_planform_replaces_parts():
+    """A mistake in --set is the override's, not the file's: the message says so (it had
+    named only the file), and an unknown key's hint lists the derived keys of its table;
+    --set target.planform replaces a file's [[target.part]] tables (it was refused: there
+    was no way to switch from the command line)."""
+    from pipeline.config import ConfigError, load, loads
+
+    src = SCENARIOS / "paper_table3.toml"
+    with pytest.raises(ConfigError, match=r"from --set target\.speed: .* itself is valid") as e:
+        load(src, [("target.speed", "300")])
+    assert "target.speed_mps" in str(e.value)
+    bad = src.read_text().replace("crossing_time_s = 300e-6", "crossing_time_s = -1.0")
+    with pytest.raises(ConfigError) as e:  # the file's own fault, whatever the override
+        loads(bad, "bad.toml", [("scenario.seed", "3")])
+    assert "crossing_time_s" in str(e.value) and "itself is valid" not in str(e.value)
+    sc = load(src, [("target.planform", '"a320"')])
+    assert sc.parts == () and sc.target_planform == "a320"
+    assert load(src).parts  # (the file itself: its plate)
