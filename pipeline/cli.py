@@ -1047,7 +1047,7 @@ def build_parser():
                         "bound, Monte Carlo over C/N0")
     common(cb)
     cb.add_argument("--cn0", required=True, help="C/N0 values (dB-Hz), comma-separated")
-    cb.add_argument("--trials", type=int, default=200, help="trials per C/N0")
+    cb.add_argument("--trials", type=int, default=200, help="trials per C/N0 (default 200)")
     cb.add_argument("--pair", metavar="TX,RX", help="the pair (default: the first crossed)")
     _p_fa_argument(cb)
     cb.add_argument("--amplitude-only", action="store_true")
