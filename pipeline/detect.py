@@ -77,11 +77,14 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         raise h5io.InputError(f"{c['path']}: {what}: nothing to detect")
     t = np.asarray(c["t_s"], float)
     t_int = float(c["attrs"].get("t_int_s", t[1] - t[0] if t.size > 1 else 1e-3))
-    lam = float(c["attrs"].get("wavelength_m", 0.19029367279836487))
     real = not np.iscomplexobj(P)
     ratio = None  # the code taper of the signature's tails, for a signal we know
     name = c["attrs"].get("signal")
     name = name.decode() if isinstance(name, bytes) else name
+    # the carrier's wavelength: the attribute, else the named signal's, else GPS L1's (a
+    # file naming B3I without wavelength_m had been taken at L1's 0.190 m)
+    lam = float(c["attrs"].get("wavelength_m", signals.get(name).wavelength_m
+                               if name in signals.SIGNALS else 0.19029367279836487))
     if name in signals.SIGNALS:
         ratio = signals.get(name).code_carrier_ratio
     amp = real if amplitude_only is None else bool(amplitude_only)

@@ -901,3 +901,25 @@ def test_target_off_the_baselines_plane_is_warned(tmp_path, capsys):
     sc = load(scen, [("target.pos_m", up[1].split("=", 1)[1])])
     assert climod._plane_warnings(sc, "gls") and not climod._plane_warnings(sc, "ml3d")
     assert not climod._plane_warnings(load(scen), "gls")
+
+
+def test_wavelength_defaults_to_the_named_signals(tmp_path, capsys):
+    """A correlations file that names its signal (B3I) but has no wavelength_m attribute is
+    detected at B3I's wavelength: the same crossings as with the attribute (it had been
+    taken at GPS L1's 0.190 m against B3I's 0.236 m: chirp rates and fits of another
+    carrier)."""
+    src = tmp_path / "c.h5"
+    rc, _, err = run(capsys, "simulate", SCENARIOS / "paper_run.toml", "-o", src, "--quiet")
+    assert rc == 0, err
+    bare = tmp_path / "bare.h5"
+    bare.write_bytes(src.read_bytes())
+    with h5py.File(bare, "a") as f:
+        assert f["correlations"].attrs["signal"] == "bds-b3i"
+        del f["correlations"].attrs["wavelength_m"]
+    outs = []
+    for p in (src, bare):
+        rc, o, err = run(capsys, "detect", p, "-o", tmp_path / f"d_{p.stem}.h5", "--json",
+                         "--quiet", "--workers", "1")
+        assert rc == 0, err
+        outs.append([(r["time_s"], r["chirp_rate_hzps"]) for r in json.loads(o)["crossings"]])
+    assert outs[0] == outs[1]
