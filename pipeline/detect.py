@@ -81,10 +81,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     ratio = None  # the code taper of the signature's tails, for a signal we know
     name = c["attrs"].get("signal")
     name = name.decode() if isinstance(name, bytes) else name
-    # the carrier's wavelength: the attribute, else the named signal's, else GPS L1's (a
-    # file naming B3I without wavelength_m had been taken at L1's 0.190 m)
-    lam = float(c["attrs"].get("wavelength_m", signals.get(name).wavelength_m
-                               if name in signals.SIGNALS else 0.19029367279836487))
+    lam = wavelength_of(c)
     if name in signals.SIGNALS:
         ratio = signals.get(name).code_carrier_ratio
     amp = real if amplitude_only is None else bool(amplitude_only)
@@ -182,6 +179,19 @@ def truth_of(c):
 
 def _finite(a, n, k):
     return float(a[n, k]) if a is not None and math.isfinite(a[n, k]) else None
+
+
+def wavelength_of(c):
+    """The carrier's wavelength (m) of a correlations dict: its attribute wavelength_m,
+    else the named signal's, else GPS L1's (a file naming B3I without wavelength_m had been
+    taken at L1's 0.190 m; the wavelength sets the chirp-rate search's range from the
+    speed and distance ranges, v^2 / (lambda d))."""
+    name = c["attrs"].get("signal")
+    name = name.decode() if isinstance(name, bytes) else name
+    lam = c["attrs"].get("wavelength_m")
+    if lam is not None:
+        return float(lam)
+    return signals.get(name).wavelength_m if name in signals.SIGNALS else 0.19029367279836487
 
 
 def warnings_of(c, det):

@@ -905,9 +905,10 @@ def test_target_off_the_baselines_plane_is_warned(tmp_path, capsys):
 
 def test_wavelength_defaults_to_the_named_signals(tmp_path, capsys):
     """A correlations file that names its signal (B3I) but has no wavelength_m attribute is
-    detected at B3I's wavelength: the same crossings as with the attribute (it had been
-    taken at GPS L1's 0.190 m against B3I's 0.236 m: chirp rates and fits of another
-    carrier)."""
+    detected at B3I's wavelength, 0.236 m (it had been taken at GPS L1's 0.190 m; the
+    wavelength sets the chirp-rate search's range, so the paper's crossings, well inside
+    either range, come out the same: asserted too)."""
+    from pipeline import detect as detstage
     src = tmp_path / "c.h5"
     rc, _, err = run(capsys, "simulate", SCENARIOS / "paper_run.toml", "-o", src, "--quiet")
     assert rc == 0, err
@@ -916,6 +917,10 @@ def test_wavelength_defaults_to_the_named_signals(tmp_path, capsys):
     with h5py.File(bare, "a") as f:
         assert f["correlations"].attrs["signal"] == "bds-b3i"
         del f["correlations"].attrs["wavelength_m"]
+    assert detstage.wavelength_of(h5io.read_correlations(bare)) == pytest.approx(
+        0.2363, abs=1e-4)
+    assert detstage.wavelength_of(h5io.read_correlations(src)) == pytest.approx(0.2363,
+                                                                                 abs=1e-4)
     outs = []
     for p in (src, bare):
         rc, o, err = run(capsys, "detect", p, "-o", tmp_path / f"d_{p.stem}.h5", "--json",
