@@ -869,24 +869,31 @@ def _check_not_coplanar(cr, n_idx, k_idx, what):
     and the model is refused unless that is rejected at COPLANAR_P. (Exactly coplanar
     stations measured with errors had passed the exact test, and ml3d returned a position
     3.2 km off with a stated sigma of 745 m.) Stations stated exact count with a sigma of
-    1e-6 m (receivers) or 1e-12 of their distance (satellites): the exact test as before."""
+    1e-6 m (receivers) or 1e-12 of their distance (satellites): the exact test as before.
+    For a batch, the mean chi-square of its trials is tested."""
     from scipy import stats
 
     uk, un = np.unique(k_idx), np.unique(n_idx)
-    R = cr.rx_pos_m[0][uk]
-    T = cr.tx_pos_m[0][un]
-    X = np.concatenate([R, T])
     sig = np.concatenate([np.asarray(cr.rx_sigma_m, float)[uk],
                           np.asarray(cr.tx_sigma_m, float)[un]])
-    floor = np.concatenate([np.full(uk.size, 1e-6),
-                            1e-12 * np.maximum(np.linalg.norm(T - R[0], axis=-1), 1.0)])
     stated = np.any(sig > 0)
-    w = 1.0 / np.maximum(sig, floor) ** 2
-    c = np.sum(w[:, None] * X, axis=0) / np.sum(w)
-    D = X - c
-    lam, V = np.linalg.eigh(np.einsum("i,ij,ik->jk", w, D, D))
-    chi2 = float(np.sum(w * (D @ V[:, 0]) ** 2))  # (lam[0], from its own residuals)
-    dof = X.shape[0] - 3
+    chi2s = []
+    for b in range(cr.rx_pos_m.shape[0]):  # (a batch: every trial, the mean decides)
+        R = cr.rx_pos_m[b][uk]
+        T = cr.tx_pos_m[b][un]
+        X = np.concatenate([R, T])
+        floor = np.concatenate([np.full(uk.size, 1e-6),
+                                1e-12 * np.maximum(np.linalg.norm(T - R[0], axis=-1), 1.0)])
+        w = 1.0 / np.maximum(sig, floor) ** 2
+        c = np.sum(w[:, None] * X, axis=0) / np.sum(w)
+        D = X - c
+        V = np.linalg.eigh(np.einsum("i,ij,ik->jk", w, D, D))[1]
+        chi2s.append(float(np.sum(w * (D @ V[:, 0]) ** 2)))
+    # one trial: its chi-square; a batch of trials sharing the network (a Monte Carlo
+    # chunk): their mean, so that every chunk decides alike (element 0 alone had decided
+    # for the whole chunk, and a borderline network could refuse one chunk of a run)
+    chi2 = float(np.mean(chi2s))
+    dof = uk.size + un.size - 3
     if dof > 0 and chi2 > stats.chi2.isf(COPLANAR_P, dof):
         return
     within = "" if not stated else (

@@ -134,10 +134,15 @@ def _paper_fast(cr: Crossings, model: str):
     return theta
 
 
+CHECK_DRAWS = 64
+
+
 def check_methods(net, tr, err, methods, model):
     """Split methods into those that can solve this geometry and those refused (with why)."""
     n_tx, n_rx = tr.crossing_time_s.shape
-    cr = perturbed(net, tr, err, *draws(0, 0, 1, n_tx, n_rx))
+    # a batch of draws, as a chunk is (ml3d's coplanarity test takes the mean chi-square of
+    # a batch: decided here as the chunks will)
+    cr = perturbed(net, tr, err, *draws(0, 0, CHECK_DRAWS, n_tx, n_rx))
     ok, refused = [], {}
     for m in methods:
         try:

@@ -89,11 +89,12 @@ def _check_trials_workers(trials, workers):
     _check_workers(workers)
 
 
+class _StdoutClosed(Exception):
+    """stdout was closed by its reader while the result was printed (`| head`)."""
+
+
 def _emit(args, obj, human):
-    if args.json:
-        print(json.dumps(obj))
-    else:
-        print(human)
+    _print(json.dumps(obj) if args.json else human)
 
 
 def _fmt(v, w=9):
@@ -788,14 +789,23 @@ def cmd_boundmap(args):
 # --------------------------------------------------------------------- config / inspect
 
 
+def _print(text):
+    """stdout, with a reader that closed it (`| head`) reported as `_StdoutClosed`."""
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise _StdoutClosed() from None
+
+
 def cmd_config(args):
     if args.keys:
-        print(cfgmod.describe_keys())
+        _print(cfgmod.describe_keys())
         return 0
     if args.scenario is None:
         raise cfgmod.ConfigError("config: give a SCENARIO or --keys")
     sc, _ = _scenario(args)
-    print(sc.resolved_json())
+    _print(sc.resolved_json())
     return 0
 
 
@@ -1099,7 +1109,11 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+_AS_COMMAND = [False]  # main() called as the command (argv from sys.argv), not by a caller
+
+
 def main(argv=None):
+    _AS_COMMAND[0] = argv is None
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
@@ -1126,13 +1140,15 @@ def _run(args):
     except h5io.SchemaError as exc:
         print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
         return 3
-    except BrokenPipeError:
-        # stdout closed by its reader (`| head`): the command's files are complete (every
-        # stage writes before it prints); end quietly, as Unix tools do, with stdout sent
-        # to /dev/null so that the interpreter's final flush does not fail again
+    except _StdoutClosed:
+        # stdout closed by its reader (`| head`) as the result was printed: the command's
+        # files are complete (every stage writes before it prints); end quietly, as Unix
+        # tools do. Only the result's print is caught: a broken pipe anywhere else is a
+        # failure, exit 1. When stdout is the process's own, it is pointed at /dev/null,
+        # so that the interpreter's final flush does not fail again
         import os
 
-        if sys.stdout is sys.__stdout__:  # (not a caller's own stream)
+        if _AS_COMMAND[0] and sys.stdout is sys.__stdout__:
             try:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             except (OSError, ValueError):

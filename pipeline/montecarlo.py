@@ -344,7 +344,7 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
             bias_m = np.mean(err, axis=1)
         bound = out["crlb"]["plane" if DIM[m] == 2 else "3d"]
         with np.errstate(divide="ignore", invalid="ignore"):
-            eff = bound**2 / mse
+            eff = np.where(np.isfinite(bound), bound**2 / mse, np.nan)  # (inf: unobservable)
         if m == "line3d":
             # its model (the target meets every baseline: 2 equations a crossing) holds more
             # than the exact one the 3-D bound is of, so it can "beat" it by any factor

@@ -721,10 +721,14 @@ def test_replay_over_a_run_folder_and_a_closed_pipe(tmp_path, capsys, monkeypatc
     rc, _, err = run(capsys, "replay", other, "--out", mine, "--quiet")
     assert rc == 0 and (mine / "correlations.h5").read_bytes() == other.read_bytes(), err
 
-    def closed(*a):
+    import builtins
+
+    def closed(*a, **kw):  # stdout's reader gone; stderr still there
+        if kw.get("file") is not None:
+            return builtins.print(*a, **kw)
         raise BrokenPipeError(32, "Broken pipe")
 
-    monkeypatch.setattr(cli, "_emit", closed)
+    monkeypatch.setattr(cli, "print", closed, raising=False)
     rp = tmp_path / "piped"
     rc, _, err = run(capsys, "replay", other, "--out", rp, "--quiet", "--json")
     assert rc == 0 and err == ""  # (quietly, as Unix tools end on a closed pipe)

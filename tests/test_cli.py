@@ -311,3 +311,25 @@ def test_closed_stdout_ends_quietly():
     with p.stderr:
         err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 0 and "BrokenPipe" not in err, err
+
+
+def test_broken_pipe_elsewhere_is_a_failure(monkeypatch, capsys):
+    """Only the result's print into a closed stdout ends quietly: a broken pipe raised
+    inside the work (a worker's or a socket's) is a failure, exit 1, named (the first
+    handler had caught every BrokenPipeError: exit 0, silent, no output file)."""
+    def broken(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(cli, "cmd_config", broken)
+    monkeypatch.setattr(cli, "build_parser", _parser_with(cli.build_parser, broken))
+    assert cli.main(["config", "--keys"]) == 1
+    assert "BrokenPipeError" in capsys.readouterr().err
+
+
+def _parser_with(build, fn):
+    def parser():
+        p = build()
+        for a in p._subparsers._group_actions:
+            a.choices["config"].set_defaults(func=fn)
+        return p
+    return parser

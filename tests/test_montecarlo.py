@@ -146,3 +146,18 @@ def test_seed_sweep_draws_independent_replicates():
         one = mcstage.run(sc, raw, 60, s, None, "paper", "ca", 1, progress=False)
         np.testing.assert_array_equal(th[i], one["methods"]["paper"]["theta"][0])
     assert sw["summary"]["point_seeds"] == [1, 2]
+
+
+def test_ml3d_not_applicable_on_paper_3t3r():
+    """docs/estimators.md's paper_3t3r case (receivers 0.05 m, satellites 1 m): its
+    stations, 4 cm and 1.8 m off one plane, are coplanar within these errors, so ml3d is
+    not applicable (it had run, its efficiency printed as 1.3e10 against a 3-D bound of
+    5.6e8 m), and asked for by name it is refused, saying why; gls is unaffected."""
+    sc = load(SCENARIOS / "paper_3t3r.toml", MIXED)
+    out = mcstage.run(sc, tomllib.loads(sc.text), 40, 1, None, "all", "ca", 1,
+                      progress=False)
+    assert "ml3d" in out["summary"]["refused"] and "ml3d" not in out["methods"]
+    assert "one plane" in out["summary"]["refused"]["ml3d"]
+    assert np.all(np.isfinite(out["methods"]["gls"]["efficiency"][0]))
+    with pytest.raises(Exception, match="one plane"):
+        _run("paper_3t3r", 40, "ml3d", MIXED)
