@@ -86,7 +86,7 @@ def test_bad_scene_inputs_exit_2_nothing_written(tmp_path, capsys):
         (["--set", "scenario.origin_lla=[100.0, 0.0, 0.0]"], "key 'origin_lla': latitude 100.0"),
         (["--set", "target.vel_mps=[0.0, 0.0, 0.0]"], "velocity is zero"),
         (["--set", "transmitter.0.prn=99"], "PRN"),
-        (["--set", "target.planform=\"a320\""], "not both"),
+        (["--set", "target.planform=\"a330\""], "a330"),  # (a320: replaces the parts, session 15)
         (["--seed", "-3"], "--seed"),
         (["--set", "signal.cn0_dbhz=4000.0"], "dB-Hz"),
         (["--set", "transmitter.0.cn0_dbhz=-80.0"], "dB-Hz"),
