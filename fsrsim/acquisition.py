@@ -158,7 +158,13 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
         # how far the chip edges move through the sample grid over the integration: the
         # rate's own slip (q - round(q) a chip) and the code Doppler
         walk = abs(q - round(q)) * n_s / q + abs(dopplers[ii] / sig.carrier_hz) * n_s
-        return fine_code_phase(power[ii], kk, q, walk, lag)
+        # the blocks' powers were rolled back by whole samples: the sum's peak lies at the
+        # first block's epoch less the mean of what the rounding left, which is added back
+        # (B3I at 25 Msps, 10 blocks: the estimate had been the middle block's, -0.14
+        # sample)
+        j = np.arange(n_noncoh)
+        left = float(np.mean(drift[ii] * j - np.round(drift[ii] * j)))
+        return fine_code_phase(power[ii], kk, q, walk, lag) + left
 
     alt = tuple((f, kk, mm, fine_at(ii, kk)) for ii, f, kk, mm in
                 _local_peaks(metric_grid, g, i, k, dopplers)) if m > g else ()

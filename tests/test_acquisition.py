@@ -739,3 +739,35 @@ def test_direct_amplitude_takes_the_noise_out(cn0):
     assert abs(a - 1.0) < 4 * se, (a, se)
     if cn0 == 30.0:
         assert np.mean(np.abs(p)) > 1.2  # what the old normalisation divided by
+
+
+def _bds_record(signal, prn, fs, n_ms, k0_s, fd=1500.0, cn0=45.0, seed=0):
+    """A BeiDou signal sampled from each sample's chip index (code Doppler included), no
+    NH or bits (10 ms: the phase is what is measured), unit noise."""
+    from fsrsim import codes, signals
+
+    sg = signals.get(signal)
+    c = codes.bipolar(signal, prn)
+    t = np.arange(int(round(fs * n_ms * 1e-3))) / fs
+    chip = np.floor((t - k0_s) * sg.chip_rate_hz * (1 + fd / sg.carrier_hz)).astype(
+        np.int64) % c.size
+    rng = np.random.default_rng(seed)
+    a = np.sqrt(10 ** (cn0 / 10) / fs)
+    return (a * c[chip] * np.exp(2j * np.pi * fd * t) + (rng.standard_normal(t.size) + 1j
+            * rng.standard_normal(t.size)) / np.sqrt(2)).astype(np.complex64)
+
+
+@pytest.mark.parametrize("signal, fs", [("bds-b3i", 25e6), ("bds-b1i", 5e6)])
+def test_fine_code_phase_is_the_first_blocks(signal, fs):
+    """B3I at 25 Msps, 1.5 kHz: the code Doppler moves the epoch 0.03 sample a block, less
+    than the whole-sample roll-back of the non-coherent sum resolves, so the sum's peak is
+    the blocks' mean epoch; the estimate is the first block's (which ingest starts from):
+    its mean error had been -0.136 sample over 10 blocks (the middle block's); now within
+    0.05, rms under 0.1 (measured -0.003, 0.052; B1I at 5 Msps +0.019, 0.054)."""
+    err = []
+    for j, frac in enumerate(np.linspace(0.05, 0.95, 10)):
+        k = 300.0 + frac
+        r = search(_bds_record(signal, 7, fs, 10, k / fs, seed=j), fs, signal, 7,
+                   doppler_max_hz=2000.0, n_noncoh=10)
+        err.append(r.code_phase_fine_samples - k)
+    assert abs(np.mean(err)) < 0.05 and np.sqrt(np.mean(np.square(err))) < 0.1, err
