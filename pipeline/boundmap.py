@@ -36,6 +36,7 @@ from fsrsim.estimators import GeometryError
 from . import h5io
 from .config import ConfigError
 from .executor import progress_bar
+from .montecarlo import _off_plane
 
 TIME_SIGMAS = ("scenario", "signal")
 MAX_POINTS = 100_000
@@ -57,7 +58,9 @@ def parse_axis(spec: str, name: str) -> np.ndarray:
                           f"values separated by commas (metres), found {spec!r}") from None
     if vals.size == 0 or not np.all(np.isfinite(vals)):
         raise ConfigError(f"{name}: expected finite offsets in metres, found {spec!r}")
-    return vals
+    if np.unique(vals).size != vals.size:
+        raise ConfigError(f"{name}: an offset is given twice, in {spec!r}")
+    return np.sort(vals)
 
 
 def across_axis(vel_mps):
@@ -90,6 +93,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
     tcs = np.full(shape + (n_tx, n_rx), np.nan)
     sig = np.full(shape + (n_tx, n_rx), np.nan)
     miss = np.full(shape + (n_tx, n_rx), np.nan)
+    off_plane = np.zeros(shape)  # 0 where the plane's model holds (see `_off_plane`)
     why = {}
     p0 = np.asarray(sc.target_pos_m, float)
     crlb_model = "cv" if model == "cv" else "ca"
@@ -112,7 +116,12 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             if not np.any(np.isfinite(use)):  # nothing crossed here: no bound (NaN)
                 bar.update()
                 continue
+            off = _off_plane(moved, use)
+            if off is not None:
+                off_plane[i, j] = off[0]
             for c in std:
+                if c == "plane" and off is not None:
+                    continue  # (the plane's model does not hold there: no plane bound)
                 try:
                     r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, moved.target_pos_m,
                                     sc.target_vel_mps, sc.target_acc_mps2, 0.0, use, s,
@@ -124,6 +133,11 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             bar.update()
     bar.close()
     n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
+    n_off = int(np.sum(off_plane > 0))
+    if n_off:
+        why.setdefault("plane", f"at {n_off} of {off_plane.size} offsets the target is off the "
+                       "plane of the baselines it crosses (the plane's methods' model does "
+                       "not hold: no plane bound there; /boundmap/off_plane_m)")
     summary = dict(time_sigma=time_sigma, model=crlb_model, across_m=across.tolist(),
                    up_m=up.tolist(), across_axis_enu=side.tolist(), n_tx=n_tx, n_rx=n_rx,
                    signal=sc.signal["name"] if time_sigma == "signal" else None,
@@ -140,7 +154,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             why[c] = ("unobservable at every offset (3-D: stations in one plane)" if c == "3d"
                       else "unobservable at every offset")
     return dict(across_m=across, up_m=up, std=std, crossing_time_s=tcs, sigma_s=sig,
-                miss_m=miss, n_crossed=n_crossed, summary=summary, tx_id=list(sc.tx_id),
+                miss_m=miss, n_crossed=n_crossed, off_plane_m=off_plane, summary=summary, tx_id=list(sc.tx_id),
                 rx_id=list(sc.rx_id))
 
 
@@ -184,7 +198,18 @@ def write(path, sc, out, overwrite=False):
                  "(closest approach to the baseline)", ["up", "across", "tx", "rx"])
         h5io.put(g, "n_crossed", out["n_crossed"].astype(np.int64), "1",
                  "pairs crossed", ["up", "across"])
+        h5io.put(g, "off_plane_m", out["off_plane_m"], "m", "distance of the trajectory from "
+                 "the plane of the baselines it crosses where that moves a crossing by more "
+                 "than 1 us once projected (no plane bound there), else 0", ["up", "across"])
         h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")
+
+
+def _edges(v):
+    """Cell edges around sorted centres v (any spacing)."""
+    if v.size == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
 
 
 def figure(out, path, title=""):
@@ -193,27 +218,26 @@ def figure(out, path, title=""):
     plt = _plt()
     e, n = out["across_m"], out["up_m"]
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
-    s = out["std"]["plane"]
-    panels = ((np.hypot(s[..., 0], s[..., 1]), "horizontal position sigma (m), plane"),
-              (s[..., 2], "up sigma (m), plane"),
-              (out["n_crossed"].astype(float), "pairs crossed"))
-    ext = [e[0], e[-1], n[0], n[-1]] if e.size > 1 and n.size > 1 else None
+    panels = []
+    for c, what in (("plane", "the plane's methods"), ("3d", "3-D methods")):
+        s = out["std"][c]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.log10(np.hypot(s[..., 0], s[..., 1]))
+        panels.append((np.where(np.isfinite(z), z, np.nan),
+                       f"log10 horizontal position sigma (m), {what}"))
+    panels.append((out["n_crossed"].astype(float), "pairs crossed"))
     for a, (z, label) in zip(ax, panels):
-        zz = np.where(np.isfinite(z), z, np.nan)
-        if label.endswith("plane"):  # sigmas span decades: their logarithm
-            with np.errstate(divide="ignore", invalid="ignore"):
-                zz = np.log10(zz)
-            label = "log10 " + label
-        if ext is None:
-            a.plot(e if e.size > 1 else n, zz.ravel(), "C0o-")
-            a.set_xlabel("across-track offset (m)" if e.size > 1 else "up offset (m)")
-            a.set_ylabel(label)
-        else:
-            im = a.imshow(zz, origin="lower", extent=ext, aspect="auto", cmap="viridis")
+        a.set_title(label, fontsize=9)
+        if e.size > 1 and n.size > 1:
+            im = a.pcolormesh(_edges(e), _edges(n), z, cmap="viridis", shading="flat")
             fig.colorbar(im, ax=a)
             a.set_xlabel("across-track offset (m, left of the track)")
             a.set_ylabel("up offset (m)")
-            a.set_title(label, fontsize=9)
+        else:
+            a.plot(e if e.size > 1 else n, z.ravel(), "C0o-")
+            a.set_xlabel("across-track offset (m)" if e.size > 1 else "up offset (m)")
+        if not np.any(np.isfinite(z)):
+            a.text(0.5, 0.5, "not bounded", ha="center", va="center", transform=a.transAxes)
     fig.suptitle(title or f"motion bound over the trajectory's offset (crossing-time sigma: "
                  f"{out['summary']['time_sigma']})", fontsize=9)
     fig.tight_layout()

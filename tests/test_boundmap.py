@@ -44,7 +44,7 @@ def test_signal_sigma_is_each_pairs_crossing_time_bound():
     states for that pair (B3I, A320, 45 dB-Hz: 0.41 ms on the paper's scenario), and a
     trajectory passing 100 m beside the baselines, outside their Fresnel zones (about
     40 m), is timed far worse on every pair (the signature's across-track integral
-    cancels)."""
+    cancels); there it is off the baselines' plane, and no plane bound is given."""
     sc = config.load(RUN)
     out = boundmap.run(sc, [-100.0, 0.0, 100.0], [0.0], "signal", progress=False)
     sig = out["sigma_s"][0]
@@ -56,9 +56,12 @@ def test_signal_sigma_is_each_pairs_crossing_time_bound():
             assert sig[1, n, k] == pytest.approx(r["points"][0]["crlb_s"], rel=1e-9)
     assert np.all((sig[1] > 3.5e-4) & (sig[1] < 4.7e-4)), sig[1]
     assert np.all(sig[0] > 2 * sig[1]) and np.all(sig[2] > 2 * sig[1]), sig
-    # and the map's position bound follows: worst where the pairs are timed worst
-    h = np.hypot(out["std"]["plane"][0, :, 0], out["std"]["plane"][0, :, 1])
-    assert h[1] < h[0] and h[1] < h[2], h
+    # beside the baselines the target is off their plane: no plane bound there (the plane's
+    # methods' model does not hold; the bound had been the projected trajectory's), the
+    # distance recorded
+    assert np.all(np.isnan(out["std"]["plane"][0, [0, 2]]))
+    assert np.all(np.isfinite(out["std"]["plane"][0, 1]))
+    np.testing.assert_allclose(out["off_plane_m"][0], [100.0, 0.0, 100.0], atol=0.5)
 
 
 def test_offsets_beyond_the_forward_scatter_region_cross_nothing():
@@ -76,7 +79,9 @@ def test_boundmap_command(tmp_path, capsys):
     rc = cli.main(["boundmap", str(T3), "--across-m=-50:50:3", "--up-m", "0,500", "-o",
                    str(o), "--json"])
     s = json.loads(capsys.readouterr().out)
-    assert rc == 0 and s["plane_horizontal_pos_std_m"]["bounded"] == 6
+    # (beside the track the target leaves the baselines' plane: bounded at across 0 only)
+    assert rc == 0 and s["plane_horizontal_pos_std_m"]["bounded"] == 2
+    assert "off the plane" in s["not_bounded"]["plane"]
     assert (tmp_path / "bm.png").is_file()
     with h5py.File(o) as f:
         assert f.attrs["schema"] == "fsrsim/boundmap"
@@ -89,7 +94,8 @@ def test_boundmap_command(tmp_path, capsys):
     assert cli.main(["boundmap", str(T3), "-o", str(o)]) == 2
     assert "exists" in capsys.readouterr().err and o.read_bytes() == before
     for bad, words in (("--across-m=1:2", "--across-m"), ("--up-m=a,b", "--up-m"),
-                       ("--up-m=0:1:2.5", "--up-m"), ("--across-m=nan", "--across-m")):
+                       ("--up-m=0:1:2.5", "--up-m"), ("--across-m=nan", "--across-m"),
+                       ("--up-m=0,5,0", "given twice")):
         p = tmp_path / "bad.h5"
         assert cli.main(["boundmap", str(T3), bad, "-o", str(p)]) == 2
         assert words in capsys.readouterr().err and not p.exists()
