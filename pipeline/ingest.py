@@ -195,7 +195,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             nwpr = r.cn0_dbhz[np.isfinite(r.cn0_dbhz)]
             cn0 = (float(np.mean(nwpr)) if nwpr.size else  # the coarse grid's metric
                    10 * np.log10(max(a0.metric - 1.0, 1e-3) / sig.code_period_s))
-            chans[sat_id(signal, a.prn)] = (r, cn0, blk.centres_s(), blk.n / fs_hz)
+            chans[sat_id(signal, a.prn)] = (r, cn0, blk.centres_s(), blk.n / fs_hz,
+                                            bool(nwpr.size))
         per_rx.append((chans, min([n_blocks] + [ch[0].prompt.size for ch in chans.values()])))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
     n_t = min(n for _, n in per_rx)
@@ -221,12 +222,13 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
         for n, tid in enumerate(tx_id):
             if tid not in chans or not keep[(k, tid)]:
                 continue
-            r, c, centres, durations = chans[tid]
+            r, c, centres, durations, tracked_cn0 = chans[tid]
             t_pair[n, k] = centres[start:n_t]
             rot = (tracking.smoothed_carrier(r.doppler_hz[:n_t], durations[:n_t], start,
                                              carrier_smoothing_s)[start:]
                    if carrier_smoothing_s > 0 else 1.0)
-            scale = direct_amplitude(r.prompt[start:n_t], c, n_per / fs_hz)
+            scale = direct_amplitude(r.prompt[start:n_t], c if tracked_cn0 else None,
+                                     n_per / fs_hz)
             prompt[n, k] = r.prompt[start:n_t] * rot / scale
             early[n, k] = r.early[start:n_t] * rot / scale
             late[n, k] = r.late[start:n_t] * rot / scale
@@ -258,9 +260,17 @@ def direct_amplitude(prompt, cn0_dbhz, t_s):
     """The direct path's amplitude in a channel's prompts: E|P|^2 = A^2 + sigma^2 with
     A^2 / sigma^2 = C/N0 T, so A = rms|P| sqrt(C/N0 T / (1 + C/N0 T)). The mean |P|, used
     until session 15, holds the noise's Rician excess: the written direct amplitude was
-    0.780, 0.940, 0.976 and 0.992 at 30, 36, 40 and 45 dB-Hz instead of 1."""
+    0.780, 0.940, 0.976 and 0.992 at 30, 36, 40 and 45 dB-Hz instead of 1. cn0_dbhz None
+    (no tracked C/N0: a record too short for a window; the acquisition's is biased low by up
+    to 2 dB, which wrote 1.045 at 33 dB-Hz): the prompts' own second and fourth moments,
+    A^2 = sqrt(2 m2^2 - m4) (M2M4, constant amplitude in complex Gaussian noise)."""
+    p2 = np.abs(np.asarray(prompt)) ** 2
+    m2 = float(np.mean(p2))
+    rms = math.sqrt(m2)
+    if cn0_dbhz is None:
+        a4 = 2.0 * m2 * m2 - float(np.mean(p2 * p2))
+        return math.sqrt(math.sqrt(a4)) if a4 > 0 else rms
     ct = 10.0 ** (float(cn0_dbhz) / 10.0) * float(t_s)
-    rms = float(np.sqrt(np.mean(np.abs(np.asarray(prompt)) ** 2)))
     if not (np.isfinite(ct) and ct > 0):
         return rms
     return rms * math.sqrt(ct / (1.0 + ct))

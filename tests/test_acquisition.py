@@ -724,8 +724,9 @@ def test_ingest_acquisition_periods_reach_fainter_satellites(tmp_path, capsys):
 def test_direct_amplitude_takes_the_noise_out(cn0):
     """Prompts of a unit direct path in complex noise of variance 1 / (C/N0 T): the
     amplitude ingest normalises by is 1 within 4 standard errors (20000 prompts, about
-    0.6 % at 30 dB-Hz); the mean |P| it used had the Rician excess (1.28 at 30 dB-Hz:
-    written amplitudes of 0.78)."""
+    0.6 % at 30 dB-Hz), from the C/N0 or, without one, from the prompts' moments; the
+    mean |P| it used had the Rician excess (1.28 at 30 dB-Hz: written amplitudes of
+    0.78)."""
     from pipeline.ingest import direct_amplitude
 
     rng = np.random.default_rng(int(cn0))
@@ -737,6 +738,11 @@ def test_direct_amplitude_takes_the_noise_out(cn0):
     a = direct_amplitude(p, cn0, T)
     se = np.sqrt((1 + 1 / ct) / ct / n) / 2 + 1e-4  # (the rms's standard error, roughly)
     assert abs(a - 1.0) < 4 * se, (a, se)
+    # without a C/N0 (a record too short to track one): the moments' own estimate (M2M4),
+    # noisier: its spread over 200 seeds of 20000 prompts is 0.010 at 30 dB-Hz, 0.0027 at
+    # 36, 0.0008 at 45 (mean 1.0005 to 1.0001); 4 of those
+    tol = {30.0: 0.041, 36.0: 0.011, 45.0: 0.0034}[cn0]
+    assert abs(direct_amplitude(p, None, T) - 1.0) < tol
     if cn0 == 30.0:
         assert np.mean(np.abs(p)) > 1.2  # what the old normalisation divided by
 
