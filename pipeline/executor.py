@@ -234,7 +234,7 @@ def _run_dask(fn, todo, n_workers, scheduler, done):
         raise ConfigError("--backend dask: dask.distributed is not installed "
                           "(pip install 'dask[distributed]')") from None
     cluster = None
-    quiet = _QuietDask()
+    quiet = _QuietDask(enabled=not scheduler)  # (an external scheduler's logs are the user's)
     try:
         if scheduler:
             try:
@@ -263,12 +263,14 @@ class _QuietDask:
     workers close, went to stderr whatever ``silence_logs`` said: its loggers have levels
     of their own)."""
 
-    def __init__(self):
+    def __init__(self, enabled=True):
         import logging
 
+        self.saved = {}
+        if not enabled:
+            return
         names = ["distributed"] + [n for n in logging.root.manager.loggerDict
                                    if n.startswith("distributed.")]
-        self.saved = {}
         for n in names:
             lg = logging.getLogger(n)
             self.saved[n] = lg.level

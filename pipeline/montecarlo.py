@@ -231,10 +231,18 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     # the motion bound with the detector's own timing errors (RMS against the truth); a pair
     # never detected is not a measurement (NaN: left out of the bound; it had been counted
     # as a 1 s one, which kept a bound of 76 km where nothing was detected)
+    low_pd = []
     for pi, p in enumerate(points):
         p["err"] = mc.Errors(rmse[pi], p["err"].receiver_pos_m, p["err"].transmitter_pos_m)
+        lo = np.isfinite(p["crossings"].crossing_time_s) & (pd[pi] > 0) & (pd[pi] < 0.9)
+        if np.any(lo):
+            low_pd.append(f"point {pi}: {int(np.sum(lo))} pair(s) detected in only "
+                          f"{100 * float(np.min(pd[pi][lo])):.0f} to "
+                          f"{100 * float(np.max(pd[pi][lo])):.0f} % of the trials; the bound "
+                          "counts them as measured in every trial, so it is optimistic there")
     out = _assemble(points, values, sizes, results, names, model, trials, seed, sweep, base,
                     nan_ok=True)
+    out["summary"]["notes"].extend(low_pd)
     out["signal"] = dict(detected_time_s=det_t, detected_sigma_s=det_s, true_time_s=tc,
                          pd=pd, bias_s=bias, rmse_s=rmse, mean_sigma_s=msig,
                          sigma_missing=nmiss, p_fa=p_fa, max_accel_mps2=max_accel_mps2,

@@ -853,6 +853,15 @@ def test_signal_level_without_detections_reports_no_bound(tmp_path, capsys):
     assert all(p["pd"] == 0.0 for p in s["detection"][0]["pairs"])
     assert s["crlb"]["plane"][0]["std_pos_m"] == [None, None, None]
     assert any("no pair was ever detected" in n for n in s["notes"])
+    # at 38 dB-Hz some pairs are detected in some trials: said to make the bound optimistic
+    rc, out, err = run(capsys, "montecarlo", SCENARIOS / "paper_run.toml", "--level", "signal",
+                       "--trials", "4", "--method", "paper", "--workers", "1", "--quiet",
+                       "--json", "--set", "signal.cn0_dbhz=38", "-o", tmp_path / "m38.h5")
+    assert rc == 0, err
+    s = json.loads(out)
+    pd = [p["pd"] for p in s["detection"][0]["pairs"]]
+    assert any(0 < x < 0.9 for x in pd), pd
+    assert any("so it is optimistic there" in n for n in s["notes"]), s["notes"]
 
 
 def test_signal_level_keeps_a_detection_whose_fit_failed(tmp_path, monkeypatch, a320_t3):
