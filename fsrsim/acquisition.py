@@ -64,8 +64,9 @@ class Acquisition:
     threshold: float
     detected: bool
     # the grid's next local peaks above the threshold, ((doppler_hz, code_phase_samples,
-    # metric, code_phase_fine_samples), ...), at least a Doppler bin or 2 samples from each other: where the
-    # cross-correlation guard looks when the best one is a stronger satellite's image
+    # metric, code_phase_fine_samples), ...), at least a Doppler bin or 2 samples from each
+    # other: where the cross-correlation guard looks when the best one is a stronger
+    # satellite's image
     alternatives: tuple = ()
     # the code phase between the samples (`fine_code_phase`), in [-1/2, n_per - 1/2]
     code_phase_fine_samples: float = float("nan")

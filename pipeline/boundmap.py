@@ -36,7 +36,7 @@ from fsrsim.estimators import GeometryError
 from . import h5io
 from .config import ConfigError
 from .executor import progress_bar
-from .montecarlo import _off_plane
+from .montecarlo import off_plane
 
 TIME_SIGMAS = ("scenario", "signal")
 MAX_POINTS = 100_000
@@ -93,7 +93,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
     tcs = np.full(shape + (n_tx, n_rx), np.nan)
     sig = np.full(shape + (n_tx, n_rx), np.nan)
     miss = np.full(shape + (n_tx, n_rx), np.nan)
-    off_plane = np.zeros(shape)  # 0 where the plane's model holds (see `_off_plane`)
+    off_m = np.zeros(shape)  # 0 where the plane's model holds (see `montecarlo.off_plane`)
     why = {}
     p0 = np.asarray(sc.target_pos_m, float)
     crlb_model = "cv" if model == "cv" else "ca"
@@ -116,9 +116,9 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             if not np.any(np.isfinite(use)):  # nothing crossed here: no bound (NaN)
                 bar.update()
                 continue
-            off = _off_plane(moved, use)
+            off = off_plane(moved, use)
             if off is not None:
-                off_plane[i, j] = off[0]
+                off_m[i, j] = off[0]
             for c in std:
                 if c == "plane" and off is not None:
                     continue  # (the plane's model does not hold there: no plane bound)
@@ -133,9 +133,9 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             bar.update()
     bar.close()
     n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
-    n_off = int(np.sum(off_plane > 0))
+    n_off = int(np.sum(off_m > 0))
     if n_off:
-        why.setdefault("plane", f"at {n_off} of {off_plane.size} offsets the target is off the "
+        why.setdefault("plane", f"at {n_off} of {off_m.size} offsets the target is off the "
                        "plane of the baselines it crosses (the plane's methods' model does "
                        "not hold: no plane bound there; /boundmap/off_plane_m)")
     summary = dict(time_sigma=time_sigma, model=crlb_model, across_m=across.tolist(),
@@ -154,8 +154,8 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             why[c] = ("unobservable at every offset (3-D: stations in one plane)" if c == "3d"
                       else "unobservable at every offset")
     return dict(across_m=across, up_m=up, std=std, crossing_time_s=tcs, sigma_s=sig,
-                miss_m=miss, n_crossed=n_crossed, off_plane_m=off_plane, summary=summary, tx_id=list(sc.tx_id),
-                rx_id=list(sc.rx_id))
+                miss_m=miss, n_crossed=n_crossed, off_plane_m=off_m, summary=summary,
+                tx_id=list(sc.tx_id), rx_id=list(sc.rx_id))
 
 
 def _signal_sigmas(scene, spec, cr):

@@ -135,11 +135,10 @@ def cmd_montecarlo(args):
     trials = sc.montecarlo["trials"] if args.trials is None else args.trials
     _check_trials_workers(trials, args.workers)
     seed = sc.seed if args.seed is None else args.seed
-    if (args.seed is not None and args.sweep
-            and cfgmod.parse_sweep(args.sweep)[0] == mcstage.SEED_KEY):
+    sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
+    if args.seed is not None and sweep is not None and sweep[0] == mcstage.SEED_KEY:
         raise cfgmod.ConfigError(f"--seed and --sweep {mcstage.SEED_KEY}: both set the root "
                                  "seed; give one")
-    sweep = cfgmod.parse_sweep(args.sweep) if args.sweep else None
     if sweep is not None:
         # validate every point's scenario before any work
         mcstage.sweep_scenarios(sc, raw, sweep)
@@ -225,23 +224,23 @@ def _mc_table(s):
 # ------------------------------------------------------------------- crossings / estimate
 
 
-def _plane_warnings(sc, method=None, who="run"):
+def _plane_warnings(sc, method=None, tr=None):
     """A line when the scenario's target is off the plane of the baselines it crosses by
-    more than 1 m, or enough to move a crossing by 1 us (`montecarlo._off_plane`): the plane's
+    more than 1 m, or enough to move a crossing by 1 us (`montecarlo.off_plane`): the plane's
     methods (paper, wls, gls, mlplane) assume it is in the plane, and their estimates carry
     that model error unnoticed (an edited height: 17.5 m off, 75 of its sigmas wrong with
-    exit 0). None for a 3-D method."""
+    exit 0). None for a 3-D method. tr: the scenario's truth, if already computed."""
     from fsrsim import montecarlo as mc
     from fsrsim.estimators import DIM
 
-    from .montecarlo import _off_plane
+    from .montecarlo import off_plane
 
     if method is not None and DIM.get(method) != 2:
         return []
-    tr = mc.truth(sc.network(), sc.target(), sc.duration_s)
+    tr = mc.truth(sc.network(), sc.target(), sc.duration_s) if tr is None else tr
     if not np.any(np.isfinite(tr.crossing_time_s)):
         return []
-    off = _off_plane(sc, tr.crossing_time_s, tol_m=1.0)
+    off = off_plane(sc, tr.crossing_time_s, tol_m=1.0)
     if off is None:
         return []
     return [f"warning: the target is {off[0]:.3g} m off the plane of the baselines it "
@@ -260,7 +259,7 @@ def cmd_crossings(args):
     _check_outputs(args, [args.output], [args.scenario])
     net, tgt, err = sc.network(), sc.target(), sc.error_model()
     tr = mc.truth(net, tgt, sc.duration_s)
-    for w in _plane_warnings(sc, None):
+    for w in _plane_warnings(sc, None, tr):
         print(f"fsr crossings: {w}", file=sys.stderr)
     seed = sc.seed if args.seed is None else args.seed
     n_tx, n_rx = tr.crossing_time_s.shape

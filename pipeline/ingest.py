@@ -1,11 +1,12 @@
 """`fsr ingest`: recordings (one per receiver) -> a correlations file (DESIGN.md section 5).
 
 Per recording: acquisition of every PRN of the signal, then tracking of each one found
-(``fsrsim.tracking``; the recording cut into code-period blocks from its first sample, the
-replica correlated against the samples by ``fsrsim.synth.correlate_samples``). The prompt
-of each (satellite, receiver) pair is normalised to a direct amplitude of 1 (its rms less
-the noise power the C/N0 gives, `direct_amplitude`); C/N0 from the tracking's estimator (`tracking.cn0_quadrature`, on the prompt with
-BeiDou's NH20 wiped off) when it has a whole window (`LoopConfig.cn0_window_ms`, 1 s)
+(``fsrsim.tracking``; each channel's recording cut into blocks of one code period from its
+acquired code epoch, `_EpochBlocks`, the replica correlated against the samples by
+``fsrsim.synth.correlate_samples``). The prompt of each (satellite, receiver) pair is
+normalised to a direct amplitude of 1 (its rms less the noise power the C/N0 gives,
+`direct_amplitude`); C/N0 from the tracking's estimator (`tracking.cn0_quadrature`, on the
+prompt with BeiDou's NH20 wiped off) when it has a whole window (`LoopConfig.cn0_window_ms`, 1 s)
 after pull-in, bit sync and PLL settling (about 1.6 s of recording), else from the coarse
 acquisition metric (metric - 1 = C/N0 T for one coherent code period; biased low by up to
 about 2 dB by the grid's Doppler and code-phase quantisation).
@@ -251,7 +252,8 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                 t_s=t_s, prompt=prompt, early=early, late=late,
                 valid=valid, cn0_dbhz=cn0, t_int_s=n_per / fs_hz,
                 wavelength_m=sig.wavelength_m, signal=signal, bit_period_s=np.array(
-                    [sig.bit_period_s(int(t[1:])) for t in tx_id]), normalization="direct_unit (rms |prompt| less the noise, from the C/N0)",
+                    [sig.bit_period_s(int(t[1:])) for t in tx_id]),
+                normalization="direct_unit (rms |prompt| less the noise, from the C/N0)",
                 source="recording:" + ",".join(Path(f).name for f in files),
                 warnings=warnings)
 

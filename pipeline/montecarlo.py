@@ -293,7 +293,7 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                     notes.append(f"point {pi}: no pair was ever detected; no bound")
                 continue
             if constraint == "plane":
-                off = _off_plane(sc, used)
+                off = off_plane(sc, used)
                 if off is not None:
                     notes.append(f"point {pi}: the true trajectory is {off[0]:.3g} m off the "
                                  f"stations' plane (its crossing times {off[1] * 1e3:.3g} ms "
@@ -409,7 +409,7 @@ def _all_errors_zero(err):
         err.crossing_time_s, err.receiver_pos_m, err.transmitter_pos_m))
 
 
-def _off_plane(sc, used, tol_s=OFF_PLANE_TOL_S, tol_m=np.inf):
+def off_plane(sc, used, tol_s=OFF_PLANE_TOL_S, tol_m=np.inf):
     """(distance m, largest crossing-time change s) when the true trajectory (at t = 0) is
     off the plane of the stations of the used pairs by more than tol_m, or by enough to
     move a crossing by more than tol_s once projected on it (the plane bound is of that
