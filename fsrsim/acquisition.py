@@ -165,7 +165,10 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
         # sample)
         j = np.arange(n_noncoh)
         left = float(np.mean(drift[ii] * j - np.round(drift[ii] * j)))
-        return fine_code_phase(power[ii], kk, q, walk, lag) + left
+        # and within a coherent block the code Doppler moves the epoch too: the block's
+        # correlation peaks at its middle's (n_coh 2 at 3 kHz: -0.29 sample without this)
+        within = 0.5 * dopplers[ii] / sig.carrier_hz * blk
+        return fine_code_phase(power[ii], kk, q, walk, lag) + left + within
 
     alt = tuple((f, kk, mm, fine_at(ii, kk)) for ii, f, kk, mm in
                 _local_peaks(metric_grid, g, i, k, dopplers)) if m > g else ()
@@ -173,7 +176,7 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
     return Acquisition(prn, float(dopplers[i]), int(k), m, g, m > g, alt, fine)
 
 
-def fine_code_phase(row, k, samples_per_chip, edge_walk_samples=None, replica_lag=0.0):
+def fine_code_phase(row, k, samples_per_chip, edge_walk_samples=None, replica_lag=None):
     """The code phase between the samples, from the peak cell k of one Doppler's row of
     powers (n_per,) and its two neighbours (circular).
 
@@ -195,13 +198,19 @@ def fine_code_phase(row, k, samples_per_chip, edge_walk_samples=None, replica_la
     noise = float(np.median(row))
     a_m, a0, a_p = (np.sqrt(max(float(row[(k + d) % n]) - noise, 0.0)) for d in (-1, 0, 1))
     q = float(samples_per_chip)
-    walk = (0.0 if abs(q - round(q)) < 1e-9 else np.inf) if edge_walk_samples is None \
+    whole = abs(q - round(q)) < 1e-9
+    walk = (0.0 if whole else np.inf) if edge_walk_samples is None \
         else float(edge_walk_samples)
+    if replica_lag is None:  # (a whole q: the chips start on their edges; else on average
+        replica_lag = 0.0 if whole else 0.5  # half a sample after them)
     if walk < 1.0:
         return k + float(replica_lag) - 0.5
     den = 2.0 * (a0 - min(a_m, a_p))
     delta = (a_p - a_m) / den if den > 0 else 0.0
-    return k + float(np.clip(delta, -0.5, 0.5))
+    # (the replica's chips start replica_lag after their edges: 1/2 on average where the
+    # edges cover the grid, not near a whole q, where the cell is offset by the difference:
+    # +0.34, -0.38, -0.29 sample at 16.3676, 4.0923, 4.0925 Msps before it was added)
+    return k + float(np.clip(delta, -0.5, 0.5)) + (float(replica_lag) - 0.5)
 
 
 def _local_peaks(grid, g, i0, k0, dopplers, n_max=8):

@@ -116,7 +116,14 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha=0.01):
             # (the kernel takes each satellite at one position: static satellites only)
             out[m] = (_paper_fast(cr, model), np.full(n, model == "cv"))
             continue
-        e = estimate(cr, m, model, alpha, covariance=False)
+        try:
+            e = estimate(cr, m, model, alpha, covariance=False)
+        except GeometryError:
+            # this chunk's measured stations refuse what check_methods' draws accepted (a
+            # borderline network: ml3d's coplanarity test, a rank at the solution): its
+            # trials unsolved (NaN), not the whole run failed (exit 2)
+            out[m] = (np.full((n, 9), np.nan), np.zeros(n, bool))
+            continue
         out[m] = (e.theta, e.model == "cv")
     return out
 

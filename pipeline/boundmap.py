@@ -133,6 +133,10 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             bar.update()
     bar.close()
     n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
+    if not np.any(n_crossed):
+        for c in std:
+            why.setdefault(c, "the target crosses no baseline at any offset (within the "
+                           "record and the forward-scatter region)")
     n_off = int(np.sum(off_m > 0))
     if n_off:
         why.setdefault("plane", f"at {n_off} of {off_m.size} offsets the target is off the "
@@ -234,7 +238,9 @@ def figure(out, path, title=""):
             a.set_xlabel("across-track offset (m, left of the track)")
             a.set_ylabel("up offset (m)")
         else:
-            a.plot(e if e.size > 1 else n, z.ravel(), "C0o-")
+            x = e if e.size > 1 else n
+            a.plot(x, z.ravel(), "C0o-")
+            a.set_xlim(x[0] - 0.05 * (np.ptp(x) or 1.0), x[-1] + 0.05 * (np.ptp(x) or 1.0))
             a.set_xlabel("across-track offset (m)" if e.size > 1 else "up offset (m)")
         if not np.any(np.isfinite(z)):
             a.text(0.5, 0.5, "not bounded", ha="center", va="center", transform=a.transAxes)

@@ -191,8 +191,9 @@ def _mc_table(s):
     for i, p0 in enumerate(s["points"]):
         for m, pts in s["methods"].items():
             p = pts[i]
-            vn = np.sqrt(np.sum(np.square([x or 0 for x in p["rmse_vel_mps"]])))
-            an = np.sqrt(np.sum(np.square([x or 0 for x in p["rmse_acc_mps2"]])))
+            vn, an = (None if any(x is None for x in v)  # (unsolved: "-", not 0)
+                      else float(np.sqrt(np.sum(np.square(v))))
+                      for v in (p["rmse_vel_mps"], p["rmse_acc_mps2"]))
             eff = p["efficiency"][2]
             lines.append(f"{_fmt(p['value'], 10)} {m:>8} {_fmt(p['rmse_pos_m'][0])} "
                          f"{_fmt(p['rmse_pos_m'][1])} {_fmt(p['rmse_pos_m'][2])} {_fmt(vn)} "

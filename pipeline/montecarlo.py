@@ -376,9 +376,16 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                                  f"{MIN_SOLVED_FOR_EFFICIENCY:.0%}")
         cv_frac = np.sum(cv & solved, axis=1) / np.maximum(np.sum(solved, axis=1), 1)
         for pi in np.flatnonzero(~np.any(solved, axis=1)):
-            if m in points[pi]["ok"]:
+            if m in points[pi]["ok"] and nan_ok:
                 notes.append(f"point {pi}: {m} solved no trial (too few detected crossings; "
                              "see the detector's pd per pair)")
+        if not nan_ok:
+            for pi in np.flatnonzero(~np.all(solved, axis=1)):
+                if m in points[pi]["ok"]:
+                    notes.append(f"point {pi}: {m} refused the measured stations of "
+                                 f"{int(np.sum(~solved[pi]))} of {trials} trials (a "
+                                 "borderline geometry: its chunks' stations, not the check's "
+                                 "draws); no RMSE there")
         out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=bias_m,
                                  efficiency=eff, cv_fraction=cv_frac,
                                  success_fraction=np.mean(np.isfinite(th[..., 0]), axis=1))

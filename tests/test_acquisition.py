@@ -618,13 +618,16 @@ def test_an_approaching_satellite_ingested_is_detected(tmp_path, capsys):
     assert "no satellite above" not in err
 
 
-@pytest.mark.parametrize("fs", [1.6368e6, 4e6, 5e6])
+@pytest.mark.parametrize("fs", [1.6368e6, 4e6, 5e6, 16.3676e6, 4.0925e6])
 def test_fine_code_phase_between_the_samples(fs):
     """The code epoch between the samples from the peak cell's neighbours: GPS C/A at
     45 dB-Hz, 10 ms, the epoch at 20 fractions of a sample (an independent generator,
     `_gps_record`). The triangle's inversion is within 0.15 sample rms and 0.3 at worst
     (measured 0.06 to 0.10 and 0.14 to 0.17); the whole-sample cell is 0.29 rms (a uniform
-    error of a sample: 1 / sqrt(12)) and misses by up to half a sample."""
+    error of a sample: 1 / sqrt(12)) and misses by up to half a sample. Near a whole
+    number of samples a chip (16.3676 Msps: 15.9996; 4.0925 Msps: 4.0005) the replica's
+    chips start unevenly after their edges, and the cell is offset by that lag's departure
+    from half a sample: the estimate had been +0.34 and -0.29 sample off on average."""
     err = []
     for j, frac in enumerate(np.linspace(0.0, 0.95, 20)):
         k = 300.0 + frac
@@ -634,6 +637,7 @@ def test_fine_code_phase_between_the_samples(fs):
         err.append(r.code_phase_fine_samples - k)
     err = np.array(err)
     assert np.sqrt(np.mean(err ** 2)) < 0.15 and np.max(np.abs(err)) < 0.3, err
+    assert abs(np.mean(err)) < 0.1, err
 
 
 @pytest.mark.parametrize("fs", [4.092e6, 4.0920004e6, 4.0919996e6])

@@ -161,3 +161,20 @@ def test_ml3d_not_applicable_on_paper_3t3r():
     assert np.all(np.isfinite(out["methods"]["gls"]["efficiency"][0]))
     with pytest.raises(Exception, match="one plane"):
         _run("paper_3t3r", 40, "ml3d", MIXED)
+
+
+def test_a_chunk_refusing_its_stations_does_not_fail_the_run():
+    """A chunk whose own measured stations a method refuses (a borderline network: ml3d's
+    coplanarity test on that chunk's stations, though the check's draws passed) returns
+    its trials unsolved (NaN) instead of raising: the whole run had failed (exit 2;
+    paper_3t3r with R2 moved 25 m off its plane, 8-trial chunks, refused 112 of 200 trials
+    when measured, 6 min, so the unit case here: paper_3t3r's own stations, coplanar
+    within its errors, refused in every chunk)."""
+    from fsrsim import montecarlo as mcmod
+
+    sc = load(SCENARIOS / "paper_3t3r.toml")
+    net, err = sc.network(), sc.error_model()
+    tr = mcmod.truth(net, sc.target(), sc.duration_s)
+    out = mcmod.run_chunk(net, tr, err, ["ml3d", "gls"], "ca", 1, 0, 8)
+    assert np.all(np.isnan(out["ml3d"][0])) and not np.any(out["ml3d"][1])
+    assert np.all(np.isfinite(out["gls"][0]))
