@@ -818,8 +818,7 @@ def cmd_inspect(args):
     except OSError as exc:
         raise h5io.SchemaError(f"{path}: not a readable HDF5 file ({exc})") from None
     with f:
-        schema = f.attrs.get("schema")
-        schema = schema.decode() if isinstance(schema, bytes) else schema
+        schema = h5io.text(f.attrs.get("schema"))
         if schema not in h5io.SCHEMAS:
             raise h5io.SchemaError(f"{path}: schema {schema!r} is not one of ours "
                                    f"({', '.join(h5io.SCHEMAS)})")
@@ -832,7 +831,7 @@ def cmd_inspect(args):
         h5io.open_checked(path, schema).close()
     rows = []
     with h5py.File(path, "r") as f:
-        attrs = {k: (v.decode() if isinstance(v, bytes) else str(v)) for k, v in f.attrs.items()}
+        attrs = {k: str(h5io.text(v)) for k, v in f.attrs.items()}
 
         def visit(name, obj):
             if isinstance(obj, h5py.Dataset):

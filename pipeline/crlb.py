@@ -24,8 +24,6 @@ from fsrsim import simulate as simmod
 from . import h5io
 from .executor import progress_bar
 
-FIT_HALF_WINDOW_S = simmod.FIT_HALF_WINDOW_S
-
 
 def pair_index(sc, spec_pair, crossings):
     """The pair named (or the first crossed one), which must be crossed."""

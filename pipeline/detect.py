@@ -79,8 +79,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     t_int = float(c["attrs"].get("t_int_s", t[1] - t[0] if t.size > 1 else 1e-3))
     real = not np.iscomplexobj(P)
     ratio = None  # the code taper of the signature's tails, for a signal we know
-    name = c["attrs"].get("signal")
-    name = name.decode() if isinstance(name, bytes) else name
+    name = signal_name(c)
     lam = wavelength_of(c)
     if name in signals.SIGNALS:
         ratio = signals.get(name).code_carrier_ratio
@@ -181,13 +180,17 @@ def _finite(a, n, k):
     return float(a[n, k]) if a is not None and math.isfinite(a[n, k]) else None
 
 
+def signal_name(c):
+    """The ``signal`` attribute of a correlations dict as text (None when absent)."""
+    return h5io.text(c["attrs"].get("signal"))
+
+
 def wavelength_of(c):
     """The carrier's wavelength (m) of a correlations dict: its attribute wavelength_m,
     else the named signal's, else GPS L1's (a file naming B3I without wavelength_m had been
     taken at L1's 0.190 m; the wavelength sets the chirp-rate search's range from the
     speed and distance ranges, v^2 / (lambda d))."""
-    name = c["attrs"].get("signal")
-    name = name.decode() if isinstance(name, bytes) else name
+    name = signal_name(c)
     lam = c["attrs"].get("wavelength_m")
     if lam is not None:
         return float(lam)
@@ -206,8 +209,7 @@ def taper_warnings(c):
     is then not modelled, and the crossing times move by up to about half a sigma
     against the same prompts with it (a third party's file of the required datasets only:
     -205 to +275 us at sigmas of 0.4 to 0.5 ms, measured)."""
-    name = c["attrs"].get("signal")
-    name = name.decode() if isinstance(name, bytes) else name
+    name = signal_name(c)
     if name in signals.SIGNALS:
         return []
     what = "names no signal" if name is None else f"names the signal {name!r}, not one of ours"

@@ -35,6 +35,12 @@ SCHEMAS = {
 }
 
 
+def text(v):
+    """An attribute's value as h5py gives it, bytes decoded (str and other values as they
+    are)."""
+    return v.decode() if isinstance(v, bytes) else v
+
+
 class SchemaError(ValueError):
     """A file is not one of ours, or of the wrong schema or version (exit code 3)."""
 
@@ -183,9 +189,9 @@ def open_checked(path, schema):
                           f"{exc})") from None
     try:
         found = f.attrs.get("schema")
-        found = found.decode() if isinstance(found, bytes) else found
+        found = text(found)
         ver = f.attrs.get("schema_version")
-        ver = ver.decode() if isinstance(ver, bytes) else ver
+        ver = text(ver)
         if found != schema:
             raise SchemaError(f"{path}: schema {found!r}, expected {schema!r}")
         want = SCHEMAS[schema]
@@ -212,7 +218,7 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
         raise SchemaError(f"{f.filename}: {name} is a group, expected a dataset")
     if units is not None:
         u = ds.attrs.get("units")
-        u = u.decode() if isinstance(u, bytes) else u
+        u = text(u)
         if u != units:
             raise SchemaError(f"{f.filename}:{name} has units {u!r}, expected {units!r}")
     data = ds[()]
@@ -222,7 +228,7 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
             raise SchemaError(f"{f.filename}:{name} has shape {np.shape(data)}, expected "
                               f"{tuple('any' if s is None else s for s in shape)}")
     if dtype_kind == "str":
-        data = np.array([x.decode() if isinstance(x, bytes) else str(x)
+        data = np.array([str(text(x))
                          for x in np.atleast_1d(data)])
     elif np.asarray(data).dtype.kind not in "biufc":
         raise SchemaError(f"{f.filename}:{name} has dtype {np.asarray(data).dtype}, expected "
@@ -608,13 +614,13 @@ def read_correlations(path):
         t = need(f, "correlations/t_s", "s", (None,))
         P = need(f, "correlations/prompt", None, (n_tx, n_rx, t.size))
         u = f["correlations/prompt"].attrs.get("units")
-        u = u.decode() if isinstance(u, bytes) else u
+        u = text(u)
         if u is not None and u != "1":  # (normalised to the direct amplitude: no units)
             raise SchemaError(f"{path}:correlations/prompt has units {u!r}, expected '1' "
                               "(normalised to the direct amplitude) or none")
         src = f.attrs.get("source", "correlations")
         d = dict(path=str(path), tx_id=tuple(tx_id), rx_id=tuple(rx_id), t_s=t, prompt=P,
-                 source=src.decode() if isinstance(src, bytes) else str(src),
+                 source=str(text(src)),
                  tx_pos_m=need(f, "geometry/tx_pos_m", "m", (n_tx, 3)),
                  rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
                  valid=(_flags(f, "correlations/valid", (n_tx, n_rx))
@@ -676,7 +682,7 @@ def read_correlations(path):
         if k in d["attrs"]:
             v = d["attrs"][k]
             try:
-                v = float(v.decode() if isinstance(v, bytes) else v)
+                v = float(text(v))
             except (TypeError, ValueError):
                 v = math.nan
             if not (math.isfinite(v) and v > 0):

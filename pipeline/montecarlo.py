@@ -65,10 +65,14 @@ def sweep_points(base: Scenario, raw: dict, sweep, methods, model):
 SEED_KEY = "scenario.seed"
 
 
+def _sweeps_seed(sweep):
+    return sweep is not None and sweep[0] == SEED_KEY
+
+
 def point_seeds(points, seed, sweep):
     """The root seed of each point: its own scenario's under ``--sweep scenario.seed=...``
     (independent replicates; every point had drawn the same trials), else `seed`."""
-    if sweep is not None and sweep[0] == SEED_KEY:
+    if _sweeps_seed(sweep):
         return [int(p["sc"].seed) for p in points]
     return [seed] * len(points)
 
@@ -387,13 +391,12 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                                  "borderline geometry: its chunks' stations, not the check's "
                                  "draws); no RMSE there")
         out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=bias_m,
-                                 efficiency=eff, cv_fraction=cv_frac,
-                                 success_fraction=np.mean(np.isfinite(th[..., 0]), axis=1))
+                                 efficiency=eff, cv_fraction=cv_frac, success_fraction=frac)
     refused = {m: why for p in points for m, why in p["refused"].items()}
     primary = next(m for m in names if m in out["methods"])
     summary = dict(trials=trials, seed=seed, sweep=None if sweep is None else sweep[0],
-                   point_seeds=point_seeds(points, seed, sweep)
-                   if sweep is not None and sweep[0] == SEED_KEY else None,
+                   point_seeds=point_seeds(points, seed, sweep) if _sweeps_seed(sweep)
+                   else None,
                    primary_method=primary, model=model,
                    points=_points(out, primary), refused=refused,
                    methods={m: _points(out, m) for m in out["methods"]}, notes=notes,
