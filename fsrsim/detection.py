@@ -839,6 +839,89 @@ def max_cell_threshold(p_fa, n_cells):
     return float(brentq(f, lo, hi, xtol=1e-10))
 
 
+WINDOW_S = 0.256  # `detect`'s detection window (s): the max-cell test's DFT length
+
+
+def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_only=False,
+                          window_s=WINDOW_S, dc_degree=2):
+    """The probability that `detect`'s max-cell test detects the noiseless prompt ``signal``
+    at C/N0 ``cn0_dbhz`` (float or array: one probability each).
+
+    t_s: (n,) uniform times (s); signal: (n,) complex, the noiseless prompt normalised so the
+    direct amplitude is 1 (e.g. 1 + S), data bits wiped; t_int_s: the interval (s) whose
+    C/N0 gives the noise, of total variance sigma^2 = 1 / (C/N0 T_int) a sample (complex).
+    amplitude_only: the test runs on |y|, whose noiseless part is the Rician mean E|y| of
+    each sample (`_rice_mean`: at 0 dB a sample, 30 dB-Hz, it follows |1 + S| with a slope
+    of 0.78, not 1) and whose noise variance is the Rician one (`_rice_var`). p_fa, window_s,
+    dc_degree: `detect`'s.
+
+    The test's cells are linear in the input before their power is taken, so each is its
+    noiseless cell c_i plus noise: with mean noise power m0 a cell, P_i / m0 = X_i / 2, X_i
+    non-central chi-square with 2 degrees of freedom and non-centrality 2 c_i / m0, the
+    cells independent (exact for the window DFT of white noise; the detrended window sums'
+    correlation, dc_degree + 1 in M_t, which the exact null law counts, is left out). The
+    test detects when max P_i > eta mean P (`max_cell_threshold`), so
+    cell i crosses when P_i (1 - eta / M) > eta R / M, R the sum of the others, and
+    pd = 1 - E[prod_i F(2 eta R / ((M - eta) m0); 2, 2 c_i / m0)], the expectation over R,
+    taken as normal with mean (M - 1) m0 + sum c and variance (M - 1) m0^2 + 2 m0 sum c
+    (8-point Gauss-Hermite). (With mean P fixed at its expectation instead, the null
+    probability was 1.3 % (complex) and 2.1 % (|y|) above p_fa at 1e-3: eta^2 / (2 M), the
+    net of the mean's spread and of the maximum's own share in it.) It is the test's
+    probability only: a detected channel may still fail its fit (`detect` then reports it
+    detected without a time). Bits: a perfect wipe is assumed."""
+    from scipy.stats import ncx2
+
+    if not (_real(p_fa) and 0.0 < p_fa <= 0.5):
+        raise ValueError(f"p_fa must be a number in (0, 0.5], got {p_fa!r}")
+    if not (_real(window_s) and math.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"window_s must be a positive finite number, got {window_s!r}")
+    cn0 = np.asarray(cn0_dbhz, float)
+    if not np.all(np.isfinite(cn0)):
+        raise ValueError(f"cn0_dbhz must be finite, got {cn0_dbhz!r}")
+    t, u, dt = _check_inputs(t_s, signal, 1.0, t_int_s, False)
+    real = bool(amplitude_only)
+    n_w = int(round(window_s / dt))
+    if n_w < 8 or u.size // n_w < int(dc_degree) + 4:
+        raise ValueError(f"window_s {window_s} s: the record of {u.size} samples needs at "
+                         f"least dc_degree + 4 = {int(dc_degree) + 4} windows of at least 8")
+    if not real:
+        cells = _detection_map(u, t, dt, n_w, False, int(dc_degree))[3]
+    gh_x, gh_w = np.polynomial.hermite_e.hermegauss(8)
+    gh_w = gh_w / gh_w.sum()
+    out = np.empty(cn0.shape)
+    for idx in np.ndindex(cn0.shape):
+        sig2 = 10.0 ** (-float(cn0[idx]) / 10.0) / float(t_int_s)
+        if real:  # the Rician mean and variance of each sample of |y|
+            sig = math.sqrt(sig2)
+            h = _rice_mean(np.abs(u) ** 2 / sig2)
+            cells = _detection_map(sig * h, t, dt, n_w, True, int(dc_degree))[3]
+            m0 = n_w * sig2 * float(np.mean(_rice_var(h)))
+        else:
+            m0 = n_w * sig2
+        M = cells.size
+        eta = max_cell_threshold(p_fa, M)
+        lam = 2.0 * cells / m0
+        # the weak cells by the first order in lam of the Poisson mixture of central
+        # chi-squares, P(X > x) = e^(-x/2) (1 + lam x / 4) (the next term, lam^2 (x^2 / 8 -
+        # x / 2) / 8, is 1e-5 of it at lam 1e-3, x 32), the others by scipy's ncx2
+        big = lam >= 1e-3
+        lam_weak = lam[~big]
+        # a cell crosses when P_i (1 - eta / M) > eta R / M, R the sum of the other cells:
+        # normal, (M - 1) m0 + sum c on average, variance (M - 1) m0^2 + 2 m0 sum c
+        r_mean = (M - 1) * m0 + float(cells.sum())
+        r_sd = math.sqrt((M - 1) * m0 * m0 + 2.0 * m0 * float(cells.sum()))
+        miss = 0.0
+        for xg, wg in zip(gh_x, gh_w):
+            thr = 2.0 * eta * max(r_mean + r_sd * xg, 0.0) / ((M - eta) * m0)
+            with np.errstate(divide="ignore"):  # (a cell certain to cross: pd = 1)
+                lm = float(np.sum(np.log1p(-ncx2.sf(thr, 2.0, lam[big])))
+                           + np.sum(np.log1p(-math.exp(-thr / 2) * (1 + 0.25 * thr
+                                                                   * lam_weak))))
+            miss += wg * math.exp(lm)
+        out[idx] = min(max(1.0 - miss, 0.0), 1.0)
+    return float(out) if out.ndim == 0 else out
+
+
 # ---------------------------------------------------------------------------------------------
 # result
 
@@ -2626,7 +2709,7 @@ def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distan
 
 
 def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, *,
-           bit_period=None, secondary=None, window_s=0.256, dc_degree=2,
+           bit_period=None, secondary=None, window_s=WINDOW_S, dc_degree=2,
            chirp_rate_range_hzps=None, speed_range_mps=SPEED_RANGE_MPS,
            distance_range_m=(1e3, 3e4), fit_half_window_s=2.0, direct_degree=2,
            max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=2.5,

@@ -852,9 +852,21 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
 
         cov9 = (cov9 + _station_jacobian_cov(cr, n_idx, k_idx, out_of) if covariance
                 else np.full_like(cov9, np.nan))
+    # a solution whose trajectory does not cross a used baseline near its time (the fit's
+    # crossing an end of the Newton bracket) is no solution: NaN, and said
+    t_chk = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
+                                    st["t_hat"], strict=True)[:, n_idx, k_idx]
+    no_cross = np.sum(~np.isfinite(t_chk), axis=-1)
+    if np.any(no_cross):
+        bad = no_cross > 0
+        pos, vel, cov9 = (np.where(bad.reshape((B,) + (1,) * (x.ndim - 1)), np.nan, x)
+                          for x in (pos, vel, cov9))
+        th = np.where(bad[:, None], np.nan, th)
+        converged = converged & ~bad
     return _finish(method, model, pos, vel, th[:, 6:9], cov9, st["cost"],
                    n_idx.size - n_par, used, t1, n_iter=it,
-                   extra=dict(converged=converged, residual_s=st["r"]))
+                   extra=dict(converged=converged, residual_s=st["r"],
+                              pairs_not_crossed=no_cross))
 
 
 COPLANAR_P = 1e-3

@@ -131,7 +131,9 @@ def _newton(geom, p, v, a, t_ref_s, t, lo, hi):
             tn = t - f1 / f2
         bad = ~np.isfinite(tn) | (f2 <= 0) | (tn < lo) | (tn > hi)
         tn = np.where(bad, 0.5 * (lo + hi), tn)
-        step = np.nanmax(np.abs(tn - t)) if tn.size else 0.0
+        d = np.abs(tn - t)
+        d = d[np.isfinite(d)]  # (a NaN guess stays NaN)
+        step = float(d.max()) if d.size else 0.0
         t = tn
         if not step > NEWTON_TOL_S:
             break
@@ -173,10 +175,22 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     return np.where(ok, t, np.nan)
 
 
-def refine_crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_guess_s, half_width_s=5.0):
-    """Crossing times near a guess (Newton in [guess - w, guess + w]); used by estimators."""
+def refine_crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_guess_s, half_width_s=5.0,
+                            strict=False):
+    """Crossing times near a guess (Newton in [guess - w, guess + w]); used by estimators.
+    Where the excess path has no minimum in that bracket (its rate f' no zero), the
+    bracket's end nearer the minimum is returned (a smooth penalty that keeps an
+    optimiser's trial steps finite), or NaN if strict: a solution's check, that t is a
+    minimum, f'' > 0 and the Newton step |f' / f''| below 1 us (ml3d had fitted such ends,
+    converged, 6.6 km off, on a network the target misses by kilometres)."""
     t0 = np.asarray(t_guess_s, float)
-    return _newton(geom, p, v, a, t_ref_s, t0, t0 - half_width_s, t0 + half_width_s)
+    t = _newton(geom, p, v, a, t_ref_s, t0, t0 - half_width_s, t0 + half_width_s)
+    if not strict:
+        return t
+    f1, f2, _ = excess_path_rates(geom, p, v, a, t_ref_s, t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = (f2 > 0) & (np.abs(f1 / f2) < 1e-6)
+    return np.where(root, t, np.nan)
 
 
 def crossing_time_partials(geom: PairGeometry, p, v, a, t_ref_s, t_c_s):

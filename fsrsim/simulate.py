@@ -506,3 +506,38 @@ def pair_time_crlb(sc, spec, n, k, t0_s, chirp_rate_hzps, cn0_dbhz, t_s=None,
                                amplitude_only=amplitude_only, window_s=win, direct_degree=2,
                                nuisance=nuis, nuisance_steps=[0.05] if nuis else None)
     return bound, win
+
+
+def pair_detection_probability(sc, spec, n, k, cn0_dbhz, p_fa=1e-3, amplitude_only=False,
+                               t_s=None, alignments=1, window_s=None):
+    """The probability that the detector's test (`fsrsim.detection.detection_probability`)
+    detects pair (n, k) of scene sc at cn0_dbhz (float or array), on the exact
+    correlator-level signal (`pair_signal`, the data bits wiped).
+
+    The test's windows are fixed in the record, so the probability depends on where the
+    crossing falls among them: from 0.07 (the shadow split over two windows) to 0.93
+    (centred in one) for the 40 x 5 m plate at 7 km, 40 dB-Hz (docs/detection.md). alignments
+    1: the crossing where the scene puts it (what `fsr crlb`'s trials see); N > 1: the mean
+    over N shifts of the signature across one window, by whole intervals (the crossing's
+    place in the record being arbitrary, as in a network's design). t_s: uniform interval
+    centres (default the spec's). window_s: the detector's (default
+    `fsrsim.detection.WINDOW_S`)."""
+    from .detection import WINDOW_S, detection_probability
+
+    window_s = WINDOW_S if window_s is None else float(window_s)
+    t = interval_centres(spec) if t_s is None else np.asarray(t_s, float)
+    if int(alignments) != alignments or alignments < 1:
+        raise ValueError(f"alignments must be a whole number >= 1, got {alignments!r}")
+    dt = float(t[1] - t[0])
+    n_w = int(round(window_s / dt))
+    shifts = [0] if alignments == 1 else \
+        sorted({int(round(j * n_w / alignments)) - n_w // 2 for j in range(int(alignments))})
+    pad = max(abs(m) for m in shifts)
+    # the signal once, on the record widened by the largest shift; each shift a slice of it
+    t_ext = t[0] + np.arange(-pad, t.size + pad) * dt if pad else t
+    s_ext = pair_signal(sc, spec, n, k, t_ext)[0]
+    pd = [detection_probability(t, 1.0 + s_ext[pad - m:pad - m + t.size], spec.t_int_s,
+                                cn0_dbhz, p_fa=p_fa, amplitude_only=amplitude_only,
+                                window_s=window_s)
+          for m in shifts]
+    return np.mean(pd, axis=0) if np.ndim(cn0_dbhz) else float(np.mean(pd))

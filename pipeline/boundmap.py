@@ -20,6 +20,14 @@ acceleration a nuisance, as `fsr crlb` states it). The signature weakens quickly
 target passes beside the baseline rather than through it (at 1 km from the paper's
 baselines its bound is 0.9 to 1.6 s against 0.41 ms through them), so the signal map shows
 the swath over which a network can time the crossings at all.
+
+A crossed pair counts only if the detector would detect it: its detection probability
+(`detection_probabilities`: the detector's max-cell test on the pair's noiseless
+correlator-level signal at its C/N0, the crossing's place across a detection window
+averaged) at least ``min_pd`` (default 0.9 with the signal's sigma; 0, every crossed pair,
+with the scenario's, the paper's model, where the probability is computed only if a
+min_pd is given). On the paper's scenario the pairs are detected with pd 1 through the
+baselines and 0.09 to 0.10 at 50 m beside them.
 """
 
 from __future__ import annotations
@@ -36,10 +44,14 @@ from fsrsim.estimators import GeometryError
 from . import h5io
 from .config import ConfigError
 from .executor import progress_bar
-from .montecarlo import off_plane
+from .montecarlo import UNOBSERVABLE_FACTOR, off_plane
 
 TIME_SIGMAS = ("scenario", "signal")
 MAX_POINTS = 100_000
+MIN_PD = {"scenario": 0.0, "signal": 0.9}  # default --min-pd: the scenario's error model
+# counts every crossed pair, as the paper's does; the signal's only those the detector's test
+# detects with at least this probability
+ALIGNMENTS = 8  # the crossing's places across one detection window that pd is averaged over
 
 
 def parse_axis(spec: str, name: str) -> np.ndarray:
@@ -73,19 +85,27 @@ def across_axis(vel_mps):
     return np.array([-v[1] / h, v[0] / h, 0.0])
 
 
-def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
+def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, min_pd=None,
+        p_fa=1e-3):
     """The bound at every offset of the grid (up rows, across columns); see the module
-    docstring. Returns a dict of arrays and the JSON summary."""
+    docstring. Only the crossed pairs whose detection probability (`detection_probabilities`,
+    at the detector's p_fa) is at least min_pd count (0: every crossed pair; None: MIN_PD of
+    the time sigma). Returns a dict of arrays and the JSON summary."""
     if time_sigma not in TIME_SIGMAS:
         raise ConfigError(f"--time-sigma: expected one of {', '.join(TIME_SIGMAS)}, found "
                           f"{time_sigma!r}")
+    min_pd = MIN_PD[time_sigma] if min_pd is None else float(min_pd)
+    # (the scenario's sigma counting every crossed pair needs no pd: about 0.35 s a pair)
+    with_pd = time_sigma == "signal" or min_pd > 0
+    if not (np.isfinite(min_pd) and 0.0 <= min_pd <= 1.0):
+        raise ConfigError(f"--min-pd: expected a probability in [0, 1], found {min_pd}")
     across = np.asarray(across_m, float)
     up = np.asarray(up_m, float)
     if across.size * up.size > MAX_POINTS:
         raise ConfigError(f"--across-m x --up-m: {across.size} x {up.size} offsets, more "
                           f"than {MAX_POINTS}")
     side = across_axis(sc.target_vel_mps)
-    spec = sc.sim_spec("correlator") if time_sigma == "signal" else None
+    spec = sc.sim_spec("correlator")
     err = sc.error_model()
     n_tx, n_rx = len(sc.tx_id), len(sc.rx_id)
     shape = (up.size, across.size)
@@ -93,8 +113,10 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
     tcs = np.full(shape + (n_tx, n_rx), np.nan)
     sig = np.full(shape + (n_tx, n_rx), np.nan)
     miss = np.full(shape + (n_tx, n_rx), np.nan)
+    pds = np.full(shape + (n_tx, n_rx), np.nan)
     off_m = np.zeros(shape)  # 0 where the plane's model holds (see `montecarlo.off_plane`)
     why = {}
+    n_far = 0  # offsets whose 3-D bound is beyond UNOBSERVABLE_FACTOR x the distance
     p0 = np.asarray(sc.target_pos_m, float)
     crlb_model = "cv" if model == "cv" else "ca"
     bar = progress_bar(across.size * up.size, "boundmap", "offset", progress)
@@ -112,7 +134,10 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
                 s = _signal_sigmas(scene, spec, cr)
             s = np.where(np.isfinite(tc), s, np.nan)
             sig[i, j] = s
-            use = np.where(np.isfinite(s), tc, np.nan)
+            if with_pd:
+                pds[i, j] = detection_probabilities(scene, spec, cr, p_fa)
+            use = np.where(np.isfinite(s) & ((pds[i, j] >= min_pd) | (min_pd == 0)), tc,
+                           np.nan)
             if not np.any(np.isfinite(use)):  # nothing crossed here: no bound (NaN)
                 bar.update()
                 continue
@@ -124,19 +149,38 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
                     continue  # (the plane's model does not hold there: no plane bound)
                 try:
                     r = motion_crlb(sc.tx_pos_m, sc.tx_vel_mps, sc.rx_pos_m, moved.target_pos_m,
-                                    sc.target_vel_mps, sc.target_acc_mps2, 0.0, use, s,
+                                    sc.target_vel_mps, sc.target_acc_mps2, 0.0, use,
+                                    np.where(np.isfinite(use), s, np.nan),
                                     err.receiver_pos_m, err.transmitter_pos_m,
                                     model=crlb_model, constraint=c)
-                    std[c][i, j] = np.where(np.isfinite(r["std"]), r["std"], np.inf)
+                    st = np.where(np.isfinite(r["std"]), r["std"], np.inf)
+                    # (the Monte Carlo's rule: a 3-D position bound beyond 100 x the
+                    # target's distance to the receivers is unobservable in practice)
+                    scale = float(np.min(np.linalg.norm(
+                        np.asarray(sc.rx_pos_m, float) - moved.target_pos_m, axis=1)))
+                    if c == "3d" and np.any(st[:3] > UNOBSERVABLE_FACTOR * scale):
+                        st[:] = np.inf
+                        n_far += 1
+                    std[c][i, j] = st
                 except (GeometryError, ValueError) as exc:
                     why.setdefault(c, str(exc))
             bar.update()
     bar.close()
     n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
+    n_used = np.sum(np.isfinite(sig) & ((pds >= min_pd) | (min_pd == 0)), axis=(-1, -2))
     if not np.any(n_crossed):
         for c in std:
             why.setdefault(c, "the target crosses no baseline at any offset (within the "
                            "record and the forward-scatter region)")
+    elif not np.any(n_used):
+        for c in std:
+            why.setdefault(c, f"no crossed pair is detected with probability >= {min_pd:g} "
+                           "at any offset (/boundmap/pd; --min-pd 0 counts every crossed "
+                           "pair)")
+    if n_far:
+        why.setdefault("3d", f"at {n_far} of {off_m.size} offsets the 3-D bound of the "
+                       f"position is beyond {UNOBSERVABLE_FACTOR:g} x the target's distance "
+                       "to the receivers: unobservable in practice (inf)")
     n_off = int(np.sum(off_m > 0))
     if n_off:
         why.setdefault("plane", f"at {n_off} of {off_m.size} offsets the target is off the "
@@ -146,7 +190,10 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
                    up_m=up.tolist(), across_axis_enu=side.tolist(), n_tx=n_tx, n_rx=n_rx,
                    signal=sc.signal["name"] if time_sigma == "signal" else None,
                    planform=(sc.target_planform if not sc.parts else "parts")
-                   if time_sigma == "signal" else None, not_bounded=why)
+                   if time_sigma == "signal" else None, min_pd=float(min_pd), p_fa=float(p_fa),
+                   pd_computed=bool(with_pd),
+                   pairs_crossed=int(np.sum(n_crossed)), pairs_used=int(np.sum(n_used)),
+                   not_bounded=why)
     for c in std:
         h = np.hypot(std[c][..., 0], std[c][..., 1])
         fin = np.isfinite(h)
@@ -158,7 +205,8 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True):
             why[c] = ("unobservable at every offset (3-D: stations in one plane)" if c == "3d"
                       else "unobservable at every offset")
     return dict(across_m=across, up_m=up, std=std, crossing_time_s=tcs, sigma_s=sig,
-                miss_m=miss, n_crossed=n_crossed, off_plane_m=off_m, summary=summary,
+                miss_m=miss, n_crossed=n_crossed, pd=pds, n_used=n_used, off_plane_m=off_m,
+                summary=summary,
                 tx_id=list(sc.tx_id), rx_id=list(sc.rx_id))
 
 
@@ -177,11 +225,25 @@ def _signal_sigmas(scene, spec, cr):
     return out
 
 
+def detection_probabilities(scene, spec, cr, p_fa):
+    """Each crossed pair's probability that the detector's test detects it (NaN where not
+    crossed): `fsrsim.simulate.pair_detection_probability` at the pair's C/N0, averaged
+    over ALIGNMENTS places of the crossing across one detection window."""
+    tc = cr.crossing_time_s
+    out = np.full(tc.shape, np.nan)
+    for n, k in zip(*np.nonzero(np.isfinite(tc))):
+        out[n, k] = simmod.pair_detection_probability(scene, spec, n, k, float(spec.cn0_dbhz[n]),
+                                                      p_fa, alignments=ALIGNMENTS)
+    return out
+
+
 def write(path, sc, out, overwrite=False):
     with h5io.atomic_h5(path, overwrite) as f:
         h5io.write_header(f, "fsrsim/boundmap", "boundmap", "simulation", sc, None,
                           extra=dict(time_sigma=out["summary"]["time_sigma"],
-                                     model=out["summary"]["model"]))
+                                     model=out["summary"]["model"],
+                                     min_pd=out["summary"]["min_pd"],
+                                     p_fa=out["summary"]["p_fa"]))
         g = f.create_group("boundmap")
         h5io.put(g, "across_m", out["across_m"], "m", "horizontal offset of the trajectory "
                  "to the left of its track (attribute across_axis_enu)", ["across"])
@@ -196,12 +258,18 @@ def write(path, sc, out, overwrite=False):
         h5io.put(g, "crossing_time_s", out["crossing_time_s"], "s",
                  "true crossing time of each pair (NaN: not crossed)",
                  ["up", "across", "tx", "rx"])
-        h5io.put(g, "sigma_s", out["sigma_s"], "s", "crossing-time sigma the bound used",
-                 ["up", "across", "tx", "rx"])
+        h5io.put(g, "sigma_s", out["sigma_s"], "s", "crossing-time sigma of each crossed "
+                 "pair (the bound uses those with pd >= min_pd)", ["up", "across", "tx", "rx"])
+        h5io.put(g, "pd", out["pd"], "1", "probability that the detector's test detects "
+                 "each crossed pair at its C/N0 (at p_fa, the crossing's place across a "
+                 "detection window averaged)", ["up", "across", "tx", "rx"])
         h5io.put(g, "miss_m", out["miss_m"], "m", "miss distance of each crossed pair "
                  "(closest approach to the baseline)", ["up", "across", "tx", "rx"])
         h5io.put(g, "n_crossed", out["n_crossed"].astype(np.int64), "1",
                  "pairs crossed", ["up", "across"])
+        h5io.put(g, "n_used", out["n_used"].astype(np.int64), "1",
+                 "pairs crossed and detected with pd >= min_pd: those the bound uses",
+                 ["up", "across"])
         h5io.put(g, "off_plane_m", out["off_plane_m"], "m", "distance of the trajectory from "
                  "the plane of the baselines it crosses where that moves a crossing by more "
                  "than 1 us once projected (no plane bound there), else 0", ["up", "across"])
@@ -229,7 +297,8 @@ def figure(out, path, title=""):
             z = np.log10(np.hypot(s[..., 0], s[..., 1]))
         panels.append((np.where(np.isfinite(z), z, np.nan),
                        f"log10 horizontal position sigma (m), {what}"))
-    panels.append((out["n_crossed"].astype(float), "pairs crossed"))
+    panels.append((out["n_used"].astype(float),
+                   f"pairs used (crossed, pd >= {out['summary']['min_pd']:g})"))
     for a, (z, label) in zip(ax, panels):
         a.set_title(label, fontsize=9)
         if e.size > 1 and n.size > 1:

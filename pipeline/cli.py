@@ -305,6 +305,8 @@ def cmd_estimate(args):
     if s["left_out"]:
         print(f"warning: {', '.join(s['left_out'])}: detected without a 1-sigma (the fit "
               "failed): left out of the estimate", file=sys.stderr)
+    for w in eststage.fit_warnings(s):
+        print(f"warning: {w}", file=sys.stderr)
     s["output"] = str(args.output)
     human = [f"method {s['method']} (model {s['model']}), t_ref = {s['t_ref_s']:.6f} s",
              "pos_m   " + " ".join(f"{x:12.3f}" for x in s["pos_m"]) + "   1-sigma "
@@ -628,6 +630,7 @@ def _check_alpha(alpha):
 def _chain_common(args, folder, corr, with_corr, prior):
     from . import chain, plots
     from . import detect as detstage
+    from . import estimate as eststage
 
     method = args.method
     model = args.model
@@ -638,7 +641,7 @@ def _chain_common(args, folder, corr, with_corr, prior):
                                                   final_folder=args.out,
                                                   workers=args.workers, **prior)
     obj = chain.summary(c, d, det, s, why)
-    for w in detstage.warnings_of(c, det):
+    for w in detstage.warnings_of(c, det) + (eststage.fit_warnings(s) if s else []):
         print(f"fsr {args.command}: {w}", file=sys.stderr)
     chain.write_summary(folder, obj)
     plots.save_atomic(plots.report_figure, (c, d, obj), Path(folder) / "report.png", "")
@@ -744,7 +747,8 @@ def cmd_crlb(args):
     human = [f"{obj['pair']['tx']}-{obj['pair']['rx']}: window {obj['window_s'][0]:.3f}-"
              f"{obj['window_s'][1]:.3f} s, {args.trials} trials a point"
              + (f", stated prior {_prior_text(prior)}" if _prior_text(prior) else ""),
-             f"{'C/N0':>6} {'CRLB ms':>9} {'RMSE ms':>9} {'bias ms':>9} {'pd':>5} {'RMSE/CRLB':>9}"]
+             f"{'C/N0':>6} {'CRLB ms':>9} {'RMSE ms':>9} {'bias ms':>9} {'pd':>5} "
+             f"{'pd pred':>7} {'RMSE/CRLB':>9}"]
     for p in obj["points"]:
         r, b, c = p["rmse_s"], p["bias_s"], p["crlb_s"]
         rs = "-" if r is None else f"{r * 1e3:.4f}"
@@ -752,7 +756,7 @@ def cmd_crlb(args):
         ratio = "-" if r is None else f"{r / c:.2f}"
         miss = p.get("sigma_missing", 0)
         human.append(f"{p['cn0_dbhz']:6.1f} {c * 1e3:9.4f} {rs:>9} {bs:>9} {p['pd']:5.2f} "
-                     f"{ratio:>9}" + (f"  ({miss} detected without a sigma)" if miss else ""))
+                     f"{p['pd_predicted']:7.2f} {ratio:>9}" + (f"  ({miss} detected without a sigma)" if miss else ""))
     human.append(f"written: {args.output}, {fig}")
     _emit(args, obj, "\n".join(human))
     return 0
@@ -763,18 +767,23 @@ def cmd_boundmap(args):
     from . import plots
 
     sc, _ = _scenario(args)
+    _check_p_fa(args.p_fa)
     across = boundmap.parse_axis(args.across_m, "--across-m")
     up = boundmap.parse_axis(args.up_m, "--up-m")
     fig = args.figure or args.output.with_suffix(".png")
     _check_outputs(args, [args.output, fig], [args.scenario])
     plots.check_figure_path(fig)
     out = boundmap.run(sc, across, up, args.time_sigma, args.model or sc.estimate["model"],
-                       progress=not args.quiet)
+                       progress=not args.quiet, p_fa=args.p_fa,
+                       min_pd=args.min_pd)
     with plots.staged_figure(boundmap.figure, out, fig, ""):
         boundmap.write(args.output, sc, out, args.overwrite)
     obj = dict(out["summary"], output=str(args.output), figure=str(fig))
     human = [f"motion bound over {up.size} x {across.size} offsets of the trajectory "
-             f"(crossing-time sigma: {args.time_sigma}, model {obj['model']})"]
+             f"(crossing-time sigma: {args.time_sigma}, model {obj['model']}); "
+             + (f"{obj['pairs_used']} of {obj['pairs_crossed']} crossed pairs detected with "
+                f"pd >= {obj['min_pd']:g} and used" if obj["min_pd"] > 0 else
+                f"every one of the {obj['pairs_crossed']} crossed pairs used")]
     for c in ("plane", "3d"):
         h = obj[f"{c}_horizontal_pos_std_m"]
         human.append(f"  {c:>5}: horizontal position sigma " + (
@@ -1080,6 +1089,12 @@ def build_parser():
                     "each pair's signal-level bound (planform, C/N0, miss distance)")
     bm.add_argument("--model", choices=MODELS, default=None, help="motion model (default: "
                     "[estimate] model)")
+    bm.add_argument("--min-pd", type=float, default=None, help="count only the crossed "
+                    "pairs that the detector's test detects with at least this probability "
+                    "(from the noiseless signal at each pair's C/N0; default 0.9 with "
+                    "--time-sigma signal, 0 with scenario: every crossed pair, as the "
+                    "paper's model)")
+    _p_fa_argument(bm)
     bm.add_argument("--quiet", action="store_true")
     bm.add_argument("-o", "--output", type=Path, required=True, help="boundmap.h5")
     bm.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")

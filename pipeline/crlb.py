@@ -95,9 +95,14 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                 sig[i, j] = d.sigma_s
             bar.update()
         st = mc.detection_stats(errs[i], sig[i])
+        # the test's probability from the noiseless signal, where the trials have their
+        # crossing (`fsrsim.detection.detection_probability`)
+        pd_pred = simmod.pair_detection_probability(scene, spec, n, k, float(cn0), p_fa,
+                                                    amplitude_only, t_s=t)
         rows.append(dict(cn0_dbhz=float(cn0), crlb_s=float(bound),
                          rmse_s=h5io.json_float(st["rmse_s"]),
                          bias_s=h5io.json_float(st["bias_s"]), pd=float(st["pd"]),
+                         pd_predicted=float(pd_pred),
                          mean_sigma_s=h5io.json_float(st["mean_sigma_s"]),
                          detected=int(st["n_detected"]),
                          sigma_missing=int(st["sigma_missing"])))
@@ -137,7 +142,11 @@ def write(path, sc, out, overwrite=False):
                  ["point"])
         h5io.put(g, "bias_s", col("bias_s"), "s", "mean error of the detected trials",
                  ["point"])
-        h5io.put(g, "pd", col("pd"), "1", "detection probability", ["point"])
+        h5io.put(g, "pd", col("pd"), "1", "detection probability (the trials' detected "
+                 "fraction)", ["point"])
+        h5io.put(g, "pd_predicted", col("pd_predicted"), "1", "the detector's test's "
+                 "probability of detection, from the noiseless signal "
+                 "(fsrsim.detection.detection_probability)", ["point"])
         h5io.put(g, "mean_sigma_s", col("mean_sigma_s"), "s", "mean reported 1-sigma over "
                  "the detected trials that have one", ["point"])
         h5io.put(g, "sigma_missing", col("sigma_missing").astype(np.int64), "1",
@@ -167,7 +176,10 @@ def figure(out, path, title=""):
     ax[0].set_ylabel("crossing time (ms)")
     ax[0].grid(alpha=0.3, which="both")
     ax[0].legend(fontsize=8)
-    ax[1].plot(x, [p["pd"] for p in pts], "C2o-")
+    ax[1].plot(x, [p["pd"] for p in pts], "C2o", label="measured")
+    ax[1].plot(x, [p["pd_predicted"] for p in pts], "k-", lw=0.8,
+               label="predicted from the noiseless signal")
+    ax[1].legend(fontsize=8)
     ax[1].set_xlabel("C/N0 (dB-Hz)")
     ax[1].set_ylabel("detection probability")
     ax[1].set_ylim(-0.02, 1.02)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import chi2 as chi2_dist
 
 from fsrsim.estimators import GeometryError, estimate, single
 from fsrsim.geometry import target_state
@@ -35,10 +36,34 @@ def from_detections(d, method, model, alpha=0.01):
     cr = single(d["tx_pos_m"], d["rx_pos_m"], t, sig, d["rx_pos_sigma_m"], d["tx_pos_sigma_m"],
                 d["tx_vel_mps"], d["tx_id"], d["rx_id"])
     try:
-        return estimate(cr, method, model, alpha)
+        est = estimate(cr, method, model, alpha)
     except np.linalg.LinAlgError as exc:  # e.g. stations all at one point, times of 1e300
         raise GeometryError(f"method '{method}': the detections' geometry or times leave the "
                             f"fit numerically degenerate ({exc})") from None
+    lost = int(np.asarray(est.extra.get("pairs_not_crossed", [0]))[0])
+    if lost:
+        raise GeometryError(f"method '{est.method}': its best fit does not cross {lost} of "
+                            f"the {int(np.sum(est.used))} used baselines near their measured "
+                            "times, so no trajectory of its model fits these crossings (the "
+                            "stations' positions, the ids or the times are inconsistent, or "
+                            "the target passes far beside the baselines)")
+    return est
+
+
+CHI2_P_WARN = 1e-3  # a fit this improbable under its own model is said to be so
+
+
+def fit_warnings(s):
+    """Warnings on an estimate's summary: its chi-square improbable under the model (the
+    detections do not fit it; its covariance, which assumes they do, is then too small)."""
+    p = s.get("chi2_p_value")
+    if p is None or not p < CHI2_P_WARN:
+        return []
+    return [f"{s['method']}: chi-square {s['chi2']:.4g} on {s['dof']} degrees of freedom "
+            f"(p = {p:.2g}): the crossing times do not fit the model within their sigmas, "
+            "and the stated covariance, which assumes they do, understates the error (an "
+            "outlier, an asymmetric planform's offset centre, stations off their stated "
+            "positions, or baselines the target passes beside: docs/estimators.md)"]
 
 
 def summary(d, est):
@@ -48,6 +73,8 @@ def summary(d, est):
              acc_mps2=est.acc_mps2[0].tolist(), cov=est.cov[0].tolist(),
              std_pos_m=np.sqrt(np.diag(est.cov[0])[0:3]).tolist(),
              chi2=float(est.chi2[0]), dof=int(est.dof),
+             chi2_p_value=(float(chi2_dist.sf(float(est.chi2[0]), int(est.dof)))
+                           if int(est.dof) > 0 and np.isfinite(est.chi2[0]) else None),
              used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)],
              left_out=left_out(d))
     tr = d.get("truth")

@@ -30,8 +30,8 @@ SCHEMAS = {
     "fsrsim/estimate": "1.0",
     "fsrsim/montecarlo": "1.0",
     "fsrsim/correlations": "1.0",
-    "fsrsim/crlb": "1.0",
-    "fsrsim/boundmap": "1.0",
+    "fsrsim/crlb": "1.1",
+    "fsrsim/boundmap": "1.1",
 }
 
 

@@ -44,9 +44,12 @@ def test_signal_sigma_is_each_pairs_crossing_time_bound():
     states for that pair (B3I, A320, 45 dB-Hz: 0.41 ms on the paper's scenario), and a
     trajectory passing 100 m beside the baselines, outside their Fresnel zones (about
     40 m), is timed far worse on every pair (the signature's across-track integral
-    cancels); there it is off the baselines' plane, and no plane bound is given."""
+    cancels); there it is off the baselines' plane, and no plane bound is given. Every
+    crossed pair counts here (min_pd 0); by default (the next test) those 100 m off are
+    not detected well enough to count."""
     sc = config.load(RUN)
-    out = boundmap.run(sc, [-100.0, 0.0, 100.0], [0.0], "signal", progress=False)
+    out = boundmap.run(sc, [-100.0, 0.0, 100.0], [0.0], "signal", progress=False,
+                       min_pd=0.0)
     sig = out["sigma_s"][0]
     assert np.all(np.isfinite(sig[1])) and out["n_crossed"][0, 1] == 6
     for n in range(2):
@@ -62,6 +65,32 @@ def test_signal_sigma_is_each_pairs_crossing_time_bound():
     assert np.all(np.isnan(out["std"]["plane"][0, [0, 2]]))
     assert np.all(np.isfinite(out["std"]["plane"][0, 1]))
     np.testing.assert_allclose(out["off_plane_m"][0], [100.0, 0.0, 100.0], atol=0.5)
+
+
+def test_signal_map_counts_the_pairs_the_detector_detects():
+    """With the signal's sigma, only the pairs the detector's test detects with pd >= 0.9
+    count (`fsrsim.detection.detection_probability`, validated against the test's Monte
+    Carlo in tests/test_detection.py). On the paper's scenario (B3I, A320, 45 dB-Hz) every
+    pair is detected through the baselines (pd 1 within 1e-6), 1 time in 10 at 50 m beside
+    them (0.09 to 0.10) and almost never 100 m beside them, where the signature's
+    across-track integral cancels: there nothing is bounded, and the summary says why."""
+    sc = config.load(RUN)
+    out = boundmap.run(sc, [0.0, 50.0, 100.0], [0.0], "signal", progress=False)
+    pd = out["pd"][0]
+    np.testing.assert_allclose(pd[0], 1.0, atol=1e-6)
+    assert np.all((pd[1] > 0.03) & (pd[1] < 0.3)), pd[1]
+    assert np.all(pd[2] < 0.2), pd[2]
+    assert out["n_crossed"][0].tolist() == [6, 6, 6]
+    assert out["n_used"][0].tolist() == [6, 0, 0]
+    assert np.all(np.isfinite(out["std"]["plane"][0, 0]))
+    assert np.all(np.isnan(out["std"]["plane"][0, 1:]))
+    s = out["summary"]
+    assert s["min_pd"] == 0.9 and s["pairs_crossed"] == 18 and s["pairs_used"] == 6
+    # the scenario's model counts every crossed pair, whatever its pd, unless told
+    assert boundmap.run(sc, [50.0], [0.0], progress=False)["n_used"][0, 0] == 6
+    assert boundmap.run(sc, [50.0], [0.0], progress=False, min_pd=0.5)["n_used"][0, 0] == 0
+    with pytest.raises(config.ConfigError, match="--min-pd"):
+        boundmap.run(sc, [0.0], [0.0], progress=False, min_pd=1.5)
 
 
 def test_offsets_beyond_the_forward_scatter_region_cross_nothing():
@@ -87,6 +116,8 @@ def test_boundmap_command(tmp_path, capsys):
         assert f.attrs["schema"] == "fsrsim/boundmap"
         assert f["boundmap/std_plane"].shape == (2, 3, 9)
         assert f["boundmap/sigma_s"].shape == (2, 3, 2, 3)
+        assert f["boundmap/pd"].shape == (2, 3, 2, 3)
+        assert f["boundmap/n_used"].shape == (2, 3)
     assert cli.main(["inspect", str(o)]) == 0
     capsys.readouterr()
     # refused before any work: an existing output, a bad axis (exit 2, named)

@@ -192,6 +192,51 @@ def test_false_alarm_rate_matches_p_fa(amplitude_only, n):
     assert abs(hits / n - p_fa) <= 3 * np.sqrt(p_fa * (1 - p_fa) / n)
 
 
+@pytest.mark.parametrize("rects, d, cn0, amplitude_only, seed", [
+    (D.A320_RECTS, 2e3, 31.0, False, 31),        # predicted 0.58
+    (D.PLATE_40X5_RECTS, 7e3, 40.0, False, 40),  # predicted 0.93
+    (D.A320_RECTS, 2e3, 33.0, True, 33),         # |y| at 3 dB a sample: 0.45 (Rician; 0.80
+])                                               # with |1 + S| as the signal)
+def test_detection_probability_is_the_tests_monte_carlo(rects, d, cn0, amplitude_only, seed):
+    """`detection_probability` from the noiseless signal against the detected fraction of
+    the detector's own test (estimate=False) on n noisy records of the same signal, within
+    4 binomial sigmas of n; and with no target it is the stated p_fa (Fisher's exact law,
+    to 0.2 %)."""
+    n = 200
+    t = np.arange(10000) * T_INT
+    u = 1 + D.planform_field(t, 5.0, rects, L1, d, V)
+    p = D.detection_probability(t, u, T_INT, cn0, amplitude_only=amplitude_only)
+    assert 0.1 < p < 0.99, p  # (a point where the band is informative)
+    rng = np.random.default_rng(seed)
+    hits = 0
+    for _ in range(n):
+        w = np.sqrt(sigma2(cn0) / 2) * (rng.standard_normal(t.size)
+                                         + 1j * rng.standard_normal(t.size))
+        y = np.abs(u + w) if amplitude_only else u + w
+        hits += D.detect(t, y, L1, T_INT, amplitude_only=amplitude_only,
+                         estimate=False).detected
+    print(f"\npd predicted {p:.3f}, measured {hits / n:.3f} ({n} records)")
+    assert abs(hits / n - p) <= 4 * math.sqrt(p * (1 - p) / n)
+    p0 = D.detection_probability(t, np.ones(t.size, complex), T_INT, cn0,
+                                 amplitude_only=amplitude_only)
+    assert p0 == pytest.approx(1e-3, rel=2e-3)
+    # an array of C/N0 gives one probability each, rising with C/N0
+    ps = D.detection_probability(t, u, T_INT, [cn0 - 3, cn0, cn0 + 3],
+                                 amplitude_only=amplitude_only)
+    assert ps.shape == (3,) and ps[1] == pytest.approx(p, rel=1e-12)
+    assert ps[0] < p < ps[2]
+
+
+def test_detection_probability_refuses_bad_input():
+    t = np.arange(2000) * T_INT
+    u = np.ones(t.size, complex)
+    for kw, match in (({"cn0_dbhz": math.nan}, "cn0_dbhz"), ({"p_fa": 0.7}, "p_fa"),
+                      ({"window_s": 2.0}, "window_s"), ({"t_int_s": -1.0}, "t_int_s")):
+        args = {**dict(t_s=t, signal=u, t_int_s=T_INT, cn0_dbhz=40.0), **kw}
+        with pytest.raises(ValueError, match=match):
+            D.detection_probability(**args)
+
+
 def test_noise_only_channel_is_a_result_not_an_exception():
     rng = np.random.default_rng(5)
     t, y = _noise_channel(rng, 40.0, False, False, False)

@@ -629,3 +629,35 @@ def test_ml3d_refused_on_stations_coplanar_within_their_errors():
                            np.array(s4.target_acc_mps2), 0.0, 0.0, s4.duration_s)
     e = estimate(_batch(tx4, rx4, tc4, 1e-3, 0.1, 2.0, 5, 4), "ml3d", "ca")
     assert np.all(np.isfinite(e.pos_m))
+
+
+def test_ml3d_solution_that_crosses_no_baseline_is_refused():
+    """A 4 x 4 network the target misses by 0.05 to 5.7 km (noiseless times of its
+    closest approaches): no trajectory of the model crosses the baselines there, and ml3d
+    had returned one 6.6 km off, converged, whose fitted "crossings" were the ends of the
+    Newton bracket (every residual exactly 5000 ms). Now the solution is NaN with the pairs
+    it does not cross counted, and `fsr estimate`'s stage refuses it with the reason."""
+    from pipeline import estimate as eststage
+
+    el = np.deg2rad([40, 55, 70, 35])
+    az = np.deg2rad([20, 110, 200, 300])
+    tx = 2.2e7 * np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], -1)
+    rx = np.array([[0, 0, 0], [1500, 300, 5], [400, 1800, -8], [2000, 2000, 12.0]])
+    p, v, a = np.array([-3000.0, -2500, 6000]), np.array([250.0, 220, 0]), np.array([1.0, -2,
+                                                                                        0.5])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, a, 0.0, 0.0, 60.0)
+    assert np.all(np.isfinite(tc))
+    cr = single(tx, rx, tc, 1e-3, 0.0, 0.0)
+    e = estimate(cr, "ml3d", "ca")
+    assert np.all(np.isnan(e.pos_m)) and e.extra["pairs_not_crossed"][0] > 0
+    assert not e.extra["converged"][0]
+    d = dict(tx_pos_m=tx, rx_pos_m=rx, crossing_time_s=tc, crossing_time_sigma_s=np.full(
+        tc.shape, 1e-3), detected=np.ones(tc.shape, bool), rx_pos_sigma_m=np.zeros(4),
+        tx_pos_sigma_m=np.zeros(4), tx_vel_mps=np.zeros_like(tx),
+        tx_id=[f"T{i}" for i in range(4)], rx_id=[f"R{i}" for i in range(4)])
+    with pytest.raises(GeometryError, match="does not cross"):
+        eststage.from_detections(d, "ml3d", "ca")
+    # where the target does cross them (the same network, its track through a receiver's
+    # baselines), the check passes the noiseless solution
+    e2 = estimate(single(tx, rx, tc, 1e-3, 0.0, 0.0), "gls", "ca")
+    assert e2.extra.get("pairs_not_crossed") is None
