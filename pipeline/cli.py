@@ -599,10 +599,17 @@ def cmd_detect(args):
     for w in detstage.warnings_of(c, det):  # (stderr: the JSON stays on stdout)
         print(f"fsr detect: {w}", file=sys.stderr)
     human = [f"stated prior {_prior_text(prior)}"] if _prior_text(prior) else []
+    def num(x, fmt, scale=1.0):
+        return "n/a" if x is None else format(x * scale, fmt)
     for r in obj["crossings"]:
-        if r["detected"]:
-            human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- {r['sigma_s'] * 1e3:.3g}"
-                         f" ms, {r['chirp_rate_hzps']:.3g} Hz/s, SNR {r['snr_db']:.1f} dB"
+        if r["detected"] and r["time_s"] is None:
+            human.append(f"{r['tx']}-{r['rx']}: detected, but its fit failed: no time")
+        elif r["detected"]:
+            human.append(f"{r['tx']}-{r['rx']}: {r['time_s']:.6f} s +- "
+                         + ("n/a (its fit failed: no sigma, left out of an estimate)"
+                            if r["sigma_s"] is None else f"{r['sigma_s'] * 1e3:.3g} ms")
+                         + f", {num(r['chirp_rate_hzps'], '.3g')} Hz/s, SNR "
+                         f"{num(r['snr_db'], '.1f')} dB"
                          + (f", ambiguity {r['ambiguity_index']:.2f} (above "
                             f"{AMBIGUITY_THRESHOLD}: the likelihood's threshold region, "
                             f"side minima weigh {r['side_minima_weight'] or 0.0:.2f} in the "

@@ -424,11 +424,14 @@ def read_detections(path):
         det = d["detected"]
         t = d["crossing_time_s"]
         s = d["crossing_time_sigma_s"]
-        bad = det & ~(np.isfinite(t) & (t >= 0) & np.isfinite(s) & (s >= 0))
+        # (NaN: a detection whose fit failed, e.g. a time without a sigma, as `fsr detect`
+        # writes it: read, and left out of the estimate by name, `estimate.usable`)
+        with np.errstate(invalid="ignore"):
+            bad = det & (np.isinf(t) | (t < 0) | np.isinf(s) | (s < 0))
         if np.any(bad):
             n, k = np.argwhere(bad)[0]
             raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
-                             "but its time or sigma is NaN, infinite or negative")
+                             "but its time or sigma is infinite or negative")
         d["truth"] = None
         if "truth" in f:  # each part optional (docs/FORMAT.md)
             tr = _checked_truth(f, {k: None for k in DETECTIONS_TRUTH if f"truth/{k}" in f},

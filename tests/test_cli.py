@@ -60,6 +60,29 @@ def test_estimate_refuses_missing_crossings(tmp_path, capsys):
     assert not (tmp_path / "e.h5").exists()
 
 
+def test_estimate_leaves_out_a_detection_without_a_sigma(tmp_path, capsys):
+    """A detected pair with a time but a NaN sigma (a failed fit, as `fsr detect` writes
+    it) is read, left out of the estimate and named (it had been refused as a whole file,
+    and `fsr detect` had failed printing it); an infinite sigma is still refused. 3t3r has
+    9 pairs for the 6 unknowns, so 8 are enough."""
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", SCENARIOS / "paper_3t3r.toml", "-o", det)
+    with h5py.File(det, "r+") as f:
+        s = f["detections/crossing_time_sigma_s"][()]
+        s[1, 2] = np.nan
+        f["detections/crossing_time_sigma_s"][...] = s
+    rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json")
+    o = json.loads(out)
+    assert rc == 0 and o["left_out"] == ["T2-R3"] and "T2-R3" not in o["used"]
+    assert len(o["used"]) == 8 and "T2-R3" in err and "left out" in err
+    assert np.linalg.norm(o["error_pos_m"]) < 1e-3  # (noiseless crossings)
+    with h5py.File(det, "r+") as f:
+        s[1, 2] = np.inf
+        f["detections/crossing_time_sigma_s"][...] = s
+    rc, _, err = run(capsys, "estimate", det, "-o", tmp_path / "e2.h5")
+    assert rc == 2 and "T2-R3" in err and "infinite" in err
+
+
 def test_bad_files_exit_3(tmp_path, capsys):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5 at all")
@@ -333,3 +356,38 @@ def _parser_with(build, fn):
             a.choices["config"].set_defaults(func=fn)
         return p
     return parser
+
+
+def test_detect_reports_a_detection_whose_fit_left_no_sigma(tmp_path, capsys, monkeypatch):
+    """`fsr detect` prints, writes and summarises a detection with a time but no sigma
+    (a failed fit) instead of failing on it (it had exited 1, "unsupported operand type"),
+    and `fsr estimate` then leaves that pair out by name."""
+    import math
+
+    from fsrsim import detection
+
+    corr = tmp_path / "corr.h5"
+    assert cli.main(["simulate", str(SCENARIOS / "paper_3t3r.toml"), "-o", str(corr),
+                     "--quiet"]) == 0
+    real = detection.detect
+    calls = []
+
+    def fit_fails_once(*a, **kw):
+        d = real(*a, **kw)
+        if not calls and d.detected:
+            d.sigma_s = math.nan
+            d.sigma_fisher_s = math.nan
+            d.snr_db = math.nan
+        calls.append(1)
+        return d
+    monkeypatch.setattr(detection, "detect", fit_fails_once)
+    capsys.readouterr()
+    det = tmp_path / "det.h5"
+    rc, out, _ = run(capsys, "detect", corr, "-o", det, "--workers", "1")
+    assert rc == 0 and "no sigma" in out and det.exists()
+    monkeypatch.setattr(detection, "detect", real)
+    # (6 of the 9 pairs detected in this record, one of them now left out: the
+    # constant-velocity model's 4 unknowns)
+    rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json",
+                       "--model", "cv")
+    assert rc == 0 and len(json.loads(out)["left_out"]) == 1 and "left out" in err, err
