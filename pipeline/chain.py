@@ -36,8 +36,12 @@ def outputs(folder, with_correlations=True):
     return [folder / n for n in NAMES if with_correlations or n != "correlations.h5"]
 
 
-def check_outputs(folder, overwrite, with_correlations=True):
-    refuse_existing(folder, [p.name for p in outputs(folder, with_correlations)], overwrite)
+def check_outputs(folder, overwrite, with_correlations=True, inputs=()):
+    """Refuse, before any work, existing outputs without overwrite and an output that is
+    one of the inputs (`folders.refuse_existing`; a replay's source correlations.h5 in the
+    folder is kept, `staging`)."""
+    refuse_existing(folder, [p.name for p in outputs(folder, with_correlations)], overwrite,
+                    inputs=inputs)
 
 
 def staging(folder, with_correlations=True, source=None, overwrite=True):

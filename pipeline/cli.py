@@ -678,7 +678,7 @@ def cmd_run(args):
     _check_p_fa(args.p_fa)
     _check_workers(args.workers)
     prior = _check_prior(args)
-    chain.check_outputs(args.out, args.overwrite)
+    chain.check_outputs(args.out, args.overwrite, inputs=[args.scenario])
     args.method = args.method or sc.estimate["method"]
     args.model = args.model or sc.estimate["model"]
     args.alpha = _check_alpha(sc.estimate["alpha"] if args.alpha is None else args.alpha)
@@ -698,7 +698,8 @@ def cmd_replay(args):
     from . import chain
 
     h5io.check_input_file(args.correlations)
-    chain.check_outputs(args.out, args.overwrite, with_correlations=False)
+    chain.check_outputs(args.out, args.overwrite, with_correlations=False,
+                        inputs=[args.correlations])
     if Path(args.correlations).resolve().parent == Path(args.out).resolve() and \
             Path(args.correlations).name in ("detections.h5", "estimate.h5"):
         raise cfgmod.ConfigError(f"{args.correlations}: is one of the outputs")

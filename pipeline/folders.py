@@ -14,17 +14,35 @@ from pathlib import Path
 from . import h5io
 
 
-def refuse_existing(folder, names, overwrite, shown=None):
-    """Refuse (OutputExists, exit 2) a folder that is a file, or, without overwrite, one
-    that holds any of names; before any work."""
+def refuse_existing(folder, names, overwrite, shown=None, inputs=()):
+    """Refuse (OutputExists, exit 2) a folder that is a file, one of whose files names
+    would replace one of the command's inputs (`refuse_inputs`), or, without overwrite,
+    one that holds any of names; before any work."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise h5io.OutputExists(f"{shown or folder}: exists and is not a folder")
+    refuse_inputs(folder, names, inputs)
     if not overwrite:
         for n in names:
             if (folder / n).exists():
                 raise h5io.OutputExists(f"{folder / n}: exists; refusing to overwrite it "
                                         "without --overwrite")
+
+
+def refuse_inputs(folder, names, inputs):
+    """Refuse (OutputExists, exit 2) an output folder/name that is one of the inputs (the
+    same file, by any path or link): the folder's move would replace, or remove, the file
+    the command reads (`fsr run DIR/summary.json --out DIR --overwrite` had replaced its
+    own scenario)."""
+    folder = Path(folder)
+    for n in names:
+        p = folder / n
+        if not p.is_file():
+            continue
+        for q in inputs:
+            if q is not None and Path(q).is_file() and os.path.samefile(p, q):
+                raise h5io.OutputExists(f"{p}: is this command's input ({q}); choose "
+                                        "another output folder")
 
 
 @contextlib.contextmanager

@@ -48,7 +48,7 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
             raise ConfigError(f"--only: unknown sweep {n!r}; known: {', '.join(SWEEPS)}")
     files = [n + ext for n in names for ext in (".h5", ".png")] + [
         "summary.json", "paper_comparison.md"]
-    folders.refuse_existing(out_dir, files, overwrite)
+    folders.refuse_existing(out_dir, files, overwrite, inputs=[sc.source])
     for f in files:
         if (out_dir / f).is_dir():
             raise h5io.OutputExists(f"{out_dir / f}: exists and is a folder")

@@ -37,7 +37,7 @@ from fsrsim import scene as scenemod, simulate as simmod
 from . import h5io
 from . import simulate as simstage
 from .executor import progress_bar
-from .folders import refuse_existing, staged_folder
+from .folders import refuse_existing, refuse_inputs, staged_folder
 from .ingest import sat_id
 from .recordings import check_format, write
 
@@ -87,7 +87,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations
     shown = str(out_dir)
     out_dir = Path(out_dir).resolve()
     names = [f"{r}.dat" for r in sc.rx_id] + ["stations.toml", "truth.json"]
-    refuse_existing(out_dir, names, overwrite, shown)
+    refuse_existing(out_dir, names, overwrite, shown, inputs=[sc.source])
     spec = sc.sim_spec("sample")  # (checked there)
     _check(sc, spec)
     scene = sc.scene()
@@ -95,6 +95,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations
     full_scale = NOISE_BOUND + 2.5 * sum(amps)
     # a previous recording's files this one does not replace are removed with the move
     old = _previous_files(out_dir) if overwrite else []
+    refuse_inputs(out_dir, old, [sc.source])  # (the move removes them too)
     with staged_folder(out_dir, names, old, shown, "the recordings") as stage:
         counts, stats = [], {"clipped": 0}
         with progress_bar(len(sc.rx_id) * n_blocks, "record", "ms", progress) as bar:

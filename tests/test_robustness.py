@@ -390,3 +390,31 @@ def test_failed_replay_leaves_no_parent_folders(det_file, tmp_path, capsys):
     assert cli.main(["replay", str(det_file), "--out", str(out)]) == 3
     capsys.readouterr()
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("command, name, extra", [
+    ("record", "stations.toml", ["--set", "scenario.duration_s=0.05", "--format", "int8"]),
+    ("run", "summary.json", ["--workers", "1"]),
+    ("paper-figures", "summary.json", ["--trials", "5", "--only", "fig3_crossing_time"]),
+    ("replay", "detections.h5", []),
+])
+def test_folder_output_never_replaces_its_input(command, name, extra, tmp_path, capsys):
+    """A folder command whose input lies in its output folder under one of the names it
+    writes refuses before any work, with --overwrite too (exit 2, naming both), and the
+    input is untouched: `fsr record DIR/stations.toml --out DIR --overwrite` and the like
+    had replaced their own scenario and exited 0."""
+    d = tmp_path / "out"
+    d.mkdir()
+    src = (T3 if command != "replay" else None)
+    inp = d / name
+    if src is not None:
+        inp.write_bytes(src.read_bytes())
+    else:  # a correlations file named as one of the replay's outputs
+        assert cli.main(["simulate", str(T3), "-o", str(inp), "--quiet", "--set",
+                         "scenario.duration_s=0.5"]) == 0
+    before = inp.read_bytes()
+    capsys.readouterr()
+    rc = cli.main([command, str(inp), "--out", str(d), "--overwrite", "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and name in err and ("input" in err or "outputs" in err), err
+    assert inp.read_bytes() == before and sorted(p.name for p in d.iterdir()) == [name]
