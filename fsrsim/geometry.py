@@ -171,8 +171,26 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     t = _newton(geom, p, v, a, t_ref_s, grid[ic], lo, hi)
     f1_lo, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, lo)
     f1_hi, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, hi)
-    ok = (f1_lo < 0) & (f1_hi > 0)
+    ok = (f1_lo < 0) & (f1_hi > 0) & _between(geom, p, v, a, t_ref_s, t)
     return np.where(ok, t, np.nan)
+
+
+def _between(geom, p, v, a, t_ref_s, t):
+    """Whether the target at t lies between the pair's transmitter and receiver (its
+    projection on the baseline inside the segment): a minimum of the excess path beyond
+    either end (a target below the receivers, 14 km of excess path at the "crossing") is
+    not a crossing."""
+    T0, U, R = geom.expanded()
+    tt = np.asarray(t, float)
+    P, _ = target_state(np.asarray(p, float)[..., None, None, :],
+                        np.asarray(v, float)[..., None, None, :],
+                        np.asarray(a, float)[..., None, None, :],
+                        np.where(np.isfinite(tt), tt, 0.0)
+                        - np.asarray(t_ref_s, float)[..., None, None])
+    T = T0 + U * np.where(np.isfinite(tt), tt, 0.0)[..., None]
+    with np.errstate(invalid="ignore"):
+        return (np.sum((P - R) * (T - R), axis=-1) > 0) & (np.sum((P - T) * (R - T), axis=-1)
+                                                           > 0)
 
 
 def refine_crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_guess_s, half_width_s=5.0,

@@ -157,3 +157,23 @@ def test_crossing_within_a_grid_step_of_the_span_ends():
         p = np.array([-200.0 * tc, 0.0, 5000.0])  # over the receiver at t = tc
         got = crossing_times_s(geom, p, v, np.zeros(3), 0.0, 0.0, 10.0)[0, 0]
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=str(tc))
+
+
+def test_no_crossing_beyond_the_ends_of_a_baseline():
+    """A target flying 7 km below a receiver, across the baseline's extension, has a
+    minimum of its excess path (about 14 km) where the bistatic Doppler is zero, but never
+    passes between the satellite and the receiver: no crossing (NaN). It had been reported
+    as one, with exit 0 from fsr crossings and fsr montecarlo. The same track 7 km above
+    crosses, where the excess path is zero."""
+    tx = np.array([[0.0, 0.0, 2.02e7]])
+    rx = np.array([[0.0, 0.0, 0.0]])
+    geom = PairGeometry(tx, np.zeros_like(tx), rx)
+    v, a = np.array([200.0, 0.0, 0.0]), np.zeros(3)
+    for h, crossed in ((7000.0, True), (-7000.0, False)):
+        p = np.array([-1000.0, 0.0, h])  # over (or under) the receiver at t = 5 s
+        t = crossing_times_s(geom, p, v, a, 0.0, 0.0, 10.0)[0, 0]
+        if crossed:
+            assert t == pytest.approx(5.0, abs=1e-9)
+            assert excess_path_m(geom, p, v, a, 0.0, np.array([[t]]))[0, 0] < 1e-6
+        else:
+            assert np.isnan(t)
