@@ -45,6 +45,11 @@ class Signal:
         """Data-bit period: 20 ms (GPS LNAV, BeiDou D1), 2 ms (BeiDou D2 on GEO PRNs)."""
         return 2e-3 if self.name.startswith("bds-") and prn in BDS_GEO_PRNS else 20e-3
 
+    @property
+    def has_secondary_code(self) -> bool:
+        """Whether any of its PRNs carries a secondary code (BeiDou's NH20 on MEO/IGSO)."""
+        return any(self.secondary_code(p) for p in self.prns)
+
     def secondary_code(self, prn: int) -> tuple:
         """Secondary code chips (0/1, one per code period); () when there is none."""
         if self.name.startswith("bds-") and prn not in BDS_GEO_PRNS:

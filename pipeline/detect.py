@@ -198,9 +198,35 @@ def wavelength_of(c):
 
 
 def warnings_of(c, det):
-    """Every warning line of a detection run (`taper_warnings`, `bit_warnings`,
-    `phase_warnings`)."""
-    return taper_warnings(c) + bit_warnings(c) + phase_warnings(c, det)
+    """Every warning line of a detection run (`taper_warnings`, `wavelength_warnings`,
+    `prompt_warnings`, `bit_warnings`, `phase_warnings`)."""
+    return (taper_warnings(c) + wavelength_warnings(c) + prompt_warnings(c) + bit_warnings(c)
+            + phase_warnings(c, det))
+
+
+def wavelength_warnings(c):
+    """A line when the attribute wavelength_m, without a signal we know, lies outside the
+    GNSS bands' 0.15 to 0.30 m: the chirp-rate range and the speed follow from it (23.63,
+    B3I's wavelength in centimetres, had moved the crossings by up to 340 ms, exit 0)."""
+    lam = c["attrs"].get("wavelength_m")
+    if lam is None:
+        return []
+    lam = float(lam)
+    if signal_name(c) in signals.SIGNALS or 0.15 <= lam <= 0.30:
+        return []  # (a named signal's is checked on reading: `h5io.read_correlations`)
+    return [f"warning: {c['path']}: /correlations attribute wavelength_m is {lam:g} m, but "
+            "GNSS carriers are 0.15 to 0.30 m: the detector's chirp-rate range and every "
+            "crossing time depend on it (metres expected)"]
+
+
+def prompt_warnings(c):
+    """A line when the prompt is real: it is read as the amplitude |y| (amplitude-only
+    detection); an in-phase-only prompt is not an amplitude and loses crossings."""
+    if np.iscomplexobj(c["prompt"]):
+        return []
+    return [f"warning: {c['path']}: /correlations/prompt is real ({c['prompt'].dtype}): read "
+            "as the amplitude |y| (amplitude-only detection); store the complex prompt (c8) "
+            "where the receiver has it (docs/FORMAT.md)"]
 
 
 def taper_warnings(c):

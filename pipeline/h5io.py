@@ -24,6 +24,7 @@ import h5py
 import numpy as np
 
 import fsrsim
+from fsrsim import signals as signals_mod
 
 SCHEMAS = {
     "fsrsim/detections": "1.0",
@@ -37,7 +38,9 @@ SCHEMAS = {
 
 def text(v):
     """An attribute's value as h5py gives it, bytes decoded (str and other values as they
-    are)."""
+    are), and a one-element array (as MATLAB and some writers store a scalar) its element."""
+    if isinstance(v, np.ndarray) and v.size == 1:
+        v = v.reshape(()).item()
     return v.decode() if isinstance(v, bytes) else v
 
 
@@ -216,10 +219,9 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
     ds = f[name]
     if not isinstance(ds, h5py.Dataset):
         raise SchemaError(f"{f.filename}: {name} is a group, expected a dataset")
-    if units is not None:
-        u = ds.attrs.get("units")
-        u = text(u)
-        if u != units:
+    if units is not None:  # (absent: accepted, docs/FORMAT.md; given: it must be right)
+        u = text(ds.attrs.get("units"))
+        if u is not None and u != units:
             raise SchemaError(f"{f.filename}:{name} has units {u!r}, expected {units!r}")
     data = ds[()]
     if shape is not None:
@@ -607,6 +609,18 @@ def pair_time_axes(path, t_pair, t, valid, tx_id, rx_id):
     return out
 
 
+UNIFORM_TOL = 1e-6  # /correlations/t_s: every spacing within this share of the mean one
+WAVELENGTH_RTOL = 0.01  # a stated wavelength_m this far from its named signal's: refused
+
+
+def _falsy(v):
+    """An attribute's false (False, 0, "false", "no"): its other values are true."""
+    v = text(v)
+    if isinstance(v, str):
+        return v.strip().lower() in ("false", "0", "no")
+    return not bool(v)
+
+
 def read_correlations(path):
     """Validated content of a correlations file (for replay and detection)."""
     f = open_checked(path, "fsrsim/correlations")
@@ -628,11 +642,13 @@ def read_correlations(path):
                  rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
                  valid=(_flags(f, "correlations/valid", (n_tx, n_rx))
                         if "correlations/valid" in f else np.ones((n_tx, n_rx), bool)),
-                 attrs={k: f["correlations"].attrs[k] for k in f["correlations"].attrs})
-        for name, shape in (("early", (n_tx, n_rx, t.size)), ("late", (n_tx, n_rx, t.size)),
-                            ("cn0_dbhz", (n_tx, n_rx)), ("bit_period_s", (n_tx,))):
+                 attrs={k: text(f["correlations"].attrs[k]) for k in f["correlations"].attrs})
+        for name, unit, shape in (("early", "1", (n_tx, n_rx, t.size)),
+                                  ("late", "1", (n_tx, n_rx, t.size)),
+                                  ("cn0_dbhz", "dB-Hz", (n_tx, n_rx)),
+                                  ("bit_period_s", "s", (n_tx,))):
             if f"correlations/{name}" in f:
-                d[name] = need(f, f"correlations/{name}", None, shape)
+                d[name] = need(f, f"correlations/{name}", unit, shape)
         if "correlations/t_pair_s" in f:
             d["t_pair_s"] = need(f, "correlations/t_pair_s", "s", (n_tx, n_rx, t.size))
         d["tx_vel_mps"] = (need(f, "geometry/tx_vel_mps", "m/s", (n_tx, 3))
@@ -664,15 +680,40 @@ def read_correlations(path):
         if np.any(short):  # (the prompt does not resolve the bits: nothing can wipe them)
             raise InputError(f"{path}:/correlations/bit_period_s is {float(bp[short][0])!r} s "
                              f"for {d['tx_id'][int(np.flatnonzero(short)[0])]}: shorter than "
-                             f"an interval ({t_int!r} s)")
+                             f"an interval (the attribute t_int_s, {t_int!r} s; both in "
+                             "seconds)")
     known = np.all(np.isfinite(d["tx_pos_m"]), axis=1)
     if not np.all(np.isfinite(d["tx_vel_mps"][known])):
         raise InputError(f"{path}:/geometry/tx_vel_mps has NaN or infinite values for a "
                          "transmitter whose position is known")
     if t.size > 1:
-        dt = np.diff(t)
-        if not np.all(np.isfinite(t)) or np.max(np.abs(dt - dt[0])) > 1e-6 * abs(dt[0]):
-            raise InputError(f"{path}:/correlations/t_s is not a uniform time axis")
+        tt = np.asarray(t, float)
+        dt = np.diff(tt)
+        if not np.all(np.isfinite(tt)):
+            raise InputError(f"{path}:/correlations/t_s has NaN or infinite times")
+        if np.any(dt <= 0):
+            raise InputError(f"{path}:/correlations/t_s is not strictly increasing (at "
+                             f"interval {int(np.flatnonzero(dt <= 0)[0])})")
+        step = (tt[-1] - tt[0]) / (tt.size - 1)
+        dev = float(np.max(np.abs(dt - step)))
+        if dev > UNIFORM_TOL * step:
+            raise InputError(
+                f"{path}:/correlations/t_s is not a uniform time axis: a spacing differs from "
+                f"the mean {step:.9g} s by {dev:.3g} s, more than {UNIFORM_TOL:g} of it"
+                + (f" (its dtype is {np.asarray(t).dtype}: store times as float64)"
+                   if np.asarray(t).dtype != np.float64 else
+                   " (times of day or of the GPS week keep it; absolute GPS seconds lose "
+                   "it: give t_s from the record's start)" if abs(tt[0]) > 1e8 else "")
+                + "; a channel's own centres go in /correlations/t_pair_s (docs/FORMAT.md)")
+    if _falsy(d["attrs"].get("secondary_code_wiped", True)):
+        name = d["attrs"].get("signal")
+        if name not in signals_mod.SIGNALS or signals_mod.get(name).has_secondary_code:
+            raise InputError(
+                f"{path}:/correlations attribute secondary_code_wiped is false: the detector "
+                "needs the secondary code (BeiDou's NH20 on B1I and B3I) wiped off the prompt "
+                "by the receiver, as it wipes the data bits itself; wipe it and set the "
+                "attribute true" + ("" if name in signals_mod.SIGNALS else
+                                   f" (signal {name!r}: not one of ours)"))
     if "t_pair_s" in d:
         d["t_pair_s"] = pair_time_axes(path, d["t_pair_s"], t, d["valid"], d["tx_id"],
                                        d["rx_id"])
@@ -692,4 +733,11 @@ def read_correlations(path):
                 raise InputError(f"{path}:/correlations attribute {k} is {d['attrs'][k]!r}, "
                                  f"expected a positive number ({unit})")
             d["attrs"][k] = v
+    lam, name = d["attrs"].get("wavelength_m"), d["attrs"].get("signal")
+    if lam is not None and name in signals_mod.SIGNALS:
+        want = signals_mod.get(name).wavelength_m
+        if abs(lam - want) > WAVELENGTH_RTOL * want:
+            raise InputError(f"{path}:/correlations attribute wavelength_m is {lam!r} m, but "
+                             f"the signal it names, {name}, has {want:.6f} m (metres "
+                             "expected; or leave wavelength_m out: the signal's is taken)")
     return d

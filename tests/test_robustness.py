@@ -418,3 +418,86 @@ def test_folder_output_never_replaces_its_input(command, name, extra, tmp_path, 
     err = capsys.readouterr().err
     assert rc == 2 and name in err and ("input" in err or "outputs" in err), err
     assert inp.read_bytes() == before and sorted(p.name for p in d.iterdir()) == [name]
+
+
+def _edited(corr_file, tmp_path, edit):
+    p = tmp_path / "e.h5"
+    p.write_bytes(corr_file.read_bytes())
+    with h5py.File(p, "r+") as f:
+        edit(f)
+    return p
+
+
+def _retyped(f, name, data):
+    attrs = dict(f[name].attrs)
+    del f[name]
+    f[name] = data
+    f[name].attrs.update(attrs)
+
+
+@pytest.mark.parametrize("edit, check", [
+    # units left out (FORMAT.md: accepted where absent)
+    (lambda f: [f[k].attrs.pop("units") for k in ("correlations/t_s", "geometry/tx_pos_m",
+                                                  "geometry/rx_pos_m")],
+     lambda d: d["t_s"].size > 0),
+    # scalar attributes as one-element arrays (MATLAB), a string as bytes
+    (lambda f: f["correlations"].attrs.update(signal=np.array(["bds-b3i"], dtype=h5py.
+                                                             string_dtype()),
+                                             t_int_s=np.array([1e-3])),
+     lambda d: d["attrs"]["signal"] == "bds-b3i" and d["attrs"]["t_int_s"] == 1e-3),
+    (lambda f: f.attrs.update(schema_version=np.array(["1.0"], dtype=h5py.string_dtype())),
+     lambda d: True),
+    # no secondary code on GPS L1 C/A: "not wiped" is no fault there
+    (lambda f: f["correlations"].attrs.update(secondary_code_wiped=False, signal="gps-l1ca",
+                                             wavelength_m=0.1903),
+     lambda d: d["attrs"]["signal"] == "gps-l1ca"),
+])
+def test_third_party_correlations_accepted(edit, check, corr_file, tmp_path):
+    """What FORMAT.md accepts of someone else's file is read: units left out, scalar
+    attributes as one-element arrays, secondary_code_wiped false where the signal has no
+    secondary code (each had been refused, or had failed with a TypeError)."""
+    assert check(h5io.read_correlations(_edited(corr_file, tmp_path, edit)))
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda f: f["correlations"].attrs.update(secondary_code_wiped=False),
+     "secondary_code_wiped"),
+    (lambda f: f["correlations"].attrs.update(wavelength_m=23.63), "wavelength_m is 23.63"),
+    (lambda f: f["correlations/t_s"].__setitem__(..., 1.0), "not strictly increasing"),
+    (lambda f: _retyped(f, "correlations/t_s", f["correlations/t_s"][()].astype(np.float32)
+                        + np.float32(300.0)), "float32"),
+    (lambda f: _retyped(f, "correlations/t_s", f["correlations/t_s"][()] + 1.4e9),
+     "absolute GPS seconds"),
+    (lambda f: f["correlations/bit_period_s"].attrs.update(units="ms"),
+     "bit_period_s has units 'ms'"),
+])
+def test_third_party_correlations_refused_with_the_fault_named(edit, words, corr_file,
+                                                               tmp_path, capsys):
+    """Faults of someone else's file that had gone through (NH20 left in: times 0.55 to
+    3.9 s off, exit 0; B3I's wavelength in cm: up to 340 ms off), failed (a zero step:
+    ZeroDivisionError) or were refused without the reason (float32 or GPS-second times,
+    "not a uniform time axis") are refused naming what is wrong, and fsr detect writes
+    nothing."""
+    p = _edited(corr_file, tmp_path, edit)
+    with pytest.raises((h5io.SchemaError, h5io.InputError), match=words):
+        h5io.read_correlations(p)
+    out = tmp_path / "d.h5"
+    assert cli.main(["detect", str(p), "-o", str(out)]) in (2, 3)
+    assert words in capsys.readouterr().err and not out.exists()
+
+
+def test_real_prompt_and_odd_wavelength_are_warned(corr_file, tmp_path, capsys):
+    """A real prompt is read as |y| (amplitude-only), and a wavelength outside the GNSS
+    bands without a signal of ours goes through: both said on stderr."""
+    from pipeline import detect as detstage
+
+    def edit(f):
+        _retyped(f, "correlations/prompt", np.abs(f["correlations/prompt"][()])
+                 .astype(np.float32))
+        del f["correlations"].attrs["signal"]
+        f["correlations"].attrs["wavelength_m"] = 23.63
+    c = h5io.read_correlations(_edited(corr_file, tmp_path, edit))
+    w = detstage.prompt_warnings(c) + detstage.wavelength_warnings(c)
+    assert len(w) == 2 and "read as the amplitude" in w[0] and "23.63 m" in w[1]
+    assert detstage.prompt_warnings(h5io.read_correlations(corr_file)) == []
+    assert detstage.wavelength_warnings(h5io.read_correlations(corr_file)) == []
