@@ -60,14 +60,19 @@ def parse_axis(spec: str, name: str) -> np.ndarray:
         if ":" in spec:
             a, b, n = spec.split(":")
             a, b, n_f = float(a), float(b), float(n)
-            if n_f != int(n_f) or n_f < 1:
+            if not np.isfinite(n_f) or n_f != int(n_f) or n_f < 1:
                 raise ValueError
-            vals = np.linspace(a, b, int(n_f))
+            if n_f > MAX_POINTS:  # (before the array: 1e9 had been killed for memory)
+                vals = None
+            else:
+                vals = np.linspace(a, b, int(n_f))
         else:
             vals = np.array([float(x) for x in spec.split(",") if x.strip()])
     except ValueError:
         raise ConfigError(f"{name}: expected START:STOP:COUNT (COUNT a whole number >= 1) or "
                           f"values separated by commas (metres), found {spec!r}") from None
+    if vals is None:
+        raise ConfigError(f"{name}: {spec!r} asks for more than {MAX_POINTS} offsets")
     if vals.size == 0 or not np.all(np.isfinite(vals)):
         raise ConfigError(f"{name}: expected finite offsets in metres, found {spec!r}")
     if np.unique(vals).size != vals.size:

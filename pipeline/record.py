@@ -39,7 +39,7 @@ from . import simulate as simstage
 from .executor import progress_bar
 from .folders import refuse_existing, refuse_inputs, staged_folder
 from .ingest import sat_id
-from .recordings import check_format, write
+from .recordings import FORMATS, check_format, write
 
 NOISE_BOUND = 1.74  # the sum-of-uniforms noise's bound per component: sqrt(3)
 
@@ -80,6 +80,29 @@ def _check(sc, spec):
         seen[prn] = tid
 
 
+MAX_BLOCKS = 10_000_000  # code periods a recording: 10 000 s (2.8 h) of 1 ms codes
+
+
+def _check_size(out_dir, shown, n_per, n_blocks, n_rx, fmt):
+    """Refuse (exit 2), before any work, a recording longer than MAX_BLOCKS code periods (the
+    synthesis keeps per-period arrays: 1e5 s had been killed for memory after a minute) or
+    larger than the free space where it is written."""
+    import shutil
+
+    if n_blocks > MAX_BLOCKS:
+        raise h5io.InputError(f"scenario.duration_s: {n_blocks} code periods, more than "
+                              f"fsr record's {MAX_BLOCKS} ({MAX_BLOCKS // 1000} s of 1 ms codes)")
+    size = n_blocks * n_per * n_rx * FORMATS[fmt][1]
+    where = Path(out_dir)
+    while not where.exists():
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    if size > free:
+        raise h5io.InputError(f"{shown}: the recordings need {size / 1e9:.3g} GB ({n_rx} "
+                              f"receivers, {n_blocks * n_per} {fmt} samples each), and "
+                              f"{free / 1e9:.3g} GB are free there")
+
+
 def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations=False):
     """Write the recordings of a validated Scenario into out_dir; returns the summary.
     exact_stations: stations.toml with the true positions (default: as measured)."""
@@ -92,6 +115,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations
     _check(sc, spec)
     scene = sc.scene()
     n_per, n_blocks, amps = simmod.recording_layout(spec)
+    _check_size(out_dir, shown, n_per, n_blocks, len(sc.rx_id), fmt)
     full_scale = NOISE_BOUND + 2.5 * sum(amps)
     # a previous recording's files this one does not replace are removed with the move
     old = _previous_files(out_dir) if overwrite else []

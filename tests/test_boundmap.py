@@ -126,7 +126,8 @@ def test_boundmap_command(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err and o.read_bytes() == before
     for bad, words in (("--across-m=1:2", "--across-m"), ("--up-m=a,b", "--up-m"),
                        ("--up-m=0:1:2.5", "--up-m"), ("--across-m=nan", "--across-m"),
-                       ("--up-m=0,5,0", "given twice")):
+                       ("--up-m=0,5,0", "given twice"),
+                       ("--across-m=0:10:1e9", "more than 100000")):
         p = tmp_path / "bad.h5"
         assert cli.main(["boundmap", str(T3), bad, "-o", str(p)]) == 2
         assert words in capsys.readouterr().err and not p.exists()

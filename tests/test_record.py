@@ -183,6 +183,16 @@ def test_record_refuses_bad_input_and_keeps_existing_files(recorded, capsys):
                      "--set", "signal.sample_rate_hz=1e6", "--quiet")
     assert rc == 2 and "sample_rate_hz" in err and "chip rate" in err
     assert not (recorded / "y").exists() and not (recorded / "y.partial").exists()
+    # too long a recording, or more than the free disk holds: refused before any work (a
+    # 1e5 s one had been killed for memory after a minute, its partial file left behind)
+    for kv, words in (("scenario.duration_s=1e5", "code periods"),
+                      ("scenario.duration_s=5000", "GB are free")):
+        extra = ["--set", "signal.sample_rate_hz=40e6"] if "5000" in kv else []
+        rc, _, err = run(capsys, "record", recorded / "scenario.toml", "--out",
+                         recorded / "y", "--set", kv, "--quiet", *extra)
+        assert rc == 2 and words in err, err
+        assert not (recorded / "y").exists()
+        assert [p.name for p in recorded.iterdir() if p.name.startswith(".y.partial")] == []
     # a receiver id that is not a file name, and two transmitters on one PRN: exit 2
     text = (recorded / "scenario.toml").read_text()
     for bad, words in ((text.replace('id = "R2"', 'id = "a/b"'), "found 'a/b'"),
