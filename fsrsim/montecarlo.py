@@ -150,13 +150,21 @@ def check_methods(net, tr, err, methods, model):
     # a batch of draws, as a chunk is (ml3d's coplanarity test takes the mean chi-square of
     # a batch: decided here as the chunks will)
     cr = perturbed(net, tr, err, *draws(0, 0, CHECK_DRAWS, n_tx, n_rx))
+    # and the true geometry itself: the draws' station errors can make a degenerate one
+    # (two satellites at one position) solvable, which then gave 1e4 m errors, exit 0
+    cr0 = perturbed(net, tr, err, *(np.zeros_like(z) for z in draws(0, 0, 1, n_tx, n_rx)))
     ok, refused = [], {}
     for m in methods:
         try:
             estimate(cr, m, model)
-            ok.append(m)
         except GeometryError as exc:
             refused[m] = str(exc)
+            continue
+        try:
+            estimate(cr0, m, model)
+            ok.append(m)
+        except GeometryError as exc:
+            refused[m] = f"on the true stations and crossing times: {exc}"
     return ok, refused
 
 

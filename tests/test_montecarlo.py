@@ -178,3 +178,21 @@ def test_a_chunk_refusing_its_stations_does_not_fail_the_run():
     out = mcmod.run_chunk(net, tr, err, ["ml3d", "gls"], "ca", 1, 0, 8)
     assert np.all(np.isnan(out["ml3d"][0])) and not np.any(out["ml3d"][1])
     assert np.all(np.isfinite(out["gls"][0]))
+
+
+def test_a_geometry_degenerate_in_truth_is_refused(tmp_path, capsys):
+    """Two satellites at one position: the true geometry determines only 3 of the 6
+    unknowns, while the stations' drawn errors (1 km on the satellites) make every
+    perturbed trial solvable. The Monte Carlo had run (z RMSE 1.1e4 m, exit 0); it now
+    refuses each method on the true stations and times, as fsr estimate does."""
+    from pipeline import cli
+
+    text = (SCENARIOS / "paper_table3.toml").read_text()
+    bad = tmp_path / "same_sat.toml"
+    bad.write_text(text.replace("pos_m = [200e3, 300e3, 20200e3]",
+                                "pos_m = [100e3, 200e3, 20200e3]"))
+    out = tmp_path / "mc.h5"
+    rc = cli.main(["montecarlo", str(bad), "--trials", "20", "-o", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "on the true stations" in err and "rank 3 of 6" in err
+    assert not out.exists()
