@@ -44,14 +44,24 @@ def test_polygon_kernel_matches_closed_form_rectangle_any_rotation(u1, v1, L, W,
     assert abs(field_of([V], [1]) - exact) < 1e-6
 
 
+@pytest.mark.skipif(not scene.HAVE_NUMBA, reason="without numba the kernel is the twin")
 def test_kernel_and_numpy_twin_agree():
+    """The compiled kernel (parallel over samples) against its twin: 64 samples, each with
+    its own three signed polygons (one -1, an overlap's), distances and scales."""
     rng = np.random.default_rng(3)
-    for _ in range(20):
-        c = rng.uniform(-100, 100, 2)
-        ang = np.sort(rng.uniform(0, 2 * np.pi, 5))
-        V = c + rng.uniform(5, 40) * np.stack([np.cos(ang), np.sin(ang)], 1)  # convex
-        a, b = field_of([V], [1]), field_of([V], [1], twin=True)
-        assert abs(a - b) < 1e-12 * max(1.0, abs(a))
+    n_t, polys = 64, []
+    for _ in range(3):
+        ang = np.sort(rng.uniform(0, 2 * np.pi, (n_t, 5)), axis=1)
+        polys.append(rng.uniform(-100, 100, (n_t, 1, 2)) + rng.uniform(5, 40, (n_t, 1, 1))
+                     * np.stack([np.cos(ang), np.sin(ang)], -1))  # convex pentagons
+    verts = np.concatenate(polys, axis=1)
+    starts = np.array([0, 5, 10, 15])
+    signs = np.array([1.0, 1.0, -1.0])
+    d = rng.uniform(1e3, 2e4, n_t)
+    args = (verts, starts, signs, np.pi / (LAM * d), -1j / (LAM * d))
+    a, b = scene.polygon_fields(*args), scene.polygon_fields_numpy(*args)
+    assert np.max(np.abs(a - b)) < 1e-12 * max(1.0, np.max(np.abs(a)))
+    assert np.ptp(np.abs(a)) > 0.01  # (distinct samples: the kernel's parallel loop)
 
 
 def test_infinite_screen_full_shadow():

@@ -13,6 +13,11 @@ def _blocks(n=6, **kw):
     return synth.static_blocks(n, 1023, 1.023e6, FS, **kw)
 
 
+NEEDS_NUMBA = pytest.mark.skipif(not synth.HAVE_NUMBA,
+                                 reason="without numba the kernel is the twin")
+
+
+@NEEDS_NUMBA
 @pytest.mark.parametrize("cn0", [None, 40.0])
 def test_kernel_matches_numpy_twin(cn0):
     code = codes.bipolar("gps-l1ca", 3).astype(float)
@@ -29,6 +34,7 @@ def test_kernel_matches_numpy_twin(cn0):
     np.testing.assert_allclose(a, t, rtol=0, atol=1e-6)
 
 
+@NEEDS_NUMBA
 @pytest.mark.parametrize("signal, prn, fs", [("bds-b3i", 30, 20.46e6),
                                              ("bds-b1i", 12, 4.092e6)])
 def test_kernel_matches_numpy_twin_beidou(signal, prn, fs):
