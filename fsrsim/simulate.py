@@ -67,6 +67,9 @@ def interval_centres(spec: SimSpec):
     return (np.arange(n_t) + 0.5) * spec.t_int_s
 
 
+MAX_SAMPLE_RATE_HZ = 1e9
+
+
 def check_spec(spec: SimSpec):
     """Raise ValueError naming what is wrong with the simulation settings."""
     sig = signals.get(spec.signal)
@@ -94,6 +97,9 @@ def check_spec(spec: SimSpec):
         # (at correlator fidelity too: the direct path's sampled-code correlation)
         raise ValueError(f"sample_rate_hz {spec.sample_rate_hz:g}: expected at least one "
                          f"sample per {Tc * 1e3:g} ms code period")
+    if spec.sample_rate_hz > MAX_SAMPLE_RATE_HZ:  # (1e12 had run on, a code period of 1e9)
+        raise ValueError(f"sample_rate_hz {spec.sample_rate_hz:g}: above "
+                         f"{MAX_SAMPLE_RATE_HZ:g} (no GNSS front end samples faster)")
     if spec.fidelity == "sample":
         n = spec.sample_rate_hz * Tc
         if spec.sample_rate_hz < sig.chip_rate_hz:

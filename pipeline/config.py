@@ -300,8 +300,10 @@ def _describe(v):
         return f"{type(v).__name__} {v!r}"
     if isinstance(v, str):
         return f"string {v!r}"
-    if isinstance(v, list):
-        return f"array of {len(v)}"
+    if isinstance(v, list):  # (its elements, briefly: "array of 3" alone hid a string in it)
+        inner = ", ".join(_describe(x) if isinstance(x, (list, dict)) else repr(x)
+                          for x in v[:4])
+        return f"array of {len(v)} [{inner}{', ...' if len(v) > 4 else ''}]"
     if isinstance(v, dict):
         return "table"
     return type(v).__name__
@@ -456,7 +458,15 @@ def station_tables(src, raw, t, required, origin=None):
                 if lat0 is None:
                     raise ConfigError(f"{where}: key 'ecef_vel_mps' needs the ENU origin")
                 it["vel_mps"] = tuple(float(x) for x in pymap3d.ecef2enuv(*ev, lat0, lon0))
+            speed = float(np.linalg.norm(it["vel_mps"]))
+            if speed > MAX_TX_SPEED_MPS:
+                raise ConfigError(f"{where}: speed {speed:.4g} m/s, faster than any "
+                                  f"satellite (GNSS about 3.9 km/s; at most "
+                                  f"{MAX_TX_SPEED_MPS:g} m/s here)")
     return items
+
+
+MAX_TX_SPEED_MPS = 2e4
 
 
 def _to_enu(where, geo, v, origin):
@@ -761,6 +771,8 @@ def parse_sweep(text: str):
         out.append(x)
     if not out:
         raise ConfigError(f"--sweep {key}: no values")
+    if len(set(out)) != len(out):  # (as boundmap's axes: a point twice is a typo)
+        raise ConfigError(f"--sweep {key}: a value is given twice, in {vals!r}")
     return key, out
 
 

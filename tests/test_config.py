@@ -208,3 +208,16 @@ def test_override_errors_name_the_override_and_planform_replaces_parts():
     sc = load(src, [("target.planform", '"a320"')])
     assert sc.parts == () and sc.target_planform == "a320"
     assert load(src).parts  # (the file itself: its plate)
+
+
+def test_sweep_value_twice_and_a_string_in_a_vector_are_named():
+    """--sweep with a value twice is refused (a point run twice is a typo, as on boundmap's
+    axes), and a vector holding a string shows its elements ("array of 3" alone had hidden
+    the string)."""
+    from pipeline.config import ConfigError, parse_sweep
+
+    assert parse_sweep("errors.crossing_time_s=1e-4,2e-4")[1] == [1e-4, 2e-4]
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_sweep("errors.crossing_time_s=1e-4,0.0001")
+    with pytest.raises(ConfigError, match=r"found array of 3 \['a', 2, 3\]"):
+        C.load(SCENARIOS / "paper_run.toml", [("target.pos_m", '["a", 2, 3]')])

@@ -880,7 +880,8 @@ CLAIMED_FROM = {("gps-l1ca", "A320", 2e3): 40.0, ("gps-l1ca", "A320", 7e3): 40.0
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, name, d", SLOW_CASES)
 def test_efficiency_thorough(sig, name, d):
-    # 100 trials per C/N0 (run with -s for the table); asserted where claimed and pd >= 0.9
+    # 100 trials per C/N0 (run with -s for the table); efficiency asserted where claimed,
+    # the detection probability everywhere
     rects = D.A320_RECTS if name == "A320" else D.PLATE_40X5_RECTS
     lam = signals.get(sig).wavelength_m
     claimed = CLAIMED_FROM[(sig, name, d)]
@@ -902,8 +903,23 @@ def test_efficiency_thorough(sig, name, d):
                   f"median ambiguity index {np.median(amb):.3f}")
         else:
             print(f"\n{sig} {name} {d / 1e3:.0f} km {cn0:.0f} dB-Hz: pd {pd:.2f}")
-        if claimed is not None and cn0 >= claimed and pd >= 0.9:
+        # the detected fraction against the test's probability from the noiseless signal
+        # (`detection_probability`, over the trials' crossing times), 4 binomial sigmas (at
+        # least 0.04): a detection that regressed fails here, not silently below pd 0.9
+        p_pred = _predicted_pd(rects, lam, d, cn0)
+        assert abs(pd - p_pred) <= 4 * math.sqrt(max(p_pred * (1 - p_pred), 0.01) / n), \
+            f"pd {pd:.2f}, predicted {p_pred:.2f}"
+        if claimed is not None and cn0 >= claimed:
             _assert_efficient(err, sig_f, crlb, err.size)
+
+
+def _predicted_pd(rects, lam, d, cn0, n_t0=64):
+    """The max-cell test's detection probability averaged over crossing times spread
+    evenly over the slow tests' 5 +- 0.5 s (`detection_probability`)."""
+    t = np.arange(int(round(10.0 / T_INT))) * T_INT
+    t0s = 4.5 + (np.arange(n_t0) + 0.5) / n_t0
+    return float(np.mean([D.detection_probability(
+        t, 1 + D.planform_field(t, t0, rects, lam, d, V), T_INT, cn0) for t0 in t0s]))
 
 
 ACCEL_CASES = [("gps-l1ca", "A320", 7e3, 350.0, 50.0), ("bds-b3i", "A320", 7e3, 350.0, 50.0),
@@ -924,7 +940,7 @@ ACCEL_CLAIMED_FROM = {("gps-l1ca", "A320", 350.0): 45.0, ("bds-b3i", "A320", 350
 @pytest.mark.parametrize("sig, name, d, v, acc", ACCEL_CASES)
 def test_accelerating_thorough(sig, name, d, v, acc):
     # along-track acceleration: against the bound with the acceleration a nuisance;
-    # asserted where claimed and pd >= 0.9
+    # asserted where claimed (pd >= 0.9 and efficient there)
     rects = D.A320_RECTS if name == "A320" else D.PLATE_40X5_RECTS
     lam = signals.get(sig).wavelength_m
     n = 40
@@ -940,7 +956,8 @@ def test_accelerating_thorough(sig, name, d, v, acc):
               f"{np.sqrt(np.mean(sig_f ** 2)) / crlb:.2f} RMSE/RMS(sigma_s) "
               f"{rmse / np.sqrt(np.mean(sig_s ** 2)):.2f}")
         claimed = ACCEL_CLAIMED_FROM[(sig, name, v)]
-        if claimed is not None and cn0 >= claimed and pd >= 0.9:
+        if claimed is not None and cn0 >= claimed:  # (the claim: detected, and efficient)
+            assert pd >= 0.9, f"pd {pd:.2f} where claimed"
             _assert_efficient(err, sig_f, crlb, err.size)
 
 

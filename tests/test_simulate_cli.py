@@ -82,10 +82,12 @@ def test_bad_scene_inputs_exit_2_nothing_written(tmp_path, capsys):
         (["--set", "signal.t_int_s=3e-3"], "data bit"),
         (["--set", "signal.t_int_s=1.5e-3"], "whole number of code periods"),
         (["--fidelity", "sample", "--set", "signal.sample_rate_hz=4e6"], "below the chip rate"),
+        (["--set", "signal.sample_rate_hz=1e12"], "above 1e+09"),
         (["--set", "signal.sample_rate_hz=1.5"], "at least one sample per 1 ms code period"),
         (["--set", "scenario.origin_lla=[100.0, 0.0, 0.0]"], "key 'origin_lla': latitude 100.0"),
         (["--set", "target.vel_mps=[0.0, 0.0, 0.0]"], "velocity is zero"),
         (["--set", "transmitter.0.prn=99"], "PRN"),
+        (["--set", "transmitter.0.vel_mps=[3e8, 0.0, 0.0]"], "faster than any satellite"),
         (["--set", "target.planform=\"a330\""], "a330"),  # (a320: replaces the parts, session 15)
         (["--seed", "-3"], "--seed"),
         (["--set", "signal.cn0_dbhz=4000.0"], "dB-Hz"),
