@@ -391,3 +391,22 @@ def test_detect_reports_a_detection_whose_fit_left_no_sigma(tmp_path, capsys, mo
     rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e.h5", "--json",
                        "--model", "cv")
     assert rc == 0 and len(json.loads(out)["left_out"]) == 1 and "left out" in err, err
+
+
+def test_estimate_warns_when_its_chi_square_is_improbable(tmp_path, capsys):
+    """One crossing 50 sigma off (an outlier): the fit's chi-square is improbable under its
+    model (p < 1e-3), the summary says so (chi2_p_value) and stderr warns that the stated
+    covariance understates the error; the noiseless file gives no warning."""
+    det = tmp_path / "det.h5"
+    run(capsys, "crossings", SCENARIOS / "paper_3t3r.toml", "-o", det)
+    rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e0.h5", "--json",
+                       "--method", "gls")
+    assert rc == 0 and json.loads(out)["chi2_p_value"] > 1e-3 and "chi-square" not in err
+    with h5py.File(det, "r+") as f:
+        t = f["detections/crossing_time_s"][()]
+        t[1, 1] += 50 * f["detections/crossing_time_sigma_s"][1, 1]
+        f["detections/crossing_time_s"][...] = t
+    rc, out, err = run(capsys, "estimate", det, "-o", tmp_path / "e1.h5", "--json",
+                       "--method", "gls")
+    s = json.loads(out)
+    assert rc == 0 and s["chi2_p_value"] < 1e-3 and "understates the error" in err
