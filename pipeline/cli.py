@@ -731,8 +731,9 @@ def cmd_crlb(args):
     sc = _seeded_scenario(args)
     _check_p_fa(args.p_fa)
     prior = _check_prior(args)
-    if args.trials < 1:
-        raise cfgmod.ConfigError(f"--trials: expected a positive number, found {args.trials}")
+    if args.trials < 0:
+        raise cfgmod.ConfigError(f"--trials: expected 0 (the bound and the predicted pd "
+                                 f"alone) or more, found {args.trials}")
     try:
         cn0 = [float(x) for x in args.cn0.split(",") if x.strip()]
     except ValueError:
@@ -763,7 +764,8 @@ def cmd_crlb(args):
         bs = "-" if b is None else f"{b * 1e3:.4f}"
         ratio = "-" if r is None else f"{r / c:.2f}"
         miss = p.get("sigma_missing", 0)
-        human.append(f"{p['cn0_dbhz']:6.1f} {c * 1e3:9.4f} {rs:>9} {bs:>9} {p['pd']:5.2f} "
+        pd = "-" if p["pd"] is None else f"{p['pd']:5.2f}"
+        human.append(f"{p['cn0_dbhz']:6.1f} {c * 1e3:9.4f} {rs:>9} {bs:>9} {pd:>5} "
                      f"{p['pd_predicted']:7.2f} {ratio:>9}" + (f"  ({miss} detected without a sigma)" if miss else ""))
     human.append(f"written: {args.output}, {fig}")
     _emit(args, obj, "\n".join(human))
@@ -1073,7 +1075,8 @@ def build_parser():
                         "bound, Monte Carlo over C/N0")
     common(cb)
     cb.add_argument("--cn0", required=True, help="C/N0 values (dB-Hz), comma-separated")
-    cb.add_argument("--trials", type=int, default=200, help="trials per C/N0 (default 200)")
+    cb.add_argument("--trials", type=int, default=200, help="trials per C/N0 (default 200; "
+                    "0: the bound and the predicted detection probability alone)")
     cb.add_argument("--pair", metavar="TX,RX", help="the pair (default: the first crossed)")
     _p_fa_argument(cb)
     cb.add_argument("--amplitude-only", action="store_true")

@@ -46,7 +46,9 @@ def pair_index(sc, spec_pair, crossings):
 def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
         progress=True, constant_speed=False, max_accel_mps2=None, min_speed_mps=None):
     """The detector (with the stated prior of ``detect.prior_kw``, if any) on `trials`
-    correlator-level realisations of one pair per C/N0, against the crossing-time bound."""
+    correlator-level realisations of one pair per C/N0, against the crossing-time bound
+    and the detection probability predicted from the noiseless signal; trials 0: the bound
+    and the prediction alone."""
     from .detect import prior_kw
 
     prior = prior_kw(max_accel_mps2, min_speed_mps)
@@ -94,14 +96,19 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
                 errs[i, j] = d.time_s - t0
                 sig[i, j] = d.sigma_s
             bar.update()
-        st = mc.detection_stats(errs[i], sig[i])
+        if trials:
+            st = mc.detection_stats(errs[i], sig[i])
+        else:  # (the bound and the predicted pd alone: no Monte Carlo)
+            st = dict(rmse_s=math.nan, bias_s=math.nan, pd=None, mean_sigma_s=math.nan,
+                      n_detected=0, sigma_missing=0)
         # the test's probability from the noiseless signal, where the trials have their
         # crossing (`fsrsim.detection.detection_probability`)
         pd_pred = simmod.pair_detection_probability(scene, spec, n, k, float(cn0), p_fa,
                                                     amplitude_only, t_s=t)
         rows.append(dict(cn0_dbhz=float(cn0), crlb_s=float(bound),
                          rmse_s=h5io.json_float(st["rmse_s"]),
-                         bias_s=h5io.json_float(st["bias_s"]), pd=float(st["pd"]),
+                         bias_s=h5io.json_float(st["bias_s"]),
+                         pd=None if st["pd"] is None else float(st["pd"]),
                          pd_predicted=float(pd_pred),
                          mean_sigma_s=h5io.json_float(st["mean_sigma_s"]),
                          detected=int(st["n_detected"]),
@@ -168,15 +175,17 @@ def figure(out, path, title=""):
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     ax[0].semilogy(x, [p["crlb_s"] * 1e3 for p in pts], "k-", label="CRLB")
     ax[0].semilogy(x, [1.5 * p["crlb_s"] * 1e3 for p in pts], "k:", lw=0.8, label="1.5 CRLB")
-    ax[0].semilogy(x, [np.nan if p["rmse_s"] is None else p["rmse_s"] * 1e3 for p in pts],
-                   "C0o-", label="detector RMSE")
-    ax[0].semilogy(x, [np.nan if p["bias_s"] is None else abs(p["bias_s"]) * 1e3
-                       for p in pts], "C1s--", ms=4, label="|bias|")
+    if out["trials"]:  # (--trials 0: the bound alone)
+        ax[0].semilogy(x, [np.nan if p["rmse_s"] is None else p["rmse_s"] * 1e3
+                           for p in pts], "C0o-", label="detector RMSE")
+        ax[0].semilogy(x, [np.nan if p["bias_s"] is None else abs(p["bias_s"]) * 1e3
+                           for p in pts], "C1s--", ms=4, label="|bias|")
     ax[0].set_xlabel("C/N0 (dB-Hz)")
     ax[0].set_ylabel("crossing time (ms)")
     ax[0].grid(alpha=0.3, which="both")
     ax[0].legend(fontsize=8)
-    ax[1].plot(x, [p["pd"] for p in pts], "C2o", label="measured")
+    if out["trials"]:
+        ax[1].plot(x, [p["pd"] for p in pts], "C2o", label="measured")
     ax[1].plot(x, [p["pd_predicted"] for p in pts], "k-", lw=0.8,
                label="predicted from the noiseless signal")
     ax[1].legend(fontsize=8)

@@ -286,8 +286,18 @@ def test_crlb_command(tmp_path, capsys):
     assert rc == 0, err
     with h5py.File(o2) as f:
         np.testing.assert_array_equal(f["crlb/error_s"][1], e50)
+    # --trials 0: the bound and the predicted pd alone, the same bound as with trials
+    o3 = tmp_path / "crlb3.h5"
+    rc, out, err = run(capsys, "crlb", BENCH, "--cn0", "45,50", "--trials", "0", "-o", o3,
+                       "--quiet", "--json")
+    s0 = json.loads(out)
+    assert rc == 0 and [q["pd"] for q in s0["points"]] == [None, None], err
+    assert s0["points"][1]["crlb_s"] == pytest.approx(p["crlb_s"], rel=1e-12)
+    assert s0["points"][1]["pd_predicted"] == pytest.approx(p["pd_predicted"], rel=1e-12)
+    with h5py.File(o3) as f:
+        assert f["crlb/error_s"].shape == (2, 0) and np.all(np.isnan(f["crlb/pd"][()]))
     for bad, words in ((["--cn0", "x"], "--cn0"), (["--cn0", "500"], "--cn0"),
-                       (["--cn0", "40", "--trials", "0"], "--trials"),
+                       (["--cn0", "40", "--trials", "-1"], "--trials"),
                        (["--cn0", "40", "--pair", "T9,R1"], "--pair")):
         rc, _, err = run(capsys, "crlb", BENCH, *bad, "-o", tmp_path / "x.h5", "--quiet")
         assert rc == 2 and words in err, (bad, err)
