@@ -840,6 +840,7 @@ def max_cell_threshold(p_fa, n_cells):
 
 
 WINDOW_S = 0.256  # `detect`'s detection window (s): the max-cell test's DFT length
+R_NODES = 24  # `detection_probability`'s quadrature over the other cells' sum
 
 
 def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_only=False,
@@ -863,13 +864,20 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
     test detects when max P_i > eta mean P (`max_cell_threshold`), so
     cell i crosses when P_i (1 - eta / M) > eta R / M, R the sum of the others, and
     pd = 1 - E[prod_i F(2 eta R / ((M - eta) m0); 2, 2 c_i / m0)], the expectation over R,
-    taken as normal with mean (M - 1) m0 + sum c and variance (M - 1) m0^2 + 2 m0 sum c
-    (8-point Gauss-Hermite). (With mean P fixed at its expectation instead, the null
-    probability was 1.3 % (complex) and 2.1 % (|y|) above p_fa at 1e-3: eta^2 / (2 M), the
-    net of the mean's spread and of the maximum's own share in it.) It is the test's
+    taken as the Gamma law of mean (M - 1) m0 + sum c and variance (M - 1) m0^2 +
+    2 m0 sum c (exact without a signal; R_NODES Gauss-Legendre nodes on its probability
+    scale). With no signal it gives p_fa to 1e-4 of itself at 1e-3 and 1.4e-3 at 0.1 on the
+    detector's 10 s records (about 10^4 cells); the one R for every cell is an
+    approximation that fails with few cells and a large p_fa (64 cells at p_fa 0.5: 0.43
+    against 0.49 measured). For |y| at a few dB a sample the Rician noise is not Gaussian
+    and the prediction is off by up to about 0.02 (A320 at 2 km, 4000 trials: 0.018
+    against 0.013 at 30 dB-Hz, 0.78 against 0.81 at 34). (With mean P fixed at its
+    expectation, the null probability was 1.3 % (complex) and 2.1 % (|y|) above p_fa at
+    1e-3: eta^2 / (2 M), the net of the mean's spread and of the maximum's own share in
+    it.) It is the test's
     probability only: a detected channel may still fail its fit (`detect` then reports it
     detected without a time). Bits: a perfect wipe is assumed."""
-    from scipy.stats import ncx2
+    from scipy.stats import gamma as gamma_dist, ncx2
 
     if not (_real(p_fa) and 0.0 < p_fa <= 0.5):
         raise ValueError(f"p_fa must be a number in (0, 0.5], got {p_fa!r}")
@@ -878,16 +886,17 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
     cn0 = np.asarray(cn0_dbhz, float)
     if not np.all(np.isfinite(cn0)):
         raise ValueError(f"cn0_dbhz must be finite, got {cn0_dbhz!r}")
-    t, u, dt = _check_inputs(t_s, signal, 1.0, t_int_s, False)
     real = bool(amplitude_only)
+    t, u, dt = _check_inputs(t_s, signal, 1.0, t_int_s, real)  # (|signal| where real)
     n_w = int(round(window_s / dt))
     if n_w < 8 or u.size // n_w < int(dc_degree) + 4:
         raise ValueError(f"window_s {window_s} s: the record of {u.size} samples needs at "
                          f"least dc_degree + 4 = {int(dc_degree) + 4} windows of at least 8")
     if not real:
         cells = _detection_map(u, t, dt, n_w, False, int(dc_degree))[3]
-    gh_x, gh_w = np.polynomial.hermite_e.hermegauss(8)
-    gh_w = gh_w / gh_w.sum()
+    # Gauss-Legendre nodes on the probability scale of R's law (R = its quantile there)
+    gl_x, gl_w = np.polynomial.legendre.leggauss(R_NODES)
+    gl_u, gl_w = 0.5 * (gl_x + 1.0), 0.5 * gl_w
     out = np.empty(cn0.shape)
     for idx in np.ndindex(cn0.shape):
         sig2 = 10.0 ** (-float(cn0[idx]) / 10.0) / float(t_int_s)
@@ -907,12 +916,15 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
         big = lam >= 1e-3
         lam_weak = lam[~big]
         # a cell crosses when P_i (1 - eta / M) > eta R / M, R the sum of the other cells:
-        # normal, (M - 1) m0 + sum c on average, variance (M - 1) m0^2 + 2 m0 sum c
+        # (M - 1) m0 + sum c on average, variance (M - 1) m0^2 + 2 m0 sum c, taken as the
+        # Gamma law of that mean and variance (without a signal R is exactly Gamma, M - 1
+        # exponential cells)
         r_mean = (M - 1) * m0 + float(cells.sum())
-        r_sd = math.sqrt((M - 1) * m0 * m0 + 2.0 * m0 * float(cells.sum()))
+        r_var = (M - 1) * m0 * m0 + 2.0 * m0 * float(cells.sum())
+        r_nodes = gamma_dist.ppf(gl_u, r_mean * r_mean / r_var, scale=r_var / r_mean)
         miss = 0.0
-        for xg, wg in zip(gh_x, gh_w):
-            thr = 2.0 * eta * max(r_mean + r_sd * xg, 0.0) / ((M - eta) * m0)
+        for r, wg in zip(r_nodes, gl_w):
+            thr = 2.0 * eta * r / ((M - eta) * m0)
             with np.errstate(divide="ignore"):  # (a cell certain to cross: pd = 1)
                 lm = float(np.sum(np.log1p(-ncx2.sf(thr, 2.0, lam[big])))
                            + np.sum(np.log1p(-math.exp(-thr / 2) * (1 + 0.25 * thr

@@ -49,7 +49,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .geometry import PairGeometry, crossing_time_partials, refine_crossing_times_s
+from .geometry import (PairGeometry, between_stations, crossing_time_partials,
+                       refine_crossing_times_s)
 
 RANK_RTOL = 1e-7
 GN_MAX_ITER = 60
@@ -854,9 +855,13 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
                 else np.full_like(cov9, np.nan))
     # a solution whose trajectory does not cross a used baseline near its time (the fit's
     # crossing an end of the Newton bracket) is no solution: NaN, and said
-    t_chk = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
-                                    st["t_hat"], strict=True)[:, n_idx, k_idx]
-    no_cross = np.sum(~np.isfinite(t_chk), axis=-1)
+    t_all = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
+                                    st["t_hat"], strict=True)
+    with np.errstate(invalid="ignore"):  # (and the fit's own crossing, between the stations)
+        real = (np.abs(t_all - st["t_hat"]) < 1e-6) & between_stations(
+            geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_all)
+    no_cross = np.sum(~real[:, n_idx, k_idx], axis=-1)
+
     if np.any(no_cross):
         bad = no_cross > 0
         pos, vel, cov9 = (np.where(bad.reshape((B,) + (1,) * (x.ndim - 1)), np.nan, x)
@@ -932,27 +937,32 @@ def _polish(q, st, todo, evaluate, used):
 
     q = q.copy()
     for b in np.nonzero(todo)[0]:
-        sl = slice(b, b + 1)
-        L = st["L"][sl]
-        guess = [np.where(used, st["t_hat"][sl], np.nan)]
+        # evaluate's arrays are the whole batch's (its stations, times, frame): trial b is
+        # row b of a batch whose other rows are left where they are (row 0 of a one-row
+        # evaluation had been trial 0's data: a polished trial b > 0 was fitted to trial 0)
+        guess = [np.where(used, st["t_hat"], np.nan)]
+
+        def at(x):
+            qq = q.copy()
+            qq[b] = x
+            return qq
 
         def fun(x):
-            e = evaluate(x[None], guess[0], L)
+            e = evaluate(at(x), guess[0], st["L"])
             guess[0] = np.where(np.isfinite(e["t_hat"]), e["t_hat"], guess[0])
-            return np.where(np.isfinite(e["rw"][0]), e["rw"][0], 1e6)
+            return np.where(np.isfinite(e["rw"][b]), e["rw"][b], 1e6)
 
         def jac(x):
-            e = evaluate(x[None], guess[0], L)
-            return -e["Jw"][0]
+            return -evaluate(at(x), guess[0], st["L"])["Jw"][b]
 
         res = least_squares(fun, q[b], jac=jac, method="trf", x_scale="jac", xtol=1e-15,
                             ftol=1e-15, gtol=1e-15, max_nfev=2000)
-        e = evaluate(res.x[None], guess[0])
-        if e["cost"][0] <= st["cost"][b]:
+        e = evaluate(at(res.x), guess[0])
+        if e["cost"][b] <= st["cost"][b]:
             q[b] = res.x
             for key in st:
                 st[key] = st[key].copy()
-                st[key][b] = e[key][0]
+                st[key][b] = e[key][b]
     return q, st
 
 

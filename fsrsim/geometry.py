@@ -171,11 +171,11 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     t = _newton(geom, p, v, a, t_ref_s, grid[ic], lo, hi)
     f1_lo, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, lo)
     f1_hi, _, _ = excess_path_rates(geom, p, v, a, t_ref_s, hi)
-    ok = (f1_lo < 0) & (f1_hi > 0) & _between(geom, p, v, a, t_ref_s, t)
+    ok = (f1_lo < 0) & (f1_hi > 0) & between_stations(geom, p, v, a, t_ref_s, t)
     return np.where(ok, t, np.nan)
 
 
-def _between(geom, p, v, a, t_ref_s, t):
+def between_stations(geom, p, v, a, t_ref_s, t):
     """Whether the target at t lies between the pair's transmitter and receiver (its
     projection on the baseline inside the segment): a minimum of the excess path beyond
     either end (a target below the receivers, 14 km of excess path at the "crossing") is

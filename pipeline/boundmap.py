@@ -110,7 +110,9 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
         raise ConfigError(f"--across-m x --up-m: {across.size} x {up.size} offsets, more "
                           f"than {MAX_POINTS}")
     side = across_axis(sc.target_vel_mps)
-    spec = sc.sim_spec("correlator")
+    # (the correlator-level spec only where a signal is computed: the scenario's sigma
+    # with every pair counted takes any scenario fsr montecarlo takes)
+    spec = sc.sim_spec("correlator") if with_pd else None
     err = sc.error_model()
     n_tx, n_rx = len(sc.tx_id), len(sc.rx_id)
     shape = (up.size, across.size)

@@ -610,7 +610,8 @@ def pair_time_axes(path, t_pair, t, valid, tx_id, rx_id):
 
 
 UNIFORM_TOL = 1e-6  # /correlations/t_s: every spacing within this share of the mean one
-WAVELENGTH_RTOL = 0.01  # a stated wavelength_m this far from its named signal's: refused
+WAVELENGTH_RTOL = 1e-3  # a stated wavelength_m this far from its named signal's: refused
+# (L1's 0.19029 m and B1I's 0.19204 m are 0.9 % apart: 1 % had let L1's pass on B1I)
 
 
 def _falsy(v):
@@ -699,7 +700,8 @@ def read_correlations(path):
         if dev > UNIFORM_TOL * step:
             raise InputError(
                 f"{path}:/correlations/t_s is not a uniform time axis: a spacing differs from "
-                f"the mean {step:.9g} s by {dev:.3g} s, more than {UNIFORM_TOL:g} of it"
+                f"the mean {step:.9g} s by {dev:.3g} s, beyond the tolerance of "
+                f"{UNIFORM_TOL * step:.3g} s ({UNIFORM_TOL:g} of the spacing)"
                 + (f" (its dtype is {np.asarray(t).dtype}: store times as float64)"
                    if np.asarray(t).dtype != np.float64 else
                    " (times of day or of the GPS week keep it; absolute GPS seconds lose "

@@ -91,6 +91,10 @@ def test_signal_map_counts_the_pairs_the_detector_detects():
     assert boundmap.run(sc, [50.0], [0.0], progress=False, min_pd=0.5)["n_used"][0, 0] == 0
     with pytest.raises(config.ConfigError, match="--min-pd"):
         boundmap.run(sc, [0.0], [0.0], progress=False, min_pd=1.5)
+    # the scenario's sigma, every pair counted, needs no signal: a scenario the correlator
+    # cannot simulate (1.5 ms intervals of a 1 ms code) is mapped, as fsr montecarlo takes it
+    odd = config.load(T3, [("signal.t_int_s", "0.0015")])
+    assert np.isfinite(boundmap.run(odd, [0.0], [0.0], progress=False)["std"]["plane"][0, 0, 2])
 
 
 def test_offsets_beyond_the_forward_scatter_region_cross_nothing():

@@ -227,6 +227,16 @@ def test_detection_probability_is_the_tests_monte_carlo(rects, d, cn0, amplitude
     assert ps[0] < p < ps[2]
 
 
+def test_detection_probability_takes_a_real_amplitude():
+    """|y| given as a real signal with amplitude_only is the same as the complex signal
+    (it had been refused: "prompt is real: pass amplitude_only=True", which it was)."""
+    t = np.arange(10000) * T_INT
+    u = 1 + D.planform_field(t, 5.0, D.A320_RECTS, L1, 2e3, V)
+    a = D.detection_probability(t, u, T_INT, 33.0, amplitude_only=True)
+    b = D.detection_probability(t, np.abs(u), T_INT, 33.0, amplitude_only=True)
+    assert a == pytest.approx(b, rel=1e-12) and 0.1 < a < 0.9
+
+
 def test_detection_probability_refuses_bad_input():
     t = np.arange(2000) * T_INT
     u = np.ones(t.size, complex)

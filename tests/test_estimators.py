@@ -661,3 +661,30 @@ def test_ml3d_solution_that_crosses_no_baseline_is_refused():
     # baselines), the check passes the noiseless solution
     e2 = estimate(single(tx, rx, tc, 1e-3, 0.0, 0.0), "gls", "ca")
     assert e2.extra.get("pairs_not_crossed") is None
+
+
+def test_a_polished_trial_of_a_batch_is_its_own_estimate():
+    """Batched ml3d on network_4x4 (5 trials): every trial's estimate equals the estimate of
+    that trial alone, to 1e-6 m. Trial 1 needs the final polish; the polish evaluated one
+    row of the batch's arrays, i.e. trial 0's stations and times, so trial 1 came out as a
+    near copy of trial 0 (chi-square 5.59 for both), its crossing times 1.3 ms off its own."""
+    from fsrsim.estimators import Crossings
+    from pipeline.config import load
+
+    s4 = load(SCENARIOS / "network_4x4.toml")
+    tx4, rx4 = np.array(s4.tx_pos_m), np.array(s4.rx_pos_m)
+    tc4 = crossing_times_s(PairGeometry(tx4, np.zeros_like(tx4), rx4),
+                           np.array(s4.target_pos_m), np.array(s4.target_vel_mps),
+                           np.array(s4.target_acc_mps2), 0.0, 0.0, s4.duration_s)
+    cr = _batch(tx4, rx4, tc4, 1e-3, 0.1, 2.0, 5, 4)
+    for method in ("ml3d", "mlplane"):
+        try:
+            e = estimate(cr, method, "ca")
+        except GeometryError:
+            continue  # (mlplane: the network is not in one plane)
+        for b in range(5):
+            one = Crossings(cr.tx_pos_m[b:b + 1], cr.tx_vel_mps, cr.rx_pos_m[b:b + 1],
+                            cr.time_s[b:b + 1], cr.sigma_s, cr.rx_sigma_m, cr.tx_sigma_m)
+            e1 = estimate(one, method, "ca")
+            np.testing.assert_allclose(e.pos_m[b], e1.pos_m[0], rtol=0, atol=1e-6)
+            assert e.chi2[b] == pytest.approx(e1.chi2[0], rel=1e-9)

@@ -463,6 +463,9 @@ def test_third_party_correlations_accepted(edit, check, corr_file, tmp_path):
     (lambda f: f["correlations"].attrs.update(secondary_code_wiped=False),
      "secondary_code_wiped"),
     (lambda f: f["correlations"].attrs.update(wavelength_m=23.63), "wavelength_m is 23.63"),
+    # (GPS L1's wavelength on a file naming B1I: 0.9 % apart)
+    (lambda f: f["correlations"].attrs.update(wavelength_m=0.19029, signal="bds-b1i"),
+     "bds-b1i, has 0.192"),
     (lambda f: f["correlations/t_s"].__setitem__(..., 1.0), "not strictly increasing"),
     (lambda f: _retyped(f, "correlations/t_s", f["correlations/t_s"][()].astype(np.float32)
                         + np.float32(300.0)), "float32"),
