@@ -44,7 +44,7 @@ from fsrsim.estimators import GeometryError
 from . import h5io
 from .config import ConfigError
 from .executor import progress_bar
-from .montecarlo import UNOBSERVABLE_FACTOR, off_plane
+from .montecarlo import UNOBSERVABLE_FACTOR, off_plane, unobservable_3d
 
 TIME_SIGMAS = ("scenario", "signal")
 MAX_POINTS = 100_000
@@ -143,8 +143,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
             sig[i, j] = s
             if with_pd:
                 pds[i, j] = detection_probabilities(scene, spec, cr, p_fa)
-            use = np.where(np.isfinite(s) & ((pds[i, j] >= min_pd) | (min_pd == 0)), tc,
-                           np.nan)
+            use = np.where(_counted(s, pds[i, j], min_pd), tc, np.nan)
             if not np.any(np.isfinite(use)):  # nothing crossed here: no bound (NaN)
                 bar.update()
                 continue
@@ -161,11 +160,8 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
                                     err.receiver_pos_m, err.transmitter_pos_m,
                                     model=crlb_model, constraint=c)
                     st = np.where(np.isfinite(r["std"]), r["std"], np.inf)
-                    # (the Monte Carlo's rule: a 3-D position bound beyond 100 x the
-                    # target's distance to the receivers is unobservable in practice)
-                    scale = float(np.min(np.linalg.norm(
-                        np.asarray(sc.rx_pos_m, float) - moved.target_pos_m, axis=1)))
-                    if c == "3d" and np.any(st[:3] > UNOBSERVABLE_FACTOR * scale):
+                    # (the Monte Carlo's rule for the 3-D bound)
+                    if c == "3d" and unobservable_3d(st, sc.rx_pos_m, moved.target_pos_m):
                         st[:] = np.inf
                         n_far += 1
                     std[c][i, j] = st
@@ -174,7 +170,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
             bar.update()
     bar.close()
     n_crossed = np.sum(np.isfinite(sig), axis=(-1, -2))
-    n_used = np.sum(np.isfinite(sig) & ((pds >= min_pd) | (min_pd == 0)), axis=(-1, -2))
+    n_used = np.sum(_counted(sig, pds, min_pd), axis=(-1, -2))
     if not np.any(n_crossed):
         for c in std:
             why.setdefault(c, "the target crosses no baseline at any offset (within the "
@@ -230,6 +226,13 @@ def _signal_sigmas(scene, spec, cr):
         except ValueError:
             pass
     return out
+
+
+def _counted(sigma_s, pd, min_pd):
+    """The pairs the bound counts: crossed with a sigma, and detected with pd >= min_pd
+    (every crossed one with min_pd 0, where pd may not have been computed)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(sigma_s) & ((pd >= min_pd) | (min_pd == 0))
 
 
 def detection_probabilities(scene, spec, cr, p_fa):

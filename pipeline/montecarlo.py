@@ -320,10 +320,7 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                 # unobservable in practice (nearly coplanar stations); an estimator that
                 # "beats" it is biased towards the plane (paper_3t3r: 5.6e8 m, and ml3d's
                 # efficiency printed as 1.3e10)
-                scale = float(np.min(np.linalg.norm(np.asarray(p["sc"].rx_pos_m, float)
-                                                    - np.asarray(p["sc"].target_pos_m,
-                                                                 float), axis=1)))
-                if np.any(std[pi, :3] > UNOBSERVABLE_FACTOR * scale) and any(
+                if unobservable_3d(std[pi], p["sc"].rx_pos_m, p["sc"].target_pos_m) and any(
                         DIM[m] == 3 for m in p["ok"]):
                     notes.append(f"point {pi}: the 3-D bound of the position is "
                                  f"{np.max(std[pi, :3]):.3g} m, beyond "
@@ -411,6 +408,15 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
 
 MIN_SOLVED_FOR_EFFICIENCY = 0.9
 UNOBSERVABLE_FACTOR = 100.0
+
+
+def unobservable_3d(std, rx_pos_m, target_pos_m):
+    """Whether a 3-D bound's position sigmas (std[:3], m) exceed UNOBSERVABLE_FACTOR times
+    the target's distance to the nearest receiver: out-of-plane motion unobservable in
+    practice."""
+    scale = float(np.min(np.linalg.norm(np.asarray(rx_pos_m, float)
+                                        - np.asarray(target_pos_m, float), axis=1)))
+    return bool(np.any(np.asarray(std)[:3] > UNOBSERVABLE_FACTOR * scale))
 OFF_PLANE_TOL_S = 1e-6  # a projection that moves a crossing by more is another trajectory
 
 
