@@ -874,9 +874,8 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
     against 0.013 at 30 dB-Hz, 0.78 against 0.81 at 34). (With mean P fixed at its
     expectation, the null probability was 1.3 % (complex) and 2.1 % (|y|) above p_fa at
     1e-3: eta^2 / (2 M), the net of the mean's spread and of the maximum's own share in
-    it.) It is the test's
-    probability only: a detected channel may still fail its fit (`detect` then reports it
-    detected without a time). Bits: a perfect wipe is assumed."""
+    it.) It is the test's probability only: a detected channel may still fail its fit
+    (`detect` then reports it detected without a time). Bits: a perfect wipe is assumed."""
     from scipy.stats import gamma as gamma_dist, ncx2
 
     if not (_real(p_fa) and 0.0 < p_fa <= 0.5):

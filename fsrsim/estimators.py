@@ -861,7 +861,6 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
         real = (np.abs(t_all - st["t_hat"]) < 1e-6) & between_stations(
             geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_all)
     no_cross = np.sum(~real[:, n_idx, k_idx], axis=-1)
-
     if np.any(no_cross):
         bad = no_cross > 0
         pos, vel, cov9 = (np.where(bad.reshape((B,) + (1,) * (x.ndim - 1)), np.nan, x)

@@ -182,12 +182,12 @@ def between_stations(geom, p, v, a, t_ref_s, t):
     not a crossing."""
     T0, U, R = geom.expanded()
     tt = np.asarray(t, float)
+    tt = np.where(np.isfinite(tt), tt, 0.0)  # (a NaN time: any answer, masked by the caller)
     P, _ = target_state(np.asarray(p, float)[..., None, None, :],
                         np.asarray(v, float)[..., None, None, :],
                         np.asarray(a, float)[..., None, None, :],
-                        np.where(np.isfinite(tt), tt, 0.0)
-                        - np.asarray(t_ref_s, float)[..., None, None])
-    T = T0 + U * np.where(np.isfinite(tt), tt, 0.0)[..., None]
+                        tt - np.asarray(t_ref_s, float)[..., None, None])
+    T = T0 + U * tt[..., None]
     with np.errstate(invalid="ignore"):
         return (np.sum((P - R) * (T - R), axis=-1) > 0) & (np.sum((P - T) * (R - T), axis=-1)
                                                            > 0)

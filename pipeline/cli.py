@@ -417,13 +417,14 @@ def cmd_ingest(args):
     if not (math.isfinite(args.carrier_smoothing_s) and args.carrier_smoothing_s >= 0):
         raise cfgmod.ConfigError(f"--carrier-smoothing-s: expected a finite value >= 0, found "
                                  f"{args.carrier_smoothing_s}")
-    if args.acquisition_periods < 1:
+    periods = (ingest.ACQUISITION_PERIODS if args.acquisition_periods is None
+               else args.acquisition_periods)
+    if periods < 1:
         raise cfgmod.ConfigError(f"--acquisition-periods: expected a whole number >= 1, found "
-                                 f"{args.acquisition_periods}")
+                                 f"{periods}")
     c = ingest.ingest(args.files, args.signal, args.sample_rate_hz, args.format, args.stations,
                       args.doppler_max_hz, carrier_smoothing_s=args.carrier_smoothing_s,
-                      prns=prns, swap_iq=args.swap_iq,
-                      acquisition_periods=args.acquisition_periods)
+                      prns=prns, swap_iq=args.swap_iq, acquisition_periods=periods)
     ingest.write(args.output, c, args.overwrite)
     for w in c.get("warnings", []):
         print(f"fsr ingest: warning: {w}", file=sys.stderr)
@@ -599,8 +600,8 @@ def cmd_detect(args):
     for w in detstage.warnings_of(c, det):  # (stderr: the JSON stays on stdout)
         print(f"fsr detect: {w}", file=sys.stderr)
     human = [f"stated prior {_prior_text(prior)}"] if _prior_text(prior) else []
-    def num(x, fmt, scale=1.0):
-        return "n/a" if x is None else format(x * scale, fmt)
+    def num(x, fmt):
+        return "n/a" if x is None else format(x, fmt)
     for r in obj["crossings"]:
         if r["detected"] and r["time_s"] is None:
             human.append(f"{r['tx']}-{r['rx']}: detected, but its fit failed: no time")
@@ -766,7 +767,8 @@ def cmd_crlb(args):
         miss = p.get("sigma_missing", 0)
         pd = "-" if p["pd"] is None else f"{p['pd']:5.2f}"
         human.append(f"{p['cn0_dbhz']:6.1f} {c * 1e3:9.4f} {rs:>9} {bs:>9} {pd:>5} "
-                     f"{p['pd_predicted']:7.2f} {ratio:>9}" + (f"  ({miss} detected without a sigma)" if miss else ""))
+                     f"{p['pd_predicted']:7.2f} {ratio:>9}"
+                     + (f"  ({miss} detected without a sigma)" if miss else ""))
     human.append(f"written: {args.output}, {fig}")
     _emit(args, obj, "\n".join(human))
     return 0
@@ -978,7 +980,7 @@ def build_parser():
     n.add_argument("--carrier-smoothing-s", type=float, default=2.0, help="prompts against "
                    "the PLL's carrier phase smoothed over this window (s), so that the PLL's "
                    "following of the signature's phase is undone; 0: the PLL's own prompts")
-    n.add_argument("--acquisition-periods", type=int, default=10, help="code periods of "
+    n.add_argument("--acquisition-periods", type=int, default=None, help="code periods of "
                    "each recording's start searched (non-coherently) for its satellites "
                    "(default 10: GPS C/A from about 38 dB-Hz; 100 from about 32)")
     _swap_iq_argument(n)
