@@ -168,7 +168,11 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
         # and within a coherent block the code Doppler moves the epoch too: the block's
         # correlation peaks at its middle's (n_coh 2 at 3 kHz: -0.29 sample without this)
         within = 0.5 * dopplers[ii] / sig.carrier_hz * blk
-        return fine_code_phase(power[ii], kk, q, walk, lag) + left + within
+        x = fine_code_phase(power[ii], kk, q, walk, lag) + left + within
+        # (in [-1/2, n_per - 1/2), its documented range: B3I at 25 Msps with the epoch at
+        # -0.45 sample had come out 24999.551, and ingest started a code period late)
+        n_per = power[ii].size
+        return float((x + 0.5) % n_per - 0.5)
 
     alt = tuple((f, kk, mm, fine_at(ii, kk)) for ii, f, kk, mm in
                 _local_peaks(metric_grid, g, i, k, dopplers)) if m > g else ()

@@ -41,16 +41,38 @@ def motion_crlb(tx_pos_m, tx_vel_mps, rx_pos_m, p_m, v_mps, a_mps2, t_ref_s, t_c
     sigma_s (n_tx, n_rx) or scalar; rx_sigma_m (n_rx,) or scalar; tx_sigma_m (n_tx,) or scalar.
     Returns dict(cov (9, 9), std (9,), t_first_s, n_par) ; cov is inf where unobservable.
     """
+    if model not in ("ca", "cv"):
+        raise ValueError(f"model {model!r}: expected 'ca' or 'cv' (the bound is of one model; "
+                         "'auto' chooses per estimate)")
+    if constraint not in ("3d", "plane"):
+        raise ValueError(f"constraint {constraint!r}: expected '3d' or 'plane'")
     tx = np.asarray(tx_pos_m, float)
     txv = np.asarray(tx_vel_mps, float)
     rx = np.asarray(rx_pos_m, float)
+    if tx.ndim != 2 or tx.shape[1] != 3 or rx.ndim != 2 or rx.shape[1] != 3:
+        raise ValueError(f"tx_pos_m {tx.shape} and rx_pos_m {rx.shape}: expected (n_tx, 3) "
+                         "and (n_rx, 3)")
     n_tx, n_rx = tx.shape[0], rx.shape[0]
     tc = np.asarray(t_cross_s, float)
+    if tc.shape != (n_tx, n_rx):
+        raise ValueError(f"t_cross_s {tc.shape}: expected (n_tx, n_rx) = {(n_tx, n_rx)}")
+    if model == "cv" and np.any(np.asarray(a_mps2, float) != 0):
+        raise ValueError("model 'cv' with a nonzero a_mps2: the bound would be of another "
+                         "trajectory than t_cross_s's (use model 'ca')")
     used = np.isfinite(tc)
     n_idx, k_idx = np.nonzero(used)
-    sig_t = np.broadcast_to(np.asarray(sigma_s, float), (n_tx, n_rx))[n_idx, k_idx]
-    sig_rx = np.broadcast_to(np.asarray(rx_sigma_m, float), (n_rx,))
-    sig_tx = np.broadcast_to(np.asarray(tx_sigma_m, float), (n_tx,))
+    sigmas = {}
+    for name, val, shape in (("sigma_s", sigma_s, (n_tx, n_rx)), ("rx_sigma_m", rx_sigma_m,
+                                                                   (n_rx,)),
+                             ("tx_sigma_m", tx_sigma_m, (n_tx,))):
+        v = np.asarray(val, float)
+        if v.ndim and v.shape != shape:  # (a (4,) sigma_s on 4 x 4 had broadcast silently)
+            raise ValueError(f"{name} {v.shape}: expected a scalar or {shape}")
+        if not np.all(np.isfinite(v)) or np.any(v < 0):
+            raise ValueError(f"{name} must be finite and >= 0 (0: exact), got {val!r}")
+        sigmas[name] = np.broadcast_to(v, shape)
+    sig_t = sigmas["sigma_s"][n_idx, k_idx]
+    sig_rx, sig_tx = sigmas["rx_sigma_m"], sigmas["tx_sigma_m"]
     i_first = int(np.argmin(np.where(used, tc, np.inf).ravel()))
     nf, kf = divmod(i_first, n_rx)
     t_first = tc[nf, kf]
@@ -129,8 +151,10 @@ def motion_crlb(tx_pos_m, tx_vel_mps, rx_pos_m, p_m, v_mps, a_mps2, t_ref_s, t_c
     if A.shape[0] < n_phi:
         cov = np.full((9, 9), np.inf)
     else:
-        s = np.linalg.svd(A / np.linalg.norm(A, axis=0), compute_uv=False)
-        if s[-1] < 1e-12 * s[0]:
+        norm = np.linalg.norm(A, axis=0)
+        s = (np.linalg.svd(A / norm, compute_uv=False) if np.all(norm > 0)
+             else np.zeros(1))  # (a column of zeros: coplanar stations' out-of-plane motion)
+        if s[-1] <= 1e-12 * s[0]:
             cov = np.full((9, 9), np.inf)
         else:
             _, cov_phi = _lstsq(A[None], np.zeros((1, A.shape[0])))

@@ -2,7 +2,9 @@
 
 Every estimator is batched: inputs carry a leading batch axis B (Monte Carlo trials;
 B = 1 for a single estimate) and one common set of used pairs. Each returns the state
-at ``t_ref_s``, the first measured crossing (the paper's time origin): position
+at ``t_ref_s``, the first measured crossing (the paper's time origin) for the plane's
+least squares and ``line3d``, the fitted trajectory's crossing of that baseline for
+``mlplane`` and ``ml3d`` (docs/FORMAT.md): position
 ``pos_m`` (B, 3), velocity ``vel_mps`` (B, 3), acceleration ``acc_mps2`` (B, 3), and a
 9x9 covariance of (pos, vel, acc) from first-order propagation of the stated errors.
 
@@ -56,10 +58,9 @@ RANK_RTOL = 1e-7
 GN_MAX_ITER = 60
 GN_TOL = 1e-10
 CHI2_TOL = 1e-9
-POLISH_MAX_BATCH = 48  # single estimates (3 starts x 16); Monte Carlo batches use LM only
 GLS_ITER = 3
 MODEL_ALPHA = 0.01
-MISS_START_M = 30.0
+MISS_START_M = (30.0,)  # ml3d also starts this far to either side of line3d (m)
 
 
 class GeometryError(ValueError):
@@ -89,6 +90,17 @@ class Crossings:
     tx_sigma_m: np.ndarray
     tx_id: tuple = ()
     rx_id: tuple = ()
+
+    def __post_init__(self):
+        # float arrays whatever was given (lists, int arrays: an int64 station array had
+        # failed deep in the covariance with a ufunc casting error, lists with a TypeError)
+        for name in ("tx_pos_m", "tx_vel_mps", "rx_pos_m", "time_s", "sigma_s", "rx_sigma_m",
+                     "tx_sigma_m"):
+            try:
+                arr = np.asarray(getattr(self, name), dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"Crossings.{name}: expected a numeric array ({exc})") from None
+            object.__setattr__(self, name, arr)
 
     @property
     def n_tx(self):
@@ -136,7 +148,7 @@ class Estimate:
     acc_mps2: np.ndarray  # (B, 3)
     cov: np.ndarray  # (B, 9, 9)
     chi2: np.ndarray  # (B,)
-    dof: int
+    dof: int  # of chi2 (model 'auto', a mixed batch: ca's; extra["dof_per_trial"])
     used: np.ndarray  # (n_tx, n_rx)
     n_iter: int = 0
     extra: dict = field(default_factory=dict)
@@ -705,20 +717,37 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
         c[:, 0:3] = s["origin"]
         q = init.extra["X"].copy()
     else:
-        q = init.theta[:, :n_par].copy()
         # line3d's start meets every baseline, where the crossing times cannot tell a pass
-        # on one side of the baselines from one on the other: start also 30 m to each side
+        # on one side of the baselines from one on the other: start also 30 m to each side.
+        # With stated station errors, from line3d without them too: where the baselines
+        # are missed by kilometres either start can lie outside the exact model's basin
+        # (a network missed by 2 to 2.8 km: 7 of 20 trials solved from the weighted start
+        # alone, 20 with both; a random network of the tests: the other way round)
+        inits = [init]
+        if np.any(np.asarray(cr.rx_sigma_m) > 0) or np.any(np.asarray(cr.tx_sigma_m) > 0):
+            try:
+                inits.append(_line3d(replace(
+                    cr, rx_sigma_m=np.zeros_like(np.asarray(cr.rx_sigma_m, float)),
+                    tx_sigma_m=np.zeros_like(np.asarray(cr.tx_sigma_m, float))), model))
+            except GeometryError:
+                pass
         u = cr.tx_pos_m[:, n_idx] - cr.rx_pos_m[:, k_idx]
         u = _unit(np.sum(_unit(u), axis=1))
-        side = _unit(np.cross(init.vel_mps, u)) * MISS_START_M
-        starts = [q, q.copy(), q.copy()]
-        starts[1][:, 0:3] += side
-        starts[2][:, 0:3] -= side
+        starts = []
+        for ini in inits:
+            q = ini.theta[:, :n_par].copy()
+            side = _unit(np.cross(ini.vel_mps, u))
+            starts.append(q)
+            for off in MISS_START_M:
+                for sgn in (1.0, -1.0):
+                    starts.append(q.copy())
+                    starts[-1][:, 0:3] += sgn * off * side
+        n_st = len(starts)
         q = np.concatenate(starts)
-        B1, B = B, 3 * B
-        t_ref = np.tile(t_ref, 3)
+        B1, B = B, n_st * B
+        t_ref = np.tile(t_ref, n_st)
         cr_one = cr
-        cr = _tile(cr, 3)
+        cr = _tile(cr, n_st)
         M = np.broadcast_to(np.eye(9)[:, :n_par], (B, 9, n_par))
         c = np.zeros((B, 9))
     geom = PairGeometry(cr.tx_pos_m, np.broadcast_to(cr.tx_vel_mps, cr.tx_pos_m.shape),
@@ -726,17 +755,26 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
     t_meas = cr.time_s
     sig_t = cr.sigma_s[n_idx, k_idx]
 
-    def evaluate(q, t_guess, L=None):
-        """Whitened residuals and Jacobian at q; weights of q's geometry unless L is given."""
-        th = c + np.einsum("bij,bj->bi", M, q)
-        t_hat = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
-                                        t_guess)
-        part = crossing_time_partials(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_hat)
-        J = np.einsum("bpi,bij->bpj", part["theta"][:, n_idx, k_idx], M)
-        r = (t_meas - t_hat)[:, n_idx, k_idx]
+    with_stations = [True]  # (the weights' stations part: off in the first stage below)
+
+    def evaluate(q, t_guess, L=None, rows=None):
+        """Whitened residuals and Jacobian at q; weights of q's geometry unless L is given.
+        rows: the batch's trials that q, t_guess and L belong to (default all of them)."""
+        c_, M_, g_, tr_, tm_ = c, M, geom, t_ref, t_meas
+        if rows is not None:
+            c_, M_, tr_, tm_ = c[rows], M[rows], t_ref[rows], t_meas[rows]
+            g_ = PairGeometry(geom.tx_pos_m[rows], geom.tx_vel_mps[rows], geom.rx_pos_m[rows])
+        th = c_ + np.einsum("bij,bj->bi", M_, q)
+        t_hat = refine_crossing_times_s(g_, th[:, 0:3], th[:, 3:6], th[:, 6:9], tr_, t_guess)
+        part = crossing_time_partials(g_, th[:, 0:3], th[:, 3:6], th[:, 6:9], tr_, t_hat)
+        J = np.einsum("bpi,bij->bpj", part["theta"][:, n_idx, k_idx], M_)
+        r = (tm_ - t_hat)[:, n_idx, k_idx]
         if L is None:
-            Sigma = np.eye(n_idx.size) * sig_t**2 + _station_cov_3d(
-                cr, n_idx, k_idx, part["rx"][:, n_idx, k_idx], part["tx"][:, n_idx, k_idx])
+            Sigma = np.broadcast_to(np.eye(n_idx.size) * sig_t**2,
+                                    (q.shape[0], n_idx.size, n_idx.size))
+            if with_stations[0]:
+                Sigma = Sigma + _station_cov_3d(cr, n_idx, k_idx, part["rx"][:, n_idx, k_idx],
+                                                part["tx"][:, n_idx, k_idx])
             L = _whitener(Sigma)
         Jw = np.linalg.solve(L, J)
         rw = np.linalg.solve(L, r[..., None])[..., 0]
@@ -744,44 +782,62 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
         cost = np.where(np.isfinite(cost), cost, np.inf)
         return dict(t_hat=t_hat, J=J, Jw=Jw, rw=rw, r=r, cost=cost, L=L)
 
-    st = evaluate(q, np.where(used, t_meas, np.nan))
-    # Levenberg-Marquardt: a Gauss-Newton step, damped per trial until the cost drops
-    lam = np.full(B, 1e-6)
-    converged = np.zeros(B, bool)
-    it = 0
-    for it in range(1, GN_MAX_ITER + 1):
-        A = np.einsum("bpi,bpj->bij", st["Jw"], st["Jw"])
-        g = np.einsum("bpi,bp->bi", st["Jw"], st["rw"])
-        d = np.sqrt(np.diagonal(A, axis1=-2, axis2=-1))
-        d = np.where(d > 0, d, 1.0)
-        As = A / d[:, :, None] / d[:, None, :]
-        dq = np.linalg.solve(As + lam[:, None, None] * np.eye(n_par), (g / d)[..., None])
-        dq = dq[..., 0] / d
-        dq = np.where(converged[:, None], 0.0, dq)
-        # judge the step with the current weights, then re-weight at the accepted point
-        new = evaluate(q + dq, np.where(used, st["t_hat"], np.nan), st["L"])
-        better = (new["cost"] <= st["cost"] * (1 + 1e-9) + 1e-300) & ~converged
-        if np.any(better):
-            new = evaluate(q + dq, new["t_hat"])
-        q = np.where(better[:, None], q + dq, q)
-        for key in st:
-            st[key] = np.where(better.reshape((B,) + (1,) * (st[key].ndim - 1)), new[key],
-                               st[key])
-        lam_step = lam
-        lam = np.where(better, np.maximum(lam / 10, 1e-12), np.minimum(lam * 10, 1e12))
-        # stop on a negligible step (accepted or not: a stationary point to rounding) or
-        # when no damping gives descent; trials still moving at the end are polished
-        small = np.all(np.abs(dq) <= GN_TOL * np.maximum(np.abs(q), 1.0), axis=-1)
-        # or when the step's predicted decrease of chi-square is negligible (chi2 units)
-        flat = (np.einsum("bi,bi->b", g, dq) < CHI2_TOL) & better & (lam_step < 1e-2)
-        converged |= small | flat | (lam >= 1e10)
-        if np.all(converged):
-            break
-    if not np.all(converged) and B <= POLISH_MAX_BATCH:
-        q, st = _polish(q, st, ~converged, evaluate, used)
-        converged[:] = True
+    # Two stages where stations have stated errors: first with the crossing times' weights
+    # alone, then with the stations' part too, from there. The stations' part of the
+    # weights depends on the trajectory; far from the solution (line3d's start, kilometres
+    # off where the baselines are missed by kilometres) it had steered the fit away: with
+    # exact times and a stated 2 m on the satellites, ml3d ended 4.1 km off (chi-square 3e9)
+    # where it solved the same times to 1e-10 m with the satellites stated exact.
+    stations = [False, True] if (np.any(np.asarray(cr.rx_sigma_m) > 0)
+                                 or np.any(np.asarray(cr.tx_sigma_m) > 0)) else [True]
+    for with_stations[0] in stations:
+        st = {k: np.array(v) for k, v in evaluate(q, np.where(used, t_meas, np.nan)).items()}
+        # Levenberg-Marquardt: a Gauss-Newton step, damped per trial until the cost drops;
+        # each iteration on the trials still moving alone (`evaluate`'s rows)
+        lam = np.full(B, 1e-6)
+        converged = np.zeros(B, bool)
+        it = 0
+        for it in range(1, GN_MAX_ITER + 1):
+            a = np.nonzero(~converged)[0]
+            Jw, rw = st["Jw"][a], st["rw"][a]
+            A = np.einsum("bpi,bpj->bij", Jw, Jw)
+            g = np.einsum("bpi,bp->bi", Jw, rw)
+            d = np.sqrt(np.diagonal(A, axis1=-2, axis2=-1))
+            d = np.where(d > 0, d, 1.0)
+            As = A / d[:, :, None] / d[:, None, :]
+            dq = np.linalg.solve(As + lam[a, None, None] * np.eye(n_par), (g / d)[..., None])
+            dq = dq[..., 0] / d
+            qa = q[a] + dq
+            # judge the step with the current weights, then re-weight at the accepted point
+            new = evaluate(qa, np.where(used, st["t_hat"][a], np.nan), st["L"][a], a)
+            better = new["cost"] <= st["cost"][a] * (1 + 1e-9) + 1e-300
+            if np.any(better):
+                ab = a[better]
+                new = evaluate(qa[better], new["t_hat"][better], None, ab)
+                q[ab] = qa[better]
+                for key in st:
+                    st[key][ab] = new[key]
+            lam_step = lam[a]
+            lam[a] = np.where(better, np.maximum(lam_step / 10, 1e-12),
+                              np.minimum(lam_step * 10, 1e12))
+            # stop on a negligible step (accepted or not: a stationary point to rounding) or
+            # when no damping gives descent; trials still moving at the end are polished
+            small = np.all(np.abs(dq) <= GN_TOL * np.maximum(np.abs(q[a]), 1.0), axis=-1)
+            # or when the step's predicted decrease of chi-square is negligible (chi2 units)
+            flat = (np.einsum("bi,bi->b", g, dq) < CHI2_TOL) & better & (lam_step < 1e-2)
+            converged[a] |= small | flat | (lam[a] >= 1e10)
+            if np.all(converged):
+                break
+        todo = ~converged & with_stations[0]  # (the last stage: the first one's LM end
+        if not plane and np.any(todo):  # is the second's start, polished there)
+            # a start left above a converged start's cost of the same trial is not worth
+            # polishing (starts kilometres off: up to 2000 evaluations each)
+            cost = np.where(converged, st["cost"], np.inf).reshape(n_st, B1)
+            todo &= st["cost"] <= np.tile(np.min(cost, axis=0), n_st)
+        if np.any(todo):  # (each trial on its own: the batch does not change it)
+            q, st, converged = _polish(q, st, converged, evaluate, used, todo)
     if not plane:  # keep the best of the three starts
-        best = np.argmin(st["cost"].reshape(3, B1), axis=0) * B1 + np.arange(B1)
+        best = np.argmin(st["cost"].reshape(n_st, B1), axis=0) * B1 + np.arange(B1)
         q = q[best]
         st = {k: v[best] for k, v in st.items()}
         converged = converged[best]
@@ -793,8 +849,9 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
     # the rank is judged at the solution: at line3d's start, a trajectory that meets every
     # baseline, the crossing times are blind to miss distance to first order
     _check_rank(st["J"], n_par, what + (
-        ": the stations are (nearly) coplanar, so the crossing times cannot see motion out "
-        "of their plane; use 'mlplane'" if not plane else ""),
+        ": the fit ended where the crossing times cannot see motion out of the stations' "
+        "plane (nearly coplanar stations, or a local minimum far from the solution); use "
+        "'mlplane'" if not plane else ""),
         _orders(n_par, dim), np.ptp(t_meas[0][used]))
     th = c + np.einsum("bij,bj->bi", M, q)
     _, cov = _lstsq(st["Jw"], st["rw"])
@@ -928,41 +985,45 @@ def _tile(cr: Crossings, n: int) -> Crossings:
                    tx_vel_mps=np.concatenate([vel] * n) if vel.ndim == 3 else vel)
 
 
-def _polish(q, st, todo, evaluate, used):
+def _polish(q, st, converged, evaluate, used, todo):
     """Finish the trials the batched Levenberg-Marquardt left unconverged (narrow curved
-    valleys of nearly coplanar networks) with scipy's trust-region least squares, one by
-    one, with the analytic Jacobian and the weights of the current point."""
+    valleys: nearly coplanar networks, or a start kilometres off where the baselines are
+    missed by kilometres) with scipy's trust-region least squares, one by one, each on its
+    own row of the batch (`evaluate`'s rows), with the analytic Jacobian and the weights of
+    the current point. todo: the rows to polish. Returns q, st and the converged flags: a
+    polished trial is converged when scipy's fit ends on one of its tolerances (not on its
+    evaluation budget).
+
+    Every unconverged trial of any batch is polished (until session 17 only batches of up to
+    48 rows were: a Monte Carlo chunk returned its unconverged fits, 160 m off where the
+    same trial alone was 3 m off, and an estimate depended on its batch's size)."""
     from scipy.optimize import least_squares
 
     q = q.copy()
+    converged = converged.copy()
+    st = {k: v.copy() for k, v in st.items()}
     for b in np.nonzero(todo)[0]:
-        # evaluate's arrays are the whole batch's (its stations, times, frame): trial b is
-        # row b of a batch whose other rows are left where they are (row 0 of a one-row
-        # evaluation had been trial 0's data: a polished trial b > 0 was fitted to trial 0)
-        guess = [np.where(used, st["t_hat"], np.nan)]
-
-        def at(x):
-            qq = q.copy()
-            qq[b] = x
-            return qq
+        rows = np.array([b])
+        guess = [np.where(used, st["t_hat"][rows], np.nan)]
+        L = st["L"][rows]
 
         def fun(x):
-            e = evaluate(at(x), guess[0], st["L"])
+            e = evaluate(x[None], guess[0], L, rows)
             guess[0] = np.where(np.isfinite(e["t_hat"]), e["t_hat"], guess[0])
-            return np.where(np.isfinite(e["rw"][b]), e["rw"][b], 1e6)
+            return np.where(np.isfinite(e["rw"][0]), e["rw"][0], 1e6)
 
         def jac(x):
-            return -evaluate(at(x), guess[0], st["L"])["Jw"][b]
+            return -evaluate(x[None], guess[0], L, rows)["Jw"][0]
 
         res = least_squares(fun, q[b], jac=jac, method="trf", x_scale="jac", xtol=1e-15,
                             ftol=1e-15, gtol=1e-15, max_nfev=2000)
-        e = evaluate(at(res.x), guess[0])
-        if e["cost"][b] <= st["cost"][b]:
+        e = evaluate(res.x[None], guess[0], None, rows)
+        if e["cost"][0] <= st["cost"][b]:
             q[b] = res.x
             for key in st:
-                st[key] = st[key].copy()
-                st[key][b] = e[key][b]
-    return q, st
+                st[key][b] = e[key][0]
+        converged[b] = res.status > 0
+    return q, st, converged
 
 
 _IMPL = {
@@ -1055,6 +1116,7 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
     out.model = np.where(keep_cv, "cv", "ca")
     out.dof = cv.dof if np.all(keep_cv) else ca.dof  # per trial: ca.dof + dp where cv kept
     out.extra = dict(lrt_statistic=cv.chi2 - ca.chi2, lrt_critical=crit, alpha=alpha,
-                     dof_ca=ca.dof, dof_cv=cv.dof, ca=ca.extra, cv=cv.extra)
+                     dof_ca=ca.dof, dof_cv=cv.dof, ca=ca.extra, cv=cv.extra,
+                     dof_per_trial=np.where(keep_cv, cv.dof, ca.dof))
     return out
 

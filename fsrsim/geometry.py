@@ -147,11 +147,16 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
     at an end of the window (the target does not cross that baseline in the window): a
     crossing is where the excess path's rate changes sign inside the window.
     """
+    if not (np.isfinite(t_start_s) and np.isfinite(t_end_s) and t_end_s > t_start_s):
+        raise ValueError(f"crossing_times_s: the window ({t_start_s!r}, {t_end_s!r}) s must be "
+                         "finite with t_end_s > t_start_s")
+    if int(n_grid) < 3:
+        raise ValueError(f"crossing_times_s: n_grid {n_grid!r} must be at least 3")
     T0, U, R = geom.expanded()
     shape = np.broadcast_shapes(T0.shape[:-1], R.shape[:-1], np.shape(p)[:-1] + (1, 1))
-    grid = np.linspace(t_start_s, t_end_s, n_grid)
+    grid = np.linspace(t_start_s, t_end_s, int(n_grid))
     # evaluate on the grid with the grid as a trailing axis folded into the batch
-    tg = np.broadcast_to(grid[:, None, None], (n_grid,) + shape[-2:])
+    tg = np.broadcast_to(grid[:, None, None], (int(n_grid),) + shape[-2:])
     geom_g = PairGeometry(np.asarray(geom.tx_pos_m)[..., None, :, :],
                           np.asarray(geom.tx_vel_mps)[..., None, :, :],
                           np.asarray(geom.rx_pos_m)[..., None, :, :])

@@ -124,7 +124,13 @@ def run_chunk(net, tr, err, methods, model, seed, chunk, n, alpha=0.01):
             # trials unsolved (NaN), not the whole run failed (exit 2)
             out[m] = (np.full((n, 9), np.nan), np.zeros(n, bool))
             continue
-        out[m] = (e.theta, e.model == "cv")
+        theta = e.theta
+        conv = e.extra.get("converged")
+        if conv is not None and not np.all(conv):
+            # a fit that ended on its evaluation budget is no estimate: unsolved (NaN),
+            # counted as such, not scored as if it were one
+            theta = np.where(np.asarray(conv)[:, None], theta, np.nan)
+        out[m] = (theta, e.model == "cv")
     return out
 
 
@@ -156,12 +162,12 @@ def check_methods(net, tr, err, methods, model):
     ok, refused = [], {}
     for m in methods:
         try:
-            estimate(cr, m, model)
+            estimate(cr, m, model, covariance=False)
         except GeometryError as exc:
             refused[m] = str(exc)
             continue
         try:
-            estimate(cr0, m, model)
+            estimate(cr0, m, model, covariance=False)
             ok.append(m)
         except GeometryError as exc:
             refused[m] = f"on the true stations and crossing times: {exc}"

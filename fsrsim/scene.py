@@ -446,6 +446,22 @@ class Scene:
     wavelength_m: float
 
     def __post_init__(self):
+        lam = float(self.wavelength_m)
+        if not (np.isfinite(lam) and lam > 0):  # (a negative one had given |S| of 717)
+            raise SceneError(f"wavelength_m {self.wavelength_m!r}: expected a positive length")
+        for name, shape in (("tx_pos_m", None), ("tx_vel_mps", None), ("rx_pos_m", None),
+                            ("target_pos_m", (3,)), ("target_vel_mps", (3,)),
+                            ("target_acc_mps2", (3,))):
+            x = np.asarray(getattr(self, name), float)
+            if (shape is not None and x.shape != shape) or (shape is None and (
+                    x.ndim != 2 or x.shape[-1] != 3)):
+                raise SceneError(f"{name} {x.shape}: expected "
+                                 f"{shape if shape else '(n, 3)'}")
+            if not np.all(np.isfinite(x)):  # (a NaN target had given S = 0 everywhere)
+                raise SceneError(f"{name}: not finite ({x.tolist()})")
+        if np.asarray(self.tx_vel_mps).shape != np.asarray(self.tx_pos_m).shape:
+            raise SceneError(f"tx_vel_mps {np.shape(self.tx_vel_mps)}: expected tx_pos_m's "
+                             f"shape {np.shape(self.tx_pos_m)}")
         for n, T in enumerate(np.asarray(self.tx_pos_m)):
             for k, R in enumerate(np.asarray(self.rx_pos_m)):
                 if np.linalg.norm(T - R) < 1.0:

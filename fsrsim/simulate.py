@@ -420,13 +420,20 @@ def simulate(sc: scenemod.Scene, spec: SimSpec, tx_id, rx_id, progress=None):
     transmitter of the data bits (+-1 int8); bit_period_s (n_tx,); crossings
     (``fsrsim.scene.Crossings`` over [0, duration]); cn0_dbhz (n_tx, n_rx)."""
     check_spec(spec)
+    n_tx, n_rx = len(tx_id), len(rx_id)
+    for name, got, want in (("tx_id", n_tx, np.shape(sc.tx_pos_m)[0]),
+                            ("rx_id", n_rx, np.shape(sc.rx_pos_m)[0]),
+                            ("spec.cn0_dbhz", len(spec.cn0_dbhz), np.shape(sc.tx_pos_m)[0]),
+                            ("spec.prn", len(spec.prn), np.shape(sc.tx_pos_m)[0])):
+        if got != want:  # (three C/N0s for two satellites had been taken, (3, 3) out)
+            raise ValueError(f"{name}: {got} entries for the scene's {want} "
+                             f"{'receivers' if name == 'rx_id' else 'transmitters'}")
     sig = signals.get(spec.signal)
     Tc = sig.code_period_s
     K = int(round(spec.t_int_s / Tc))
     t_s = interval_centres(spec)
     n_t = t_s.size
     n_blocks = n_t * K
-    n_tx, n_rx = len(tx_id), len(rx_id)
     cross = scenemod.crossings(sc, 0.0, spec.duration_s)
     bp = np.array([sig.bit_period_s(p) for p in spec.prn])
     cn0_arr = np.repeat(np.asarray(spec.cn0_dbhz, float)[:, None], n_rx, axis=1)

@@ -32,8 +32,11 @@ Techniques from ../shared/PERFORMANCE.md and beyond it:
 - one 64-bit hash a sample for the noise (four 16-bit uniforms);
 - a code table four periods long, indexed without modulo.
 The float32 work costs about 2e-7 of the unit correlation peak against the float64 twins,
-except where a sample falls within 1.5e-5 chip of a chip edge and the two floor() to
-neighbouring chips (a 1e-4 difference for that block at 20.46 Msps).
+except where a sample falls just below a chip edge, within about a float32 step of
+the sub-block's code offset (3.8e-6 chip at 4 samples a chip, 1.5e-5 at 2, 1.2e-4 at 0.2): the
+kernel takes the later chip for it. At a whole number of samples a chip with a static code
+phase every edge sample of a block flips together (P 1.00 against 0.75 at 1e-6 chip;
+docs/signals.md).
 """
 
 from __future__ import annotations
@@ -47,7 +50,8 @@ from .kernels import HAVE_NUMBA
 #: samples per sub-block: the compiled kernels re-anchor every phase in float64 at each
 #: sub-block's start and work in float32 inside it. A code phase's float32 offset then
 #: spans at most SUB * chips-per-sample (256 chips at 2 samples a chip), so it is exact
-#: to 2^-24 * 256 = 1.5e-5 chip; a carrier phase to 1e-6 cycle.
+#: to 2^-24 * 256 = 1.5e-5 chip (a sample within about that below an edge takes the
+#: later chip); a carrier phase to 1e-6 cycle.
 SUB = 512
 
 #: sin(pi r) = r * sum_k S_k r^(2k) and cos(pi r) = sum_k C_k r^(2k) on |r| <= 1/2,
@@ -63,25 +67,31 @@ BLOCK_FIELDS = ("code0_d", "rate_d", "ph0_d", "f_d", "fdot_d", "bit", "amp_s_re"
 GAMMA64 = 0x9E3779B97F4A7C15  # the golden-ratio Weyl increment of SplitMix64
 
 
+MIN_CN0_DBHZ = -100.0  # (far below any signal; at -750 the float32 noise scale overflowed)
+
+
 def _noise_sigma(name, fs_hz, cn0_dbhz):
     """The noise's 1-sigma per complex sample for a unit direct amplitude, sqrt(fs / 10^(cn0 /
     10)) (0 without cn0_dbhz, or at +inf: no noise); NaN and -inf are refused (a NaN sigma
     fails the kernels' `sigma > 0` and gave noise-free samples)."""
     if cn0_dbhz is None:
         return 0.0
-    if not (math.isfinite(cn0_dbhz) or cn0_dbhz == math.inf):
-        raise ValueError(f"{name}: cn0_dbhz {cn0_dbhz!r}: expected a C/N0 in dB-Hz (a number, "
-                         "or +inf for no noise)")
+    if not (math.isfinite(cn0_dbhz) or cn0_dbhz == math.inf) or cn0_dbhz < MIN_CN0_DBHZ:
+        raise ValueError(f"{name}: cn0_dbhz {cn0_dbhz!r}: expected a C/N0 in dB-Hz (a number "
+                         f"from {MIN_CN0_DBHZ:g}, or +inf for no noise)")
     return math.sqrt(fs_hz / 10 ** (cn0_dbhz / 10))
 
 
-def _check_key(name, seed, channel):
+def _check_key(name, seed, channel, block0=0):
     """The noise key's seed and channel are 32-bit: refuse others (they were taken modulo
-    2^32, so that seed 0 and 2^32 gave the same noise)."""
+    2^32, so that seed 0 and 2^32 gave the same noise); block0, the first block's index, in
+    [0, 2^63) (-1 had wrapped to a uint64 key in the kernel and overflowed in the twin)."""
     for what, v in (("seed", seed), ("channel", channel)):
         if int(v) != v or not 0 <= int(v) < 2 ** 32:
             raise ValueError(f"{name}: {what} {v!r}: expected an integer in [0, 2^32) (hash a "
                              "wider seed first, as fsrsim.simulate.sample_noise_seed does)")
+    if int(block0) != block0 or not 0 <= int(block0) < 2 ** 63:
+        raise ValueError(f"{name}: block0 {block0!r}: expected an integer in [0, 2^63)")
 
 
 def mix64_numpy(z):
@@ -546,14 +556,14 @@ def code_table(code):
 def correlate(code, fs_hz, n_per_block, blocks, spacing_chips=0.5, cn0_dbhz=None, seed=0,
               channel=0, block0=0):
     """E, P, L per block (compiled; the numpy twin without numba). See the module docstring."""
-    if not HAVE_NUMBA:
-        return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
-                               seed, channel, block0)
     sigma = _noise_sigma("correlate", fs_hz, cn0_dbhz)
-    _check_key("correlate", seed, channel)
+    _check_key("correlate", seed, channel, block0)
     if not 0.0 <= spacing_chips <= 1.5:
         raise ValueError(f"correlate: spacing_chips {spacing_chips} outside [0, 1.5]")
     blocks = _check_blocks("correlate", code, fs_hz, n_per_block, blocks, [1, 9, 13])
+    if not HAVE_NUMBA:  # (the same checks first: one rule for both paths)
+        return correlate_numpy(code, fs_hz, n_per_block, blocks, spacing_chips, cn0_dbhz,
+                               seed, channel, block0)
     out = np.empty((blocks.shape[0], 3), np.complex128)
     code = np.asarray(code)
     _correlate_kernel(code_table(code), float(code.size), float(fs_hz),
@@ -605,6 +615,21 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
     before, of and after the one the direct path is in at each block's start; each path's
     samples then change sign where its own code phase crosses an epoch, as a satellite's
     do (``fsr record``). Default: the block's ``bit`` over the whole block."""
+    sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
+    _check_key("synthesize", seed, channel, block0)
+    code = np.asarray(code)
+    blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
+    signs = _period_signs("synthesize", blocks, period_signs)
+    if not (np.isrealobj(amplitude) and np.isfinite(amplitude)):
+        raise ValueError(f"synthesize: amplitude {amplitude!r}: expected a finite real scale "
+                         "(a complex path gain goes in the blocks' scattered amplitude)")
+    if period_signs is not None and np.any((blocks[:, 8] > blocks[:, 0] + 1e-9)
+                                           & ((blocks[:, 6] != 0) | (blocks[:, 7] != 0))):
+        # (the kernel takes the scattered path's epoch signs as a delayed path's: one ahead
+        # of the direct path across an epoch had the wrong period's sign)
+        raise ValueError("synthesize: with period_signs the scattered path must not lead the "
+                         "direct one (blocks[:, 8] <= blocks[:, 0]): a forward-scattered path "
+                         "is delayed")
     n_out = blocks.shape[0] * int(n_per_block)
     if out is not None and (out.dtype != np.complex64 or out.shape != (n_out,)
                             or not out.flags.c_contiguous):
@@ -614,7 +639,6 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
                              period_signs)
         x *= np.complex64(amplitude)
         if cn0_dbhz is not None:  # the noise alone (the signal scaled without it)
-            sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
             n = int(n_per_block)
             for m in range(blocks.shape[0]):
                 x[m * n:(m + 1) * n] += _noise_numpy(seed, channel, block0 + m, n,
@@ -623,11 +647,6 @@ def synthesize(code, fs_hz, n_per_block, blocks, cn0_dbhz=None, seed=0, channel=
             return x
         out += x
         return out
-    sigma = _noise_sigma("synthesize", fs_hz, cn0_dbhz)
-    _check_key("synthesize", seed, channel)
-    code = np.asarray(code)
-    blocks = _check_blocks("synthesize", code, fs_hz, n_per_block, blocks, [1, 9])
-    signs = _period_signs("synthesize", blocks, period_signs)
     acc = out is not None
     if out is None:
         out = np.empty(n_out, np.complex64)
@@ -642,16 +661,16 @@ def correlate_samples(samples, fs_hz, code, replica, spacing_chips=0.5, code3=No
     """E, P, L (3,) complex of one block of recorded samples against a replica (compiled;
     the numpy twin without numba). code3: ``code_table(code)``, to reuse across calls. The block
     must not span more than one code period plus a chip."""
-    if not HAVE_NUMBA:
-        return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
     code = np.asarray(code)
     if not (np.all(np.isfinite(replica)) and replica[1] > 0):
         raise ValueError(f"correlate_samples: replica {tuple(replica)}: expected finite "
                          "values and a code rate > 0")
-    if samples.size * replica[1] / fs_hz > code.size + 1:
+    if np.size(samples) * replica[1] / fs_hz > code.size + 1:
         raise ValueError("correlate_samples: a block longer than one code period")
     if not 0.0 <= spacing_chips <= 1.5:
         raise ValueError(f"correlate_samples: spacing_chips {spacing_chips} outside [0, 1.5]")
+    if not HAVE_NUMBA:  # (the same checks first: one rule for both paths)
+        return correlate_samples_numpy(samples, fs_hz, code, replica, spacing_chips)
     c3 = code_table(code) if code3 is None else code3
     if c3.dtype != np.float32 or c3.shape != (4 * code.size,) or not c3.flags.c_contiguous:
         raise ValueError("correlate_samples: code3 must be synth.code_table(code)")

@@ -104,6 +104,10 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
     with_pd = time_sigma == "signal" or min_pd > 0
     if not (np.isfinite(min_pd) and 0.0 <= min_pd <= 1.0):
         raise ConfigError(f"--min-pd: expected a probability in [0, 1], found {min_pd}")
+    if model == "cv" and np.any(np.asarray(sc.target_acc_mps2, float) != 0):
+        raise ConfigError("--model cv with an accelerating target (target.acc_mps2 "
+                          f"{list(sc.target_acc_mps2)}): the constant-velocity bound would be "
+                          "of another trajectory; use --model ca")
     across = np.asarray(across_m, float)
     up = np.asarray(up_m, float)
     if across.size * up.size > MAX_POINTS:

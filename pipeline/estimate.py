@@ -56,10 +56,14 @@ CHI2_P_WARN = 1e-3  # a fit this improbable under its own model is said to be so
 def fit_warnings(s):
     """Warnings on an estimate's summary: its chi-square improbable under the model (the
     detections do not fit it; its covariance, which assumes they do, is then too small)."""
+    out = []
+    if s.get("converged") is False:
+        out.append(f"{s['method']}: the fit did not converge (its optimiser ended on its "
+                   "evaluation budget): the estimate is where it stopped, not a solution")
     p = s.get("chi2_p_value")
     if p is None or not p < CHI2_P_WARN:
-        return []
-    return [f"{s['method']}: chi-square {s['chi2']:.4g} on {s['dof']} degrees of freedom "
+        return out
+    return out + [f"{s['method']}: chi-square {s['chi2']:.4g} on {s['dof']} degrees of freedom "
             f"(p = {p:.2g}): the crossing times do not fit the model within their sigmas, "
             "and the stated covariance, which assumes they do, understates the error (an "
             "outlier, an asymmetric planform's offset centre, stations off their stated "
@@ -77,6 +81,8 @@ def summary(d, est):
                            if int(est.dof) > 0 and np.isfinite(est.chi2[0]) else None),
              used=[f"{d['tx_id'][n]}-{d['rx_id'][k]}" for n, k in np.argwhere(est.used)],
              left_out=left_out(d))
+    if "converged" in est.extra:
+        s["converged"] = bool(np.asarray(est.extra["converged"])[0])
     tr = d.get("truth")
     if tr is not None and not ("crossing_time_s" in tr and "target_pos_m" in tr):
         tr = None  # (a partial truth: no first crossing or no state to score against)

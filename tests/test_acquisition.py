@@ -781,3 +781,33 @@ def test_fine_code_phase_is_the_first_blocks(signal, fs):
                    doppler_max_hz=2000.0, n_noncoh=10)
         err.append(r.code_phase_fine_samples - k)
     assert abs(np.mean(err)) < 0.05 and np.sqrt(np.mean(np.square(err))) < 0.1, err
+
+
+def test_fine_code_phase_stays_in_its_documented_range():
+    """B3I at 25 Msps with chip 0 at -0.45 sample (just before the code epoch's sample):
+    the fine code phase had come out 24999.551 of 25000 samples (right modulo the period,
+    outside its documented [-1/2, n_per - 1/2)), and `fsr ingest` then started tracking a
+    code period late. Now -0.45 to within 0.05 sample (review, session 17)."""
+    from fsrsim import codes, synth
+    from fsrsim.acquisition import search
+    from fsrsim.signals import get
+
+    s, fs, fd, eps, nb = get("bds-b3i"), 25e6, 1500.0, -0.45, 10
+    n = int(round(fs * s.code_period_s))
+    q = fs / s.chip_rate_hz
+    rate = s.chip_rate_hz * (1 + fd / s.carrier_hz)
+    m = np.arange(nb)
+    b = np.zeros((nb, 16))
+    b[:, 0] = -eps / q + rate * (n / fs) * m
+    b[:, 1] = rate
+    b[:, 2] = (0.3 + fd * (n / fs) * m) % 1
+    b[:, 3] = fd
+    b[:, 5] = 1
+    b[:, 8], b[:, 9] = b[:, 0], rate
+    b[:, 12:] = b[:, [0, 1, 2, 3]]
+    x = synth.synthesize(codes.bipolar("bds-b3i", 30).astype(float), fs, n, b, cn0_dbhz=55.0,
+                         seed=3)
+    r = search(x, fs, "bds-b3i", 30, doppler_max_hz=10e3, n_noncoh=nb)
+    assert r.detected
+    assert -0.5 <= r.code_phase_fine_samples < n - 0.5
+    assert r.code_phase_fine_samples == pytest.approx(eps, abs=0.05)

@@ -688,3 +688,140 @@ def test_a_polished_trial_of_a_batch_is_its_own_estimate():
             e1 = estimate(one, method, "ca")
             np.testing.assert_allclose(e.pos_m[b], e1.pos_m[0], rtol=0, atol=1e-6)
             assert e.chi2[b] == pytest.approx(e1.chi2[0], rel=1e-9)
+
+
+def test_an_ml3d_estimate_does_not_depend_on_its_batch_size():
+    """A network whose baselines the target misses by 2 to 2.8 km (four satellites spread in
+    azimuth, four receivers on a diagonal, the track across it at 7 km): line3d's start is
+    8 to 10 km off and the batched Levenberg-Marquardt needs up to 1000 iterations, so most
+    trials end its 60 unconverged and are polished. The polish had run only for batches of
+    up to 48 rows (16 trials x 3 starts): in a batch of 17 trial 0 came out 160 m off and
+    unconverged (chi-square 1368 on 7 degrees of freedom) against 3.2 m alone. Now a trial
+    of a batch of 17 equals that trial alone to 1e-6 m, every trial converges, and the
+    errors are those of the bound (10 m rms across track at 100 us: each within 6 x 10 m)."""
+    from fsrsim.estimators import Crossings
+
+    net, tr = _far_miss_network()
+    cr = mc.perturbed(net, tr, mc.Errors(1e-4, 0.0, 0.0), *mc.draws(11, 0, 17, 4, 4))
+    e = estimate(cr, "ml3d", "ca", covariance=False)
+    assert np.all(e.extra["converged"])
+    for b in (0, 16):
+        one = Crossings(cr.tx_pos_m[b:b + 1], cr.tx_vel_mps, cr.rx_pos_m[b:b + 1],
+                        cr.time_s[b:b + 1], cr.sigma_s, cr.rx_sigma_m, cr.tx_sigma_m)
+        e1 = estimate(one, "ml3d", "ca", covariance=False)
+        np.testing.assert_allclose(e.theta[b], e1.theta[0], rtol=0, atol=1e-6)
+    err = e.theta[:, :3] - tr.theta[None, :3]
+    assert np.all(np.abs(err) < 60.0), np.abs(err).max(axis=0)
+
+
+def _far_miss_network():
+    """Four satellites spread in azimuth, four receivers on a diagonal, a track across it
+    at 7 km that misses the baselines by 2 to 2.8 km (line3d's start 8 to 10 km off)."""
+    tx = np.array([[6.7e6, 6.6e6, 17.8e6], [-6.0e6, 5.0e6, 18.0e6], [2.0e6, -6.0e6, 19.0e6],
+                   [-4.0e6, -3.9e6, 19.4e6]])
+    rx = np.array([[0.0, 0, 0], [400, 400, 5.0], [820, 780, -5.0], [1200, 1200, 0.0]])
+    net = mc.Network(tx, np.zeros_like(tx), rx)
+    return net, mc.truth(net, mc.Target(np.array([-2121.32, -2121.32, 7000.0]),
+                                        np.array([176.777, 176.777, 0.0]),
+                                        np.array([1.414, 1.414, 0.0])), 40.0)
+
+
+def test_ml3d_with_stated_station_errors_far_from_its_start():
+    """The weights' stations part depends on the trajectory; far from the solution it had
+    steered the fit: exact times with a stated 2 m on the satellites (whose part of the
+    crossing-time error is at most 3 us against 100 us) ended 4.1 km off with chi-square
+    3e9, and with 2 cm stated on the receivers too 13 of 20 noisy trials were refused as
+    "coplanar" (a network the coplanarity test had accepted). Now the fit runs first with
+    the times' weights alone (and line3d's start without the stations' weights), then with
+    the stations': the exact times are solved to 1e-6 m, and 20 noisy trials to the errors
+    of the bound (horizontal rms 15 m; each within 60 m)."""
+    net, tr = _far_miss_network()
+    z = mc.draws(11, 0, 1, 4, 4)
+    exact = mc.perturbed(net, tr, mc.Errors(1e-4, 0.0, 2.0), *(np.zeros_like(x) for x in z))
+    e = estimate(exact, "ml3d", "ca", covariance=False)
+    np.testing.assert_allclose(e.theta[0], tr.theta, rtol=0, atol=1e-6)
+    errs = []
+    for b in range(20):
+        cr = mc.perturbed(net, tr, mc.Errors(1e-4, 0.02, 2.0), *mc.draws(11, b, 1, 4, 4))
+        errs.append(estimate(cr, "ml3d", "ca", covariance=False).theta[0, :3] - tr.theta[:3])
+    assert np.all(np.abs(np.array(errs)) < 60.0), np.abs(np.array(errs)).max(axis=0)
+
+
+def test_motion_crlb_refuses_what_it_cannot_bound():
+    """A review (session 17) called `motion_crlb` as a library: an unknown model ('CA',
+    'auto') had given the constant-velocity bound and an unknown constraint ('Plane') the
+    3-D one, silently; a negative sigma had counted as exact and a NaN one raised a
+    LinAlgError; a (4,) sigma_s on a 4 x 4 network had broadcast along the receivers; and
+    on coplanar stations the 3-D bound raised "SVD did not converge" where it is inf. Each
+    is now a ValueError naming the argument, and the coplanar bound is inf."""
+    from fsrsim.crlb import motion_crlb
+
+    tx = np.array([[-100e3, 0.0, 20000e3], [200e3, 0.0, 20000e3], [50e3, 0, 20100e3]])
+    rx = np.array([[0.0, 0, 0], [500.0, 0, 0], [1200.0, 0, 0]])
+    p, v, a = np.array([-300.0, 0, 7000]), np.array([300.0, 0, 2.0]), np.array([10.0, 0, -0.5])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, a, 0.0, 0.0, 10.0)
+    args = (tx, np.zeros_like(tx), rx, p, v, a, 0.0, tc)
+    ok = motion_crlb(*args, 1e-3, 0.1, 2.0, model="ca", constraint="plane")
+    assert np.all(np.isfinite(ok["std"][[0, 2]]))
+    # the stations and the track in the plane y = 0: nothing bounds motion out of it in 3-D
+    assert np.all(np.isinf(motion_crlb(*args, 1e-3, 0.1, 2.0)["std"]))
+    for kw, word in ((dict(model="CA"), "model"), (dict(model="auto"), "model"),
+                     (dict(constraint="Plane"), "constraint"),
+                     (dict(model="cv"), "a_mps2")):
+        with pytest.raises(ValueError, match=word):
+            motion_crlb(*args, 1e-3, 0.1, 2.0, **kw)
+    for sig, word in (((-1e-3, 0.1, 2.0), "sigma_s"), ((1e-3, -0.1, 2.0), "rx_sigma_m"),
+                      ((1e-3, 0.1, np.nan), "tx_sigma_m"), ((np.full(3, 1e-3), 0.1, 2.0),
+                                                             "sigma_s")):
+        with pytest.raises(ValueError, match=word):
+            motion_crlb(*args, *sig)
+
+
+def test_crossings_of_int_arrays_and_lists_are_the_float_ones():
+    """Surveyed stations in whole metres (int64 arrays) had failed in the covariance with a
+    ufunc casting error, and lists with a TypeError; `Crossings` now holds float arrays
+    whatever it is given: the estimate equals the float one exactly."""
+    from fsrsim.estimators import Crossings
+
+    tx = np.array([[-100e3, 0.0, 20000e3], [200e3, 0.0, 20000e3], [50e3, 0, 20100e3]])
+    rx = np.array([[0.0, 0, 0], [500.0, 0, 0], [1200.0, 0, 0]])
+    p, v, a = np.array([-300.0, 0, 7000]), np.array([300.0, 0, 2.0]), np.array([10.0, 0, -0.5])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, a, 0.0, 0.0, 10.0)
+    ref = estimate(single(tx, rx, tc, 1e-4, 0.05, 1.0), "gls", "ca")
+    as_int = Crossings(tx.astype(np.int64)[None], np.zeros((3, 3), int),
+                       rx.astype(np.int64)[None], tc[None], np.full((3, 3), 1e-4),
+                       np.full(3, 0.05), np.full(3, 1.0))
+    as_list = Crossings(tx[None].tolist(), np.zeros((3, 3)).tolist(), rx[None].tolist(),
+                        tc[None].tolist(), np.full((3, 3), 1e-4).tolist(), [0.05] * 3, [1.0] * 3)
+    for cr in (as_int, as_list):
+        e = estimate(cr, "gls", "ca")
+        np.testing.assert_array_equal(e.theta, ref.theta)
+        np.testing.assert_array_equal(e.cov, ref.cov)
+    with pytest.raises(ValueError, match="Crossings.time_s"):
+        Crossings(tx[None], np.zeros((3, 3)), rx[None], "soon", np.full((3, 3), 1e-4),
+                  np.full(3, 0.05), np.full(3, 1.0))
+
+
+def test_auto_reports_each_trials_degrees_of_freedom():
+    """`Estimate.dof` is one int; under model 'auto' a batch mixes 'cv' and 'ca' trials,
+    whose chi-squares have different degrees of freedom (a review: p-values from
+    (chi2, dof) averaged 0.305 where those with each trial's own were 0.527).
+    extra["dof_per_trial"] holds them: ca's + the acceleration's 2 (the plane) where cv was
+    kept, and the mean chi-square of the cv trials of a cv truth is that dof within its
+    Monte Carlo band."""
+    tx = np.array([[-100e3, 0.0, 20000e3], [200e3, 0.0, 20000e3], [50e3, 0, 20100e3],
+                   [20e3, 5e3, 20050e3]])
+    rx = np.array([[0.0, 0, 0], [500.0, 0, 0], [1200.0, 0, 0]])
+    p, v = np.array([-300.0, 0, 7000]), np.array([300.0, 0, 2.0])
+    tc = crossing_times_s(PairGeometry(tx, np.zeros_like(tx), rx), p, v, np.zeros(3), 0.0,
+                          0.0, 10.0)
+    cr = _batch(tx, rx, tc, 1e-4, 0.0, 0.0, 400, 5)
+    e = estimate(cr, "gls", "auto", alpha=0.05)
+    d = e.extra["dof_per_trial"]
+    cv = e.model == "cv"
+    assert 0 < np.sum(~cv) < np.sum(cv)
+    assert np.all(d[cv] == e.extra["dof_cv"]) and np.all(d[~cv] == e.extra["dof_ca"])
+    k = e.extra["dof_cv"]
+    assert e.extra["dof_cv"] == e.extra["dof_ca"] + 2
+    # (the kept cv trials are those with a small LRT statistic: a slightly low mean)
+    assert np.mean(e.chi2[cv]) == pytest.approx(k, abs=4 * np.sqrt(2 * k / cv.sum()) + 0.3)

@@ -386,3 +386,39 @@ def test_noise_is_a_prefix_of_a_longer_run():
     # the noise is identical; the field's coarse grid spans the record, so the signal part
     # differs by its interpolation error (1e-7, against a noise sigma of 0.3)
     np.testing.assert_allclose(a, b[: a.size], rtol=0, atol=1e-6)
+
+
+def test_a_scene_and_a_simulation_refuse_meaningless_inputs():
+    """Found by a review calling the library (session 17): a negative wavelength had been
+    taken (|S| up to 717), a NaN target gave S = 0 and NaN crossings, three C/N0s for two
+    satellites gave a (3, 3) cn0_dbhz, too few ids an IndexError, and crossing_times_s
+    returned all NaN (as if nothing were crossed) for a reversed window or a 2-point grid.
+    Each is now refused with a message naming the argument."""
+    from fsrsim.geometry import PairGeometry, crossing_times_s
+
+    good = dict(tx_pos_m=np.array([[0.0, 0.0, 2.02e7], [1e6, 0.0, 2.0e7]]),
+                tx_vel_mps=np.zeros((2, 3)), rx_pos_m=np.array([[0.0, 0, 0], [300.0, 0, 0]]),
+                target_pos_m=np.array([-700.0, 10.0, 7000.0]),
+                target_vel_mps=np.array([200.0, 0, 0]), target_acc_mps2=np.zeros(3),
+                planform=scene.plate_planform(), wavelength_m=0.19)
+    sc = scene.Scene(**good)
+    for key, bad, word in (("wavelength_m", -0.19, "wavelength_m"),
+                           ("wavelength_m", 0.0, "wavelength_m"),
+                           ("target_pos_m", np.array([np.nan, 0, 7000.0]), "target_pos_m"),
+                           ("target_vel_mps", np.zeros(2), "target_vel_mps"),
+                           ("tx_vel_mps", np.zeros((1, 3)), "tx_vel_mps")):
+        with pytest.raises(scene.SceneError, match=word):
+            scene.Scene(**{**good, key: bad})
+    spec = sim.SimSpec("gps-l1ca", (45.0, 45.0, 45.0), (1, 2, 3), 1e-3, 1.0, 1)
+    with pytest.raises(ValueError, match="cn0_dbhz: 3 entries"):
+        sim.simulate(sc, spec, ("T1", "T2"), ("R1", "R2"))
+    spec = sim.SimSpec("gps-l1ca", (45.0, 45.0), (1, 2), 1e-3, 1.0, 1)
+    with pytest.raises(ValueError, match="rx_id: 1 entries"):
+        sim.simulate(sc, spec, ("T1", "T2"), ("R1",))
+    geom = PairGeometry(good["tx_pos_m"], good["tx_vel_mps"], good["rx_pos_m"])
+    args = (geom, good["target_pos_m"], good["target_vel_mps"], good["target_acc_mps2"], 0.0)
+    assert np.all(np.isfinite(crossing_times_s(*args, 0.0, 10.0)))
+    with pytest.raises(ValueError, match="window"):
+        crossing_times_s(*args, 10.0, 0.0)
+    with pytest.raises(ValueError, match="n_grid"):
+        crossing_times_s(*args, 0.0, 10.0, n_grid=2)

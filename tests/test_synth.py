@@ -272,3 +272,36 @@ def test_synthesize_changes_sign_at_each_paths_code_epoch(code0, delay):
                                                    period_signs=np.ones((3, 3))))
     with pytest.raises(ValueError, match="period_signs must be"):
         synth.synthesize(code, FS, N, b, period_signs=np.ones((2, 3)))
+
+
+@pytest.mark.parametrize("numba_path", [True, False])
+def test_the_compiled_path_and_its_twin_refuse_alike(monkeypatch, numba_path):
+    """Without numba the wrappers had skipped the checks (NaN block parameters, a spacing of
+    2 chips, a negative code rate: accepted and garbage), block0 -1 wrapped to a uint64 key
+    in the kernel and overflowed in the twin, a complex amplitude worked in one path only,
+    -750 dB-Hz gave NaN samples (the float32 noise scale overflowed); and with period_signs
+    a scattered path leading the direct one across an epoch had taken the wrong period's
+    sign (every sample off by twice its amplitude). One rule now, before either path."""
+    if numba_path and not synth.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(synth, "HAVE_NUMBA", numba_path)
+    code = codes.bipolar("gps-l1ca", 7).astype(float)
+    b = _blocks(2, code0_chips=100.3, scatter_amp=0.5, scatter_delay_chips=0.1)
+    synth.synthesize(code, FS, N, b)  # (the good case runs)
+    bad_b = b.copy()
+    bad_b[0, 3] = np.nan
+    for call, word in (
+            (lambda: synth.synthesize(code, FS, N, b, block0=-1), "block0"),
+            (lambda: synth.correlate(code, FS, N, b, block0=-1), "block0"),
+            (lambda: synth.correlate(code, FS, N, b, spacing_chips=2.0), "spacing"),
+            (lambda: synth.correlate(code, FS, N, bad_b), "non-finite"),
+            (lambda: synth.synthesize(code, FS, N, bad_b), "non-finite"),
+            (lambda: synth.synthesize(code, FS, N, b, amplitude=1j), "amplitude"),
+            (lambda: synth.synthesize(code, FS, N, b, cn0_dbhz=-750.0), "cn0_dbhz"),
+            (lambda: synth.correlate_samples(np.zeros(N, np.complex64), FS, code,
+                                             (0.0, -1.023e6, 0.0, 0.0)), "code rate")):
+        with pytest.raises(ValueError, match=word):
+            call()
+    lead = _blocks(2, code0_chips=1022.7864, scatter_amp=0.5, scatter_delay_chips=-0.3)
+    with pytest.raises(ValueError, match="lead"):
+        synth.synthesize(code, FS, N, lead, period_signs=np.ones((2, 3)))
