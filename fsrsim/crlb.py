@@ -68,7 +68,8 @@ def motion_crlb(tx_pos_m, tx_vel_mps, rx_pos_m, p_m, v_mps, a_mps2, t_ref_s, t_c
         v = np.asarray(val, float)
         if v.ndim and v.shape != shape:  # (a (4,) sigma_s on 4 x 4 had broadcast silently)
             raise ValueError(f"{name} {v.shape}: expected a scalar or {shape}")
-        if not np.all(np.isfinite(v)) or np.any(v < 0):
+        w = v[used] if name == "sigma_s" and v.ndim else v  # (unused pairs' sigma: any)
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"{name} must be finite and >= 0 (0: exact), got {val!r}")
         sigmas[name] = np.broadcast_to(v, shape)
     sig_t = sigmas["sigma_s"][n_idx, k_idx]

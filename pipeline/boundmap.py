@@ -33,7 +33,6 @@ baselines and 0.09 to 0.10 at 50 m beside them.
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import numpy as np
 
@@ -287,7 +286,7 @@ def write(path, sc, out, overwrite=False):
         h5io.put(g, "off_plane_m", out["off_plane_m"], "m", "distance of the trajectory from "
                  "the plane of the baselines it crosses where that moves a crossing by more "
                  "than 1 us once projected (no plane bound there), else 0", ["up", "across"])
-        h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")
+        h5io.put(f, "summary_json", h5io.json_text(out["summary"]), "1", "the JSON summary")
 
 
 def _edges(v):

@@ -13,7 +13,6 @@ refused whole unless ``--overwrite``.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -130,6 +129,6 @@ def summary(c, d, det, est_summary, why):
 def write_summary(folder, obj):
     p = Path(folder) / "summary.json"
     tmp = p.with_name(p.name + ".partial")
-    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.write_text(h5io.json_text(obj, indent=1))
     os.replace(tmp, p)
     return p

@@ -7,7 +7,6 @@ Exit codes: 0 ok, 1 failure, 2 bad input or geometry (or an output that exists w
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -94,7 +93,7 @@ class _StdoutClosed(Exception):
 
 
 def _emit(args, obj, human):
-    _print(json.dumps(obj) if args.json else human)
+    _print(h5io.json_text(obj) if args.json else human)
 
 
 def _fmt(v, w=9):
@@ -174,9 +173,17 @@ def _check_outputs(args, paths, inputs=()):
     for q in inputs:  # (a missing input had raised FileNotFoundError here, exit 1, when
         h5io.check_input_file(q)  # the output existed: the --overwrite rerun)
     for p in paths:
-        for q in inputs:
-            if Path(p).exists() and os.path.samefile(p, q):
-                raise cfgmod.ConfigError(f"{p}: is the input file; choose another output")
+        p = Path(p)
+        # (and the names the outputs are written to before their rename: an input called
+        # sim.h5.partial had been truncated and renamed to sim.h5, exit 0)
+        for t in (p, p.with_name(p.name + ".partial"),
+                  p.with_name(p.stem + ".partial" + p.suffix)):
+            for q in inputs:
+                if t.exists() and os.path.samefile(t, q):
+                    raise cfgmod.ConfigError(
+                        f"{p}: " + ("is the input file" if t == p else
+                                    f"would be written through {t.name}, the input file")
+                        + "; choose another output")
         if Path(p).exists() and not args.overwrite:
             raise h5io.OutputExists(f"{p}: exists; refusing to overwrite it without "
                                     "--overwrite")
@@ -486,6 +493,9 @@ def _pair_index(c, spec):
 def cmd_plot(args):
     from . import plots
 
+    if not (np.isfinite(args.window_s) and args.window_s >= 0):  # (whatever the kind:
+        raise cfgmod.ConfigError(f"--window-s: expected a value >= 0, found "  # -1 had
+                                 f"{args.window_s}")  # passed with --kind tfmap)
     path = h5io.check_input_file(args.file)
     _check_outputs(args, [args.output], [path])
     plots.check_figure_path(args.output)
@@ -508,9 +518,6 @@ def cmd_plot(args):
         what = "scene geometry"
     else:
         n, k = _pair_index(c, args.pair)
-        if not (np.isfinite(args.window_s) and args.window_s >= 0):
-            raise cfgmod.ConfigError(f"--window-s: expected a value >= 0, found "
-                                     f"{args.window_s}")
         plots.save_atomic(plots.signature_figure, (c, n, k, None, args.window_s),
                           args.output, "")
         what = f"signature of {c['tx_id'][n]}-{c['rx_id'][k]}"
@@ -839,7 +846,7 @@ def cmd_inspect(args):
     except OSError as exc:
         raise h5io.SchemaError(f"{path}: not a readable HDF5 file ({exc})") from None
     with f:
-        schema = h5io.text(f.attrs.get("schema"))
+        schema = h5io.attr_text(f, "schema", path)
         if schema not in h5io.SCHEMAS:
             raise h5io.SchemaError(f"{path}: schema {schema!r} is not one of ours "
                                    f"({', '.join(h5io.SCHEMAS)})")

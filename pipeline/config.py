@@ -320,11 +320,17 @@ def _value(src, table, key: Key, v):
             raise bad(expected)
         if not math.isfinite(x):
             raise ConfigError(f"{where}: expected a finite number, found {x!r}")
+        if abs(x) > MAX_ABS_VALUE:  # (1e300 m, 1e154 m/s^2 had passed here and failed
+            raise ConfigError(f"{where}: {x!r} is beyond {MAX_ABS_VALUE:g} in {key.units} "
+                              "(no scenario quantity is this large)")  # later, exit 1)
         return float(x)
 
     if key.kind == "str":
         if not isinstance(v, str):
             raise bad("a string")
+        if any(ord(ch) < 32 for ch in v):  # (a NUL had failed the HDF5 write, exit 1)
+            raise ConfigError(f"{where}: expected a string without control characters, "
+                              f"found {v!r}")
         if key.check == "choice" and v not in key.choices:
             raise ConfigError(f"{where}: expected one of {', '.join(key.choices)}, "
                               f"found {v!r}")
@@ -467,6 +473,10 @@ def station_tables(src, raw, t, required, origin=None):
 
 
 MAX_TX_SPEED_MPS = 2e4
+MAX_ABS_VALUE = 1e12  # any scenario number (m, m/s, s, ...): 40 000 x a GNSS orbit's radius
+MAX_TARGET_SPEED_MPS = 2e4  # the target's speed (an aircraft's or missile's: km/s at most)
+MAX_TARGET_ACC_MPS2 = 1e3  # and its acceleration (100 g)
+MAX_TIME_SIGMA_S = 1e6  # errors.crossing_time_s (a 1-sigma beyond 11 days measures nothing)
 
 
 def _to_enu(where, geo, v, origin):
@@ -508,6 +518,12 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
         raise ConfigError(f"{src}: [[target.part]] expected an array of tables, found "
                           f"{_describe(parts_raw)}")
     parts = tuple(_part(src, i, p) for i, p in enumerate(parts_raw))
+    for key, lim, what in (("vel_mps", MAX_TARGET_SPEED_MPS, "speed"),
+                           ("acc_mps2", MAX_TARGET_ACC_MPS2, "acceleration")):
+        mag = float(np.linalg.norm(tg[key]))  # (3e8 m/s had failed fsr crlb, exit 1)
+        if mag > lim:
+            raise ConfigError(f"{src}: [target] key '{key}': {what} {mag:.4g}, beyond any "
+                              f"aircraft's (at most {lim:g} here)")
     if parts and "planform" in raw["target"]:
         raise ConfigError(f"{src}: [target] key 'planform': give either a named planform or "
                           "[[target.part]] tables, not both")
@@ -525,6 +541,9 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
             raise ConfigError(f"{src}: [transmitter {i}] key 'prn': expected a "
                               f"{sig.name} PRN ({sig.prns[0]}-{sig.prns[-1]}), found {st.prn}")
     ct = tabs["errors"]["crossing_time_s"]
+    if np.max(np.asarray(ct, float)) > MAX_TIME_SIGMA_S:  # (1e300 s: an SVD failure, exit 1)
+        raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected at most "
+                          f"{MAX_TIME_SIGMA_S:g} s, found {np.max(np.asarray(ct, float))!r}")
     shape = (len(stations["transmitter"]), len(stations["receiver"]))
     if isinstance(ct, tuple) and (len(ct), len(ct[0])) != shape:
         raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected a number or an "
@@ -694,6 +713,8 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
         raise ConfigError(f"derived key '{key}': expected a finite number, found "
                           f"{_describe(value)}")
     value = float(value)
+    if abs(value) > MAX_ABS_VALUE:  # (tx_spacing_m 1e300 had run on with overflow warnings)
+        raise ConfigError(f"derived key '{key}': {value!r} is beyond {MAX_ABS_VALUE:g}")
     if key != "target.height_m" and not value > 0 and key != "target.acceleration_mps2":
         raise ConfigError(f"derived key '{key}': expected a positive value, found {value!r}")
     if key == "target.acceleration_mps2" and value < 0:

@@ -125,7 +125,6 @@ def run(sc, cn0_list, trials, seed, pair=None, p_fa=1e-3, amplitude_only=False,
 
 
 def write(path, sc, out, overwrite=False):
-    import json
 
     from .detect import prior_attrs
 
@@ -163,7 +162,7 @@ def write(path, sc, out, overwrite=False):
         h5io.put(g, "sigma_s", out["sigmas_s"], "s", "the detector's 1-sigma of every trial",
                  ["point", "trial"])
         summ = {k: v for k, v in out.items() if k not in ("errors_s", "sigmas_s")}
-        h5io.put(f, "summary_json", json.dumps(summ), "1", "the JSON summary")
+        h5io.put(f, "summary_json", h5io.json_text(summ), "1", "the JSON summary")
 
 
 def figure(out, path, title=""):

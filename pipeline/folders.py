@@ -21,6 +21,10 @@ def refuse_existing(folder, names, overwrite, shown=None, inputs=()):
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise h5io.OutputExists(f"{shown or folder}: exists and is not a folder")
+    for n in names:  # (a folder in an output's place had failed the move half-way, exit
+        if (folder / n).is_dir():  # 1, the files before it already replaced)
+            raise h5io.OutputExists(f"{folder / n}: is a folder where this command writes "
+                                    "a file; move it away")
     refuse_inputs(folder, names, inputs)
     if not overwrite:
         for n in names:

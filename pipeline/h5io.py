@@ -48,6 +48,17 @@ class SchemaError(ValueError):
     """A file is not one of ours, or of the wrong schema or version (exit code 3)."""
 
 
+def attr_text(obj, key, where):
+    """Attribute key of obj as `text` gives it, refused (SchemaError, naming where and key)
+    when it holds more than one value (a two-string schema had failed as "the truth value
+    of an array is ambiguous", exit 1)."""
+    v = text(obj.attrs.get(key))
+    if isinstance(v, np.ndarray):
+        raise SchemaError(f"{where}: attribute {key!r} holds {v.size} values "
+                          f"({v.tolist()!r}), expected one")
+    return v
+
+
 class InputError(ValueError):
     """A file is ours but its content is unusable (exit code 2)."""
 
@@ -57,6 +68,28 @@ class OutputExists(FileExistsError):
 
 
 # --------------------------------------------------------------------------- writing
+
+
+def _finite(obj):
+    if isinstance(obj, float) or isinstance(obj, np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def json_text(obj, **kw):
+    """JSON of a summary, every NaN or infinity as null: strict JSON (json.dumps had written
+    NaN and Infinity, which JSON parsers refuse, for a covariance of huge stated sigmas)."""
+    return json.dumps(_finite(obj), allow_nan=False, **kw)
 
 
 def json_float(x):
@@ -191,10 +224,8 @@ def open_checked(path, schema):
         raise SchemaError(f"{path}: not a readable HDF5 file (truncated or not HDF5: "
                           f"{exc})") from None
     try:
-        found = f.attrs.get("schema")
-        found = text(found)
-        ver = f.attrs.get("schema_version")
-        ver = text(ver)
+        found = attr_text(f, "schema", path)
+        ver = attr_text(f, "schema_version", path)
         if found != schema:
             raise SchemaError(f"{path}: schema {found!r}, expected {schema!r}")
         want = SCHEMAS[schema]
@@ -216,14 +247,21 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
     """Read a required dataset, checking presence, units and shape (None = any)."""
     if name not in f:
         raise SchemaError(f"{f.filename}: missing dataset {name}")
-    ds = f[name]
+    try:
+        ds = f[name]
+    except (KeyError, OSError) as exc:  # (a soft or external link to nothing)
+        raise SchemaError(f"{f.filename}: missing dataset {name} (a link to nothing: "
+                          f"{exc})") from None
     if not isinstance(ds, h5py.Dataset):
         raise SchemaError(f"{f.filename}: {name} is a group, expected a dataset")
     if units is not None:  # (absent: accepted, docs/FORMAT.md; given: it must be right)
-        u = text(ds.attrs.get("units"))
+        u = attr_text(ds, "units", f"{f.filename}:{name}")
         if u is not None and u != units:
             raise SchemaError(f"{f.filename}:{name} has units {u!r}, expected {units!r}")
-    data = ds[()]
+    try:
+        data = ds[()]
+    except OSError as exc:  # (a corrupt compressed chunk: "filter returned failure")
+        raise SchemaError(f"{f.filename}:{name} cannot be read (corrupt data: {exc})") from None
     if shape is not None:
         if np.ndim(data) != len(shape) or any(
                 s is not None and s != d for s, d in zip(shape, np.shape(data))):
@@ -423,17 +461,22 @@ def read_detections(path):
         for k in ("tx_pos_sigma_m", "rx_pos_sigma_m"):
             if np.any(d[k] < 0):
                 raise InputError(f"{path}: geometry/{k} has negative sigmas")
+            if np.any(d[k] > MAX_STATION_SIGMA_M):  # (1e300 had overflowed the covariance)
+                raise InputError(f"{path}: geometry/{k} has sigmas above "
+                                 f"{MAX_STATION_SIGMA_M:g} m (max {np.max(d[k]):g})")
         det = d["detected"]
         t = d["crossing_time_s"]
         s = d["crossing_time_sigma_s"]
         # (NaN: a detection whose fit failed, e.g. a time without a sigma, as `fsr detect`
         # writes it: read, and left out of the estimate by name, `estimate.usable`)
         with np.errstate(invalid="ignore"):
-            bad = det & (np.isinf(t) | (t < 0) | np.isinf(s) | (s < 0))
+            bad = det & (np.isinf(t) | (t < 0) | np.isinf(s) | (s < 0)
+                         | (s > MAX_TIME_SIGMA_S))
         if np.any(bad):
             n, k = np.argwhere(bad)[0]
             raise InputError(f"{path}: detections of {tx_id[n]}-{rx_id[k]} is flagged detected "
-                             "but its time or sigma is infinite or negative")
+                             "but its time or sigma is infinite or negative, or its sigma "
+                             f"above {MAX_TIME_SIGMA_S:g} s ({s[n, k]!r})")
         d["truth"] = None
         if "truth" in f:  # each part optional (docs/FORMAT.md)
             tr = _checked_truth(f, {k: None for k in DETECTIONS_TRUTH if f"truth/{k}" in f},
@@ -486,7 +529,7 @@ def write_estimate(path, det, est, summary, overwrite=False, parent_path=None,
                         "acceleration", ["p"])
                     put(f["truth"], "error", summary["error_theta"], "see param_units",
                         "estimate minus truth", ["p"])
-            put(f, "summary_json", json.dumps(summary), "1", "the command's JSON summary")
+            put(f, "summary_json", json_text(summary), "1", "the command's JSON summary")
 
 
 def read_estimate(path):
@@ -622,6 +665,10 @@ def _falsy(v):
     return not bool(v)
 
 
+MAX_TIME_SIGMA_S = 1e6  # a crossing time's 1-sigma beyond 11 days is no measurement
+MAX_STATION_SIGMA_M = 1e9  # a station position's 1-sigma beyond 1e9 m neither
+
+
 def read_correlations(path):
     """Validated content of a correlations file (for replay and detection)."""
     f = open_checked(path, "fsrsim/correlations")
@@ -631,8 +678,7 @@ def read_correlations(path):
         n_tx, n_rx = tx_id.size, rx_id.size
         t = need(f, "correlations/t_s", "s", (None,))
         P = need(f, "correlations/prompt", None, (n_tx, n_rx, t.size))
-        u = f["correlations/prompt"].attrs.get("units")
-        u = text(u)
+        u = attr_text(f["correlations/prompt"], "units", f"{path}:correlations/prompt")
         if u is not None and u != "1":  # (normalised to the direct amplitude: no units)
             raise SchemaError(f"{path}:correlations/prompt has units {u!r}, expected '1' "
                               "(normalised to the direct amplitude) or none")

@@ -488,7 +488,6 @@ def _provenance_rng(out, base: Scenario):
 
 
 def write(path, out, base: Scenario, overwrite=False, store_trials=True):
-    import json
 
     with h5io.atomic_h5(path, overwrite) as f:
         h5io.write_header(f, "fsrsim/montecarlo", "montecarlo", "simulation", base,
@@ -559,4 +558,4 @@ def write(path, out, base: Scenario, overwrite=False, store_trials=True):
                      "failed fit)", ["point", "tx", "rx"])):
                 h5io.put(sg, name, s[name], units, desc, dims, compress=name.startswith(
                     "detected"))
-        h5io.put(f, "summary_json", json.dumps(out["summary"]), "1", "the JSON summary")
+        h5io.put(f, "summary_json", h5io.json_text(out["summary"]), "1", "the JSON summary")

@@ -9,7 +9,6 @@ the paper's statements.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +65,7 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
             plots.save_atomic(plots.sweep_figure, out, stage / f"{n}.png",
                               f"{sc.name}: {n} ({key})")
             res["sweeps"][n] = out["summary"]
-        (stage / "summary.json").write_text(json.dumps(res, indent=1))
+        (stage / "summary.json").write_text(h5io.json_text(res, indent=1))
         (stage / "paper_comparison.md").write_text(markdown_table(res) + "\n"
                                                    + sweep_tables(res))
     return res

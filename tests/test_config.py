@@ -221,3 +221,24 @@ def test_sweep_value_twice_and_a_string_in_a_vector_are_named():
         parse_sweep("errors.crossing_time_s=1e-4,0.0001")
     with pytest.raises(ConfigError, match=r"found array of 3 \['a', 2, 3\]"):
         C.load(SCENARIOS / "paper_run.toml", [("target.pos_m", '["a", 2, 3]')])
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("target.pos_m", "[-1e300, 0, 7000]", ["[target] key 'pos_m'", "beyond 1e+12"]),
+    ("target.acc_mps2", "[1e154, 0, 0]", ["acc_mps2", "beyond 1e+12"]),
+    ("target.vel_mps", "[3e8, 0, 0]", ["vel_mps", "speed 3e+08", "at most 20000"]),
+    ("target.acc_mps2", "[2000, 0, 0]", ["acc_mps2", "acceleration 2000"]),
+    ("errors.crossing_time_s", "1e9", ["crossing_time_s", "at most 1e+06 s"]),
+    ("transmitter.0.pos_m", "[0, 0, 1e300]", ["[transmitter 0] key 'pos_m'", "beyond"]),
+    ("scenario.name", '"a\\u0000b"', ["key 'name'", "control characters"]),
+    ("geometry.tx_spacing_m", "1e300", ["tx_spacing_m", "beyond"]),
+])
+def test_values_no_scenario_holds_are_refused_naming_the_key(key, value, words):
+    """A review fuzzing --set (session 17): each of these had passed the scenario's checks
+    and failed later with exit 1 and nothing named (a non-finite spline, an overflow to int,
+    "the window holds fewer than 2 samples", an SVD that did not converge, an HDF5 string
+    with a NUL), or run on with overflow warnings. Each is now a ConfigError naming the key."""
+    with pytest.raises(C.ConfigError) as exc:
+        C.loads(BASE, "s.toml", overrides=[(key, value)])
+    for w in words:
+        assert w in str(exc.value), (w, str(exc.value))

@@ -504,3 +504,142 @@ def test_real_prompt_and_odd_wavelength_are_warned(corr_file, tmp_path, capsys):
     assert len(w) == 2 and "read as the amplitude" in w[0] and "23.63 m" in w[1]
     assert detstage.prompt_warnings(h5io.read_correlations(corr_file)) == []
     assert detstage.wavelength_warnings(h5io.read_correlations(corr_file)) == []
+
+
+def _dangling_soft(f):
+    del f["correlations/prompt"]
+    f["correlations/prompt"] = h5py.SoftLink("/nowhere")
+
+
+def _external_missing(f):
+    del f["correlations/prompt"]
+    f["correlations/prompt"] = h5py.ExternalLink("no_such_file.h5", "/x")
+
+
+def _schema_two(f):
+    f.attrs["schema"] = np.array(["fsrsim/correlations", "x"], dtype=h5py.string_dtype())
+
+
+def _units_two(f):
+    f["correlations/t_s"].attrs["units"] = np.array(["s", "s"], dtype=h5py.string_dtype())
+
+
+@pytest.mark.parametrize("edit, words", [
+    (_dangling_soft, ["missing dataset correlations/prompt", "link to nothing"]),
+    (_external_missing, ["missing dataset correlations/prompt", "link to nothing"]),
+    (_schema_two, ["attribute 'schema' holds 2 values"]),
+    (_units_two, ["correlations/t_s", "attribute 'units' holds 2 values"]),
+])
+def test_links_to_nothing_and_array_attributes_are_schema_errors(edit, words, corr_file,
+                                                                 tmp_path, capsys):
+    """Found by a review fuzzing the command line (session 17): a required dataset that is a
+    soft or external link to nothing, and a schema or units attribute holding two strings,
+    had failed with exit 1 (KeyError; "the truth value of an array is ambiguous"). Now exit
+    3 naming the dataset or the attribute, from `fsr detect` and `fsr inspect` alike."""
+    p = _edited(corr_file, tmp_path, edit)
+    for argv in (["detect", str(p), "-o", str(tmp_path / "d.h5")], ["inspect", str(p)]):
+        capsys.readouterr()
+        rc = cli.main(argv)
+        err = capsys.readouterr().err
+        assert rc == 3 and all(w in err for w in words), err
+    assert not (tmp_path / "d.h5").exists()
+
+
+def test_a_corrupt_compressed_chunk_is_a_schema_error(tmp_path, capsys):
+    """64 bytes zeroed inside a compressed chunk of the prompt: h5py's "filter returned
+    failure during read" (an OSError) had been exit 1, nothing named; now exit 3 naming the
+    file and the dataset."""
+    src = tmp_path / "c.h5"
+    assert cli.main(["simulate", str(T3), "-o", str(src), "--quiet", "--set",
+                     "scenario.duration_s=2.0"]) == 0
+    with h5py.File(src, "r") as f:
+        ds = f["correlations/prompt"]
+        assert ds.compression is not None
+        off = ds.id.get_offset() if ds.chunks is None else \
+            ds.id.get_chunk_info(ds.id.get_num_chunks() // 2).byte_offset
+    raw = bytearray(src.read_bytes())
+    raw[off + 100:off + 164] = bytes(64)
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(bytes(raw))
+    capsys.readouterr()
+    rc = cli.main(["detect", str(bad), "-o", str(tmp_path / "d.h5")])
+    err = capsys.readouterr().err
+    assert rc == 3 and "correlations/prompt cannot be read" in err, err
+
+
+def test_an_input_named_as_an_outputs_temporary_file_is_refused(tmp_path, capsys):
+    """`fsr simulate sim.h5.partial -o sim.h5` had truncated its own scenario (the file it
+    writes before the rename), written HDF5 into it and renamed it, exit 0; so had
+    `fsr montecarlo mc.partial.png -o mc.h5` through the figure's temporary name. Now exit
+    2 before any work, the input untouched."""
+    for scen, argv in (("sim.h5.partial", ["simulate", "{s}", "-o", "{d}/sim.h5", "--quiet"]),
+                       ("mc.partial.png", ["montecarlo", "{s}", "--trials", "5", "-o",
+                                           "{d}/mc.h5", "--quiet"])):
+        s = tmp_path / scen
+        s.write_bytes(T3.read_bytes())
+        capsys.readouterr()
+        rc = cli.main([a.format(s=s, d=tmp_path) for a in argv])
+        err = capsys.readouterr().err
+        assert rc == 2 and "the input file" in err, err
+        assert s.read_bytes() == T3.read_bytes()
+
+
+def test_a_folder_in_an_outputs_place_refuses_the_run_before_any_work(tmp_path, capsys):
+    """A folder where `fsr run` writes report.png had failed the staged move half-way (exit
+    1, IsADirectoryError), correlations.h5 to summary.json already replaced by the new run.
+    Now exit 2 naming it, before any work, the old run's files as they were."""
+    out = tmp_path / "run"
+    scen = SCENARIOS / "paper_run.toml"
+    assert cli.main(["run", str(scen), "--out", str(out), "--quiet", "--workers", "1"]) == 0
+    (out / "report.png").unlink()
+    (out / "report.png").mkdir()
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    capsys.readouterr()
+    rc = cli.main(["run", str(scen), "--out", str(out), "--overwrite", "--seed", "2",
+                   "--quiet", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "report.png" in err and "is a folder" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def test_json_is_strict_with_non_finite_numbers(det_file, tmp_path, capsys):
+    """A truth whose target position is NaN (optional, read as given) had been printed by
+    `--json` as NaN, which is not JSON (the same in the file's summary_json), and a stated
+    crossing-time sigma of 1e300 s had given Infinity in the covariance: the first is now
+    null, and the output parses with a strict parser; the second is refused (exit 2),
+    as sigmas above MAX_TIME_SIGMA_S are."""
+    import json
+
+    def strict(x):
+        raise ValueError(f"non-JSON constant {x}")
+
+    p = tmp_path / "d.h5"
+    p.write_bytes(det_file.read_bytes())
+    with h5py.File(p, "r+") as f:
+        f["truth/target_pos_m"][...] = np.nan
+    capsys.readouterr()
+    rc = cli.main(["estimate", str(p), "-o", str(tmp_path / "e.h5"), "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    s = json.loads(out, parse_constant=strict)
+    assert s["truth"]["pos_m"] == [None, None, None]
+    with h5py.File(tmp_path / "e.h5") as f:
+        json.loads(h5io.text(f["summary_json"][()]), parse_constant=strict)
+    with h5py.File(p, "r+") as f:
+        name = "detections/crossing_time_sigma_s"
+        f[name][...] = np.where(np.isfinite(f[name][()]), 1e300, f[name][()])
+    capsys.readouterr()
+    rc = cli.main(["estimate", str(p), "-o", str(tmp_path / "e2.h5")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "above 1e+06 s" in err, err
+
+
+def test_plot_refuses_a_meaningless_window_whatever_the_kind(corr_file, tmp_path, capsys):
+    """--window-s -1 and nan had passed with --kind tfmap (exit 0, a figure written)."""
+    for w in ("-1", "nan"):
+        capsys.readouterr()
+        rc = cli.main(["plot", str(corr_file), "--kind", "tfmap", "--window-s", w, "-o",
+                       str(tmp_path / "w.png")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "--window-s" in err, err
+        assert not (tmp_path / "w.png").exists()
