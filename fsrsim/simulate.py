@@ -68,6 +68,28 @@ def interval_centres(spec: SimSpec):
 
 
 MAX_SAMPLE_RATE_HZ = 1e9
+MIN_CLEARANCE_M = 10.0  # the target's reference point from any receiver, over the record
+
+
+def check_clearance(sc, duration_s, n_grid=20001):
+    """Refuse (SceneError) a target whose reference point comes within MIN_CLEARANCE_M of
+    a receiver during [0, duration_s]: the shadow's screen at the antenna is outside the
+    model (at 1 mm the field's quadrature had run for good, beyond SIGTERM's reach)."""
+    t = np.linspace(0.0, float(duration_s), int(n_grid))
+    P, V = sc.trajectory(t)
+    step = float(np.max(np.linalg.norm(V, axis=1))) * t[1] if t.size > 1 else 0.0
+    for k, R in enumerate(np.asarray(sc.rx_pos_m, float)):
+        d = np.linalg.norm(P - R, axis=1)
+        i = int(np.argmin(d))
+        if d[i] - step < MIN_CLEARANCE_M:  # (a grid step's slack; refined below)
+            lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
+            tt = np.linspace(lo, hi, 2001)
+            dd = np.linalg.norm(sc.trajectory(tt)[0] - R, axis=1)
+            if dd.min() < MIN_CLEARANCE_M:
+                raise scenemod.SceneError(
+                    f"the target passes {dd.min():.3g} m from receiver {k} at t = "
+                    f"{tt[np.argmin(dd)]:.4g} s: closer than {MIN_CLEARANCE_M:g} m, where the "
+                    "forward-scatter model does not hold")
 
 
 def check_spec(spec: SimSpec):
@@ -428,6 +450,7 @@ def simulate(sc: scenemod.Scene, spec: SimSpec, tx_id, rx_id, progress=None):
         if got != want:  # (three C/N0s for two satellites had been taken, (3, 3) out)
             raise ValueError(f"{name}: {got} entries for the scene's {want} "
                              f"{'receivers' if name == 'rx_id' else 'transmitters'}")
+    check_clearance(sc, spec.duration_s)
     sig = signals.get(spec.signal)
     Tc = sig.code_period_s
     K = int(round(spec.t_int_s / Tc))

@@ -422,3 +422,18 @@ def test_a_scene_and_a_simulation_refuse_meaningless_inputs():
         crossing_times_s(*args, 10.0, 0.0)
     with pytest.raises(ValueError, match="n_grid"):
         crossing_times_s(*args, 0.0, 10.0, n_grid=2)
+
+
+def test_a_target_through_a_receiver_is_refused():
+    """A target passing about 1 mm from a receiver had run `fsr simulate` for good (782 s
+    under a 100 s timeout, beyond SIGTERM's reach: a review fuzzing the command line,
+    session 17). Closer than MIN_CLEARANCE_M (10 m) it is now a SceneError naming the
+    receiver, the distance and the time; 12 m away it is simulated."""
+    sc0 = scene.Scene(np.array([[0.0, 0.0, 2.02e7]]), np.zeros((1, 3)),
+                      np.array([[0.0, 0, 0], [300.0, 0, 0]]), np.array([-100.0, 0.001, 0.0]),
+                      np.array([200.0, 0, 0]), np.zeros(3), scene.plate_planform(), 0.19)
+    with pytest.raises(scene.SceneError, match=r"passes 0\.001 m from receiver 0 at t = 0\.5"):
+        sim.check_clearance(sc0, 2.0)
+    ok = scene.Scene(sc0.tx_pos_m, sc0.tx_vel_mps, sc0.rx_pos_m, np.array([-100.0, 12.0, 0.0]),
+                     sc0.target_vel_mps, sc0.target_acc_mps2, sc0.planform, 0.19)
+    sim.check_clearance(ok, 2.0)
