@@ -827,8 +827,8 @@ def _print(text):
 
 
 def cmd_config(args):
-    if args.keys:
-        _print(cfgmod.describe_keys())
+    if args.keys:  # (--json: the keys as data; it had printed the text table)
+        _emit(args, cfgmod.keys_table(), cfgmod.describe_keys())
         return 0
     if args.scenario is None:
         raise cfgmod.ConfigError("config: give a SCENARIO or --keys")

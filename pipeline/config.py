@@ -797,6 +797,16 @@ def parse_sweep(text: str):
     return key, out
 
 
+def keys_table() -> dict:
+    """Every key as data (``fsr config --keys --json``): {table: [{name, units, default,
+    required, doc}]}, and the derived keys."""
+    out = {t: [dict(name=k.name, units=k.units, required=k.default is REQUIRED,
+                    default=None if k.default is REQUIRED else k.default, doc=k.doc)
+               for k in keys] for t, keys in SPEC.items()}
+    out["derived"] = [dict(name=k, doc=d) for k, d in DERIVED_KEYS.items()]
+    return out
+
+
 def describe_keys() -> str:
     """Every key with its default, units and doc (``fsr config keys``)."""
     lines = []

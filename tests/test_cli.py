@@ -410,3 +410,16 @@ def test_estimate_warns_when_its_chi_square_is_improbable(tmp_path, capsys):
                        "--method", "gls")
     s = json.loads(out)
     assert rc == 0 and s["chi2_p_value"] < 1e-3 and "understates the error" in err
+
+
+def test_config_keys_as_json(capsys):
+    """`fsr config --keys --json` had printed the text table; it prints the keys as data:
+    every table of the scenario file, each key with its units, default and doc."""
+    rc, out, _ = run(capsys, "config", "--keys", "--json")
+    assert rc == 0
+    d = json.loads(out)
+    names = {k["name"] for k in d["errors"]}
+    assert {"crossing_time_s", "receiver_pos_m", "transmitter_pos_m"} <= names
+    ct = next(k for k in d["errors"] if k["name"] == "crossing_time_s")
+    assert ct["units"] == "s" and ct["default"] == 0.0 and not ct["required"]
+    assert any(k["name"] == "geometry.tx_spacing_m" for k in d["derived"])

@@ -643,3 +643,25 @@ def test_plot_refuses_a_meaningless_window_whatever_the_kind(corr_file, tmp_path
         err = capsys.readouterr().err
         assert rc == 2 and "--window-s" in err, err
         assert not (tmp_path / "w.png").exists()
+
+
+def test_a_file_another_process_writes_is_said_to_be_in_use(corr_file, tmp_path):
+    """An intact correlations file held open for writing by another process had been
+    called "truncated or not HDF5" (exit 3); HDF5's file lock is now named (exit 2)."""
+    p = tmp_path / "c.h5"
+    p.write_bytes(corr_file.read_bytes())
+    holder = subprocess.Popen([sys.executable, "-c", "import h5py, sys, time; "
+                               f"f = h5py.File({str(p)!r}, 'r+'); print('open', flush=True); "
+                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "open"
+        env = dict(os.environ, HDF5_USE_FILE_LOCKING="TRUE")
+        r = subprocess.run([sys.executable, "-m", "pipeline.cli", "detect", str(p), "-o",
+                            str(tmp_path / "d.h5")], capture_output=True, text=True, cwd=ROOT,
+                           env=env, timeout=120)
+    finally:
+        holder.kill()
+        holder.wait()
+        holder.stdout.close()
+    assert r.returncode == 2 and "in use by another process" in r.stderr, r.stderr
+    assert not (tmp_path / "d.h5").exists()
