@@ -717,6 +717,11 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
         raise ConfigError(f"derived key '{key}': {value!r} is beyond {MAX_ABS_VALUE:g}")
     if key != "target.height_m" and not value > 0 and key != "target.acceleration_mps2":
         raise ConfigError(f"derived key '{key}': expected a positive value, found {value!r}")
+    for k, lim in (("target.speed_mps", MAX_TARGET_SPEED_MPS),
+                   ("target.acceleration_mps2", MAX_TARGET_ACC_MPS2)):
+        if key == k and value > lim:  # (the table's limits: derived keys had bypassed them)
+            raise ConfigError(f"derived key '{key}': {value!r} is beyond any aircraft's (at "
+                              f"most {lim:g} here)")
     if key == "target.acceleration_mps2" and value < 0:
         raise ConfigError(f"derived key '{key}': expected a value >= 0, found {value!r}")
     if key in ("geometry.rx_spacing_m", "geometry.tx_spacing_m"):

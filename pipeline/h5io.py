@@ -221,8 +221,8 @@ def open_checked(path, schema):
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        if "lock" in str(exc).lower():  # (an intact file another process holds open for
-            raise InputError(f"{path}: in use by another process that is writing it "  # writing)
+        if "unable to lock file" in str(exc).lower():  # (an intact file another process
+            raise InputError(f"{path}: in use by another process that is writing it "  # holds)
                              f"(HDF5 file locking: {exc}); try again when it is done, or "
                              "set HDF5_USE_FILE_LOCKING=FALSE") from None
         raise SchemaError(f"{path}: not a readable HDF5 file (truncated or not HDF5: "

@@ -232,6 +232,8 @@ def test_sweep_value_twice_and_a_string_in_a_vector_are_named():
     ("transmitter.0.pos_m", "[0, 0, 1e300]", ["[transmitter 0] key 'pos_m'", "beyond"]),
     ("scenario.name", '"a\\u0000b"', ["key 'name'", "control characters"]),
     ("geometry.tx_spacing_m", "1e300", ["tx_spacing_m", "beyond"]),
+    ("target.speed_mps", "1e11", ["target.speed_mps", "at most 20000"]),
+    ("target.acceleration_mps2", "5000", ["target.acceleration_mps2", "at most 1000"]),
 ])
 def test_values_no_scenario_holds_are_refused_naming_the_key(key, value, words):
     """A review fuzzing --set (session 17): each of these had passed the scenario's checks
