@@ -828,13 +828,41 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
             converged[a] |= small | flat | (lam[a] >= 1e10)
             if np.all(converged):
                 break
-        todo = ~converged & with_stations[0]  # (the last stage: the first one's LM end
-        if not plane and np.any(todo):  # is the second's start, polished there)
-            # a start left above a converged start's cost of the same trial is not worth
-            # polishing (starts kilometres off: up to 2000 evaluations each)
-            cost = np.where(converged, st["cost"], np.inf).reshape(n_st, B1)
-            todo &= st["cost"] <= np.tile(np.min(cost, axis=0), n_st)
-        if np.any(todo):  # (each trial on its own: the batch does not change it)
+        if not with_stations[0]:  # (the last stage polishes: the first one's LM end is
+            continue  # the second's start)
+        if plane:
+            if not np.all(converged):  # (each trial on its own: the batch does not change it)
+                q, st, converged = _polish(q, st, converged, evaluate, used, ~converged)
+            continue
+        # the starts of a trial, best first: a start left above a converged start's cost of
+        # the same trial is not worth polishing (starts kilometres off, or a constant-
+        # velocity fit of an accelerating target: up to 2000 evaluations each; polishing
+        # every start had made model 'auto' on network_4x4 22 s a 100 trials)
+        tried = converged.copy()
+
+        def solves():
+            """Rows whose fit crosses every used baseline near its time (a converged fit
+            that does not is no ceiling: a network missed by kilometres had lost trials)."""
+            th_ = c + np.einsum("bij,bj->bi", M, q)
+            t_ = refine_crossing_times_s(geom, th_[:, 0:3], th_[:, 3:6], th_[:, 6:9], t_ref,
+                                         st["t_hat"], strict=True)
+            with np.errstate(invalid="ignore"):
+                ok = (np.abs(t_ - st["t_hat"]) < 1e-6) & between_stations(
+                    geom, th_[:, 0:3], th_[:, 3:6], th_[:, 6:9], t_ref, t_)
+            return np.all(ok[:, n_idx, k_idx], axis=-1)
+
+        while True:
+            cost = st["cost"].reshape(n_st, B1)
+            good = (converged & solves()).reshape(n_st, B1)
+            ceiling = np.min(np.where(good, cost, np.inf), axis=0)
+            left = (~tried).reshape(n_st, B1) & (cost <= ceiling)
+            if not np.any(left):
+                break
+            pick = np.argmin(np.where(left, cost, np.inf), axis=0)
+            todo = np.zeros((n_st, B1), bool)
+            todo[pick, np.arange(B1)] = np.any(left, axis=0)
+            todo = todo.ravel()
+            tried |= todo
             q, st, converged = _polish(q, st, converged, evaluate, used, todo)
     if not plane:  # keep the best of the three starts
         best = np.argmin(st["cost"].reshape(n_st, B1), axis=0) * B1 + np.arange(B1)
