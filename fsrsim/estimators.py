@@ -790,7 +790,8 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
     # where it solved the same times to 1e-10 m with the satellites stated exact.
     stations = [False, True] if (np.any(np.asarray(cr.rx_sigma_m) > 0)
                                  or np.any(np.asarray(cr.tx_sigma_m) > 0)) else [True]
-    for with_stations[0] in stations:
+    for stage in stations:
+        with_stations[0] = stage
         st = {k: np.array(v) for k, v in evaluate(q, np.where(used, t_meas, np.nan)).items()}
         # Levenberg-Marquardt: a Gauss-Newton step, damped per trial until the cost drops;
         # each iteration on the trials still moving alone (`evaluate`'s rows)
@@ -838,22 +839,14 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
         # the same trial is not worth polishing (starts kilometres off, or a constant-
         # velocity fit of an accelerating target: up to 2000 evaluations each; polishing
         # every start had made model 'auto' on network_4x4 22 s a 100 trials)
+        # (a converged fit that does not cross every used baseline is no ceiling: a network
+        # missed by kilometres had lost trials)
         tried = converged.copy()
-
-        def solves():
-            """Rows whose fit crosses every used baseline near its time (a converged fit
-            that does not is no ceiling: a network missed by kilometres had lost trials)."""
-            th_ = c + np.einsum("bij,bj->bi", M, q)
-            t_ = refine_crossing_times_s(geom, th_[:, 0:3], th_[:, 3:6], th_[:, 6:9], t_ref,
-                                         st["t_hat"], strict=True)
-            with np.errstate(invalid="ignore"):
-                ok = (np.abs(t_ - st["t_hat"]) < 1e-6) & between_stations(
-                    geom, th_[:, 0:3], th_[:, 3:6], th_[:, 6:9], t_ref, t_)
-            return np.all(ok[:, n_idx, k_idx], axis=-1)
-
         while True:
             cost = st["cost"].reshape(n_st, B1)
-            good = (converged & solves()).reshape(n_st, B1)
+            solves = _pairs_not_crossed(geom, c + np.einsum("bij,bj->bi", M, q), t_ref,
+                                        st["t_hat"], n_idx, k_idx) == 0
+            good = (converged & solves).reshape(n_st, B1)
             ceiling = np.min(np.where(good, cost, np.inf), axis=0)
             left = (~tried).reshape(n_st, B1) & (cost <= ceiling)
             if not np.any(left):
@@ -864,7 +857,7 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
             todo = todo.ravel()
             tried |= todo
             q, st, converged = _polish(q, st, converged, evaluate, used, todo)
-    if not plane:  # keep the best of the three starts
+    if not plane:  # keep the best of the starts
         best = np.argmin(st["cost"].reshape(n_st, B1), axis=0) * B1 + np.arange(B1)
         q = q[best]
         st = {k: v[best] for k, v in st.items()}
@@ -940,12 +933,7 @@ def _ml(cr: Crossings, model: str, plane: bool, covariance: bool = True):
                 else np.full_like(cov9, np.nan))
     # a solution whose trajectory does not cross a used baseline near its time (the fit's
     # crossing an end of the Newton bracket) is no solution: NaN, and said
-    t_all = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref,
-                                    st["t_hat"], strict=True)
-    with np.errstate(invalid="ignore"):  # (and the fit's own crossing, between the stations)
-        real = (np.abs(t_all - st["t_hat"]) < 1e-6) & between_stations(
-            geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_all)
-    no_cross = np.sum(~real[:, n_idx, k_idx], axis=-1)
+    no_cross = _pairs_not_crossed(geom, th, t_ref, st["t_hat"], n_idx, k_idx)
     if np.any(no_cross):
         bad = no_cross > 0
         pos, vel, cov9 = (np.where(bad.reshape((B,) + (1,) * (x.ndim - 1)), np.nan, x)
@@ -1013,6 +1001,18 @@ def _tile(cr: Crossings, n: int) -> Crossings:
                    tx_vel_mps=np.concatenate([vel] * n) if vel.ndim == 3 else vel)
 
 
+def _pairs_not_crossed(geom, th, t_ref, t_hat, n_idx, k_idx):
+    """(B,) how many used pairs a fit th (B, 9) does not cross near its crossing times t_hat:
+    a trajectory with no excess-path minimum there (the fit's crossing an end of the Newton
+    bracket) or one outside the stations is no solution."""
+    t_all = refine_crossing_times_s(geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_hat,
+                                    strict=True)
+    with np.errstate(invalid="ignore"):  # (and the fit's own crossing, between the stations)
+        real = (np.abs(t_all - t_hat) < 1e-6) & between_stations(
+            geom, th[:, 0:3], th[:, 3:6], th[:, 6:9], t_ref, t_all)
+    return np.sum(~real[:, n_idx, k_idx], axis=-1)
+
+
 def _polish(q, st, converged, evaluate, used, todo):
     """Finish the trials the batched Levenberg-Marquardt left unconverged (narrow curved
     valleys: nearly coplanar networks, or a start kilometres off where the baselines are
@@ -1022,14 +1022,14 @@ def _polish(q, st, converged, evaluate, used, todo):
     polished trial is converged when scipy's fit ends on one of its tolerances (not on its
     evaluation budget).
 
-    Every unconverged trial of any batch is polished (until session 17 only batches of up to
-    48 rows were: a Monte Carlo chunk returned its unconverged fits, 160 m off where the
-    same trial alone was 3 m off, and an estimate depended on its batch's size)."""
+    Whatever the batch's size (until session 17 only batches of up to 48 rows were
+    polished: a Monte Carlo chunk returned its unconverged fits, 160 m off where the same
+    trial alone was 3 m off, and an estimate depended on its batch's size). st's arrays are
+    updated in place."""
     from scipy.optimize import least_squares
 
     q = q.copy()
     converged = converged.copy()
-    st = {k: v.copy() for k, v in st.items()}
     for b in np.nonzero(todo)[0]:
         rows = np.array([b])
         guess = [np.where(used, st["t_hat"][rows], np.nan)]

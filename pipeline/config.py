@@ -476,7 +476,6 @@ MAX_TX_SPEED_MPS = 2e4
 MAX_ABS_VALUE = 1e12  # any scenario number (m, m/s, s, ...): 40 000 x a GNSS orbit's radius
 MAX_TARGET_SPEED_MPS = 2e4  # the target's speed (an aircraft's or missile's: km/s at most)
 MAX_TARGET_ACC_MPS2 = 1e3  # and its acceleration (100 g)
-MAX_TIME_SIGMA_S = 1e6  # errors.crossing_time_s (a 1-sigma beyond 11 days measures nothing)
 
 
 def _to_enu(where, geo, v, origin):
@@ -541,6 +540,8 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
             raise ConfigError(f"{src}: [transmitter {i}] key 'prn': expected a "
                               f"{sig.name} PRN ({sig.prns[0]}-{sig.prns[-1]}), found {st.prn}")
     ct = tabs["errors"]["crossing_time_s"]
+    from .h5io import MAX_TIME_SIGMA_S  # (the detections reader's limit too)
+
     if np.max(np.asarray(ct, float)) > MAX_TIME_SIGMA_S:  # (1e300 s: an SVD failure, exit 1)
         raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected at most "
                           f"{MAX_TIME_SIGMA_S:g} s, found {np.max(np.asarray(ct, float))!r}")
