@@ -1046,10 +1046,14 @@ def _polish(q, st, converged, evaluate, used, todo):
         res = least_squares(fun, q[b], jac=jac, method="trf", x_scale="jac", xtol=1e-15,
                             ftol=1e-15, gtol=1e-15, max_nfev=2000)
         e = evaluate(res.x[None], guess[0], None, rows)
-        if e["cost"][0] <= st["cost"][b]:
+        kept = e["cost"][0] <= st["cost"][b]
+        if kept:
             q[b] = res.x
             for key in st:
                 st[key][b] = e[key][0]
+        # (scipy's fit converged; where its re-weighted cost is above the start's, the start
+        # is kept: the weights depend on the point, and the two costs are of different
+        # weights. Marking those unconverged would drop 3 of 300 network_4x4 trials)
         converged[b] = res.status > 0
     return q, st, converged
 
@@ -1146,5 +1150,8 @@ def estimate(cr: Crossings, method: str = "paper", model: str = "ca",
     out.extra = dict(lrt_statistic=cv.chi2 - ca.chi2, lrt_critical=crit, alpha=alpha,
                      dof_ca=ca.dof, dof_cv=cv.dof, ca=ca.extra, cv=cv.extra,
                      dof_per_trial=np.where(keep_cv, cv.dof, ca.dof))
+    for key in ("converged", "pairs_not_crossed"):  # (the ML methods' per-trial flags, of
+        if key in ca.extra and key in cv.extra:  # the model kept: they had been left in
+            out.extra[key] = np.where(keep_cv, cv.extra[key], ca.extra[key])  # ca / cv only)
     return out
 

@@ -825,3 +825,16 @@ def test_auto_reports_each_trials_degrees_of_freedom():
     assert e.extra["dof_cv"] == e.extra["dof_ca"] + 2
     # (the kept cv trials are those with a small LRT statistic: a slightly low mean)
     assert np.mean(e.chi2[cv]) == pytest.approx(k, abs=4 * np.sqrt(2 * k / cv.sum()) + 0.3)
+
+
+def test_auto_keeps_the_ml_methods_per_trial_flags():
+    """Under model 'auto' the ML methods' `converged` and `pairs_not_crossed` had been left
+    in extra['ca'] and extra['cv'] only, so the Monte Carlo scored unconverged fits and
+    `fsr estimate` neither warned nor refused (a review of session 17). They are now the
+    kept model's, per trial."""
+    net, tr = _far_miss_network()
+    cr = mc.perturbed(net, tr, mc.Errors(1e-4, 0.0, 0.0), *mc.draws(11, 0, 2, 4, 4))
+    e = estimate(cr, "ml3d", "auto", covariance=False)
+    for key in ("converged", "pairs_not_crossed"):
+        kept = np.where(e.model == "cv", e.extra["cv"][key], e.extra["ca"][key])
+        np.testing.assert_array_equal(e.extra[key], kept)
