@@ -152,11 +152,12 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
                          "finite with t_end_s > t_start_s")
     if int(n_grid) < 3:
         raise ValueError(f"crossing_times_s: n_grid {n_grid!r} must be at least 3")
+    n_grid = int(n_grid)
     T0, U, R = geom.expanded()
     shape = np.broadcast_shapes(T0.shape[:-1], R.shape[:-1], np.shape(p)[:-1] + (1, 1))
-    grid = np.linspace(t_start_s, t_end_s, int(n_grid))
+    grid = np.linspace(t_start_s, t_end_s, n_grid)
     # evaluate on the grid with the grid as a trailing axis folded into the batch
-    tg = np.broadcast_to(grid[:, None, None], (int(n_grid),) + shape[-2:])
+    tg = np.broadcast_to(grid[:, None, None], (n_grid,) + shape[-2:])
     geom_g = PairGeometry(np.asarray(geom.tx_pos_m)[..., None, :, :],
                           np.asarray(geom.tx_vel_mps)[..., None, :, :],
                           np.asarray(geom.rx_pos_m)[..., None, :, :])

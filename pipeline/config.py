@@ -478,6 +478,17 @@ MAX_TARGET_SPEED_MPS = 2e4  # the target's speed (an aircraft's or missile's: km
 MAX_TARGET_ACC_MPS2 = 1e3  # and its acceleration (100 g)
 
 
+def _check_target_motion(where, vel_mps, acc_mps2):
+    """Refuse a target faster or more accelerated than any aircraft; where(key) names the
+    offending key (the table's, or a derived key's: 3e8 m/s had failed fsr crlb, exit 1)."""
+    for key, v, lim, what in (("vel_mps", vel_mps, MAX_TARGET_SPEED_MPS, "speed"),
+                              ("acc_mps2", acc_mps2, MAX_TARGET_ACC_MPS2, "acceleration")):
+        mag = float(np.linalg.norm(v))
+        if mag > lim:
+            raise ConfigError(f"{where(key)}: {what} {mag:.4g}, beyond any aircraft's (at "
+                              f"most {lim:g} here)")
+
+
 def _to_enu(where, geo, v, origin):
     import pymap3d
 
@@ -517,12 +528,8 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
         raise ConfigError(f"{src}: [[target.part]] expected an array of tables, found "
                           f"{_describe(parts_raw)}")
     parts = tuple(_part(src, i, p) for i, p in enumerate(parts_raw))
-    for key, lim, what in (("vel_mps", MAX_TARGET_SPEED_MPS, "speed"),
-                           ("acc_mps2", MAX_TARGET_ACC_MPS2, "acceleration")):
-        mag = float(np.linalg.norm(tg[key]))  # (3e8 m/s had failed fsr crlb, exit 1)
-        if mag > lim:
-            raise ConfigError(f"{src}: [target] key '{key}': {what} {mag:.4g}, beyond any "
-                              f"aircraft's (at most {lim:g} here)")
+    _check_target_motion(lambda k: f"{src}: [target] key '{k}'", tg["vel_mps"],
+                         tg["acc_mps2"])
     if parts and "planform" in raw["target"]:
         raise ConfigError(f"{src}: [target] key 'planform': give either a named planform or "
                           "[[target.part]] tables, not both")
@@ -542,9 +549,10 @@ def from_dict(raw: dict, src="<string>", text="", overrides=()) -> Scenario:
     ct = tabs["errors"]["crossing_time_s"]
     from .h5io import MAX_TIME_SIGMA_S  # (the detections reader's limit too)
 
-    if np.max(np.asarray(ct, float)) > MAX_TIME_SIGMA_S:  # (1e300 s: an SVD failure, exit 1)
+    ct_max = float(np.max(np.asarray(ct, float)))
+    if ct_max > MAX_TIME_SIGMA_S:  # (1e300 s: an SVD failure, exit 1)
         raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected at most "
-                          f"{MAX_TIME_SIGMA_S:g} s, found {np.max(np.asarray(ct, float))!r}")
+                          f"{MAX_TIME_SIGMA_S:g} s, found {ct_max!r}")
     shape = (len(stations["transmitter"]), len(stations["receiver"]))
     if isinstance(ct, tuple) and (len(ct), len(ct[0])) != shape:
         raise ConfigError(f"{src}: [errors] key 'crossing_time_s': expected a number or an "
@@ -718,11 +726,6 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
         raise ConfigError(f"derived key '{key}': {value!r} is beyond {MAX_ABS_VALUE:g}")
     if key != "target.height_m" and not value > 0 and key != "target.acceleration_mps2":
         raise ConfigError(f"derived key '{key}': expected a positive value, found {value!r}")
-    for k, lim in (("target.speed_mps", MAX_TARGET_SPEED_MPS),
-                   ("target.acceleration_mps2", MAX_TARGET_ACC_MPS2)):
-        if key == k and value > lim:  # (the table's limits: derived keys had bypassed them)
-            raise ConfigError(f"derived key '{key}': {value!r} is beyond any aircraft's (at "
-                              f"most {lim:g} here)")
     if key == "target.acceleration_mps2" and value < 0:
         raise ConfigError(f"derived key '{key}': expected a value >= 0, found {value!r}")
     if key in ("geometry.rx_spacing_m", "geometry.tx_spacing_m"):
@@ -751,7 +754,10 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
         if n == 0:
             raise ConfigError(f"derived key '{key}': the target's velocity is zero, so it "
                               "has no direction to scale")
-        return dataclasses.replace(sc, target_vel_mps=tuple(map(float, v * value / n)))
+        out = dataclasses.replace(sc, target_vel_mps=tuple(map(float, v * value / n)))
+        _check_target_motion(lambda k: f"derived key '{key}'", out.target_vel_mps,
+                             out.target_acc_mps2)  # (the table's limits, derived keys too)
+        return out
     if key == "target.acceleration_mps2":
         a = np.array(sc.target_acc_mps2)
         n = np.linalg.norm(a)
@@ -760,7 +766,10 @@ def apply_derived(sc: Scenario, key: str, value) -> Scenario:
             raise ConfigError(f"derived key '{key}': the target's acceleration and velocity "
                               "are both zero, so the acceleration has no direction")
         d = a / n if n > 0 else np.array(sc.target_vel_mps) / nv
-        return dataclasses.replace(sc, target_acc_mps2=tuple(map(float, d * value)))
+        out = dataclasses.replace(sc, target_acc_mps2=tuple(map(float, d * value)))
+        _check_target_motion(lambda k: f"derived key '{key}'", out.target_vel_mps,
+                             out.target_acc_mps2)
+        return out
     raise ConfigError(f"unknown derived key '{key}'")
 
 

@@ -71,8 +71,9 @@ class OutputExists(FileExistsError):
 
 
 def _finite(obj):
-    if isinstance(obj, float) or isinstance(obj, np.floating):
-        return float(obj) if math.isfinite(obj) else None
+    """obj with every float through `json_float` (NaN and infinities as None)."""
+    if isinstance(obj, (float, np.floating)):
+        return json_float(obj)
     if isinstance(obj, dict):
         return {k: _finite(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
