@@ -24,6 +24,14 @@ from . import h5io
 log = logging.getLogger("fsr")
 
 
+def _path(text: str) -> Path:
+    """A path argument; an empty one (an unset shell variable, say) is refused (exit 2)
+    rather than read as the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path")
+    return Path(text)
+
+
 def _scenario(args):
     """The scenario with --set overrides, and its raw (override-free) table for sweeps."""
     ov = [cfgmod.parse_assignment(s) for s in (args.set or [])]
@@ -890,7 +898,7 @@ def build_parser():
 
     def common(sp, scenario=True):
         if scenario:
-            sp.add_argument("scenario", type=Path, help="scenario TOML file")
+            sp.add_argument("scenario", type=_path, help="scenario TOML file")
             sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                             help="override a scenario key (dotted, TOML value); repeatable")
             sp.add_argument("--seed", type=int, default=None, help="root seed (default: "
@@ -920,11 +928,11 @@ def build_parser():
                    "(a local cluster of --workers processes unless --scheduler is given)")
     m.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                    "tcp://host:8786 (implies --backend dask)")
-    m.add_argument("--checkpoint", type=Path, metavar="DIR", help="keep completed chunks "
+    m.add_argument("--checkpoint", type=_path, metavar="DIR", help="keep completed chunks "
                    "here; rerunning the same command resumes from them (removed once the "
                    "output is written)")
-    m.add_argument("-o", "--output", type=Path, required=True, help="montecarlo.h5")
-    m.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
+    m.add_argument("-o", "--output", type=_path, required=True, help="montecarlo.h5")
+    m.add_argument("--figure", type=_path, help="PNG (default: the output with .png)")
     m.add_argument("--no-trials", action="store_true", help="store summaries only")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=cmd_montecarlo)
@@ -933,31 +941,31 @@ def build_parser():
                        "times, optionally perturbed by [errors])")
     common(c)
     c.add_argument("--perturb", action="store_true", help="add the [errors] of the scenario")
-    c.add_argument("-o", "--output", type=Path, required=True, help="detections.h5")
+    c.add_argument("-o", "--output", type=_path, required=True, help="detections.h5")
     c.set_defaults(func=cmd_crossings)
 
     e = sub.add_parser("estimate", help="estimate the motion from a detections file")
-    e.add_argument("detections", type=Path)
+    e.add_argument("detections", type=_path)
     common(e, scenario=False)
     e.add_argument("--method", choices=list(METHODS), default="paper",
                    help="estimator (default paper)")
     e.add_argument("--model", choices=MODELS, default="ca")
     e.add_argument("--alpha", type=float, default=0.01,
                    help="false-alarm level of the model-selection test (--model auto)")
-    e.add_argument("-o", "--output", type=Path, required=True, help="estimate.h5")
+    e.add_argument("-o", "--output", type=_path, required=True, help="estimate.h5")
     e.set_defaults(func=cmd_estimate)
 
     f = sub.add_parser("paper-figures", help="the eight sweeps of the paper's section 4")
     common(f)
     f.add_argument("--trials", type=int, default=2000, help="trials per point (default 2000)")
     f.add_argument("--workers", type=int, default=0)
-    f.add_argument("--out", type=Path, required=True, help="output folder")
+    f.add_argument("--out", type=_path, required=True, help="output folder")
     f.add_argument("--only", help="comma-separated sweep names (default: all eight)")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(func=cmd_paper)
 
     a = sub.add_parser("acquire", help="acquire the satellites of a raw IF recording")
-    a.add_argument("file", type=Path)
+    a.add_argument("file", type=_path)
     a.add_argument("--signal", required=True, help="gps-l1ca, bds-b1i or bds-b3i")
     a.add_argument("--sample-rate-hz", type=float, required=True)
     a.add_argument("--format", default="gr_complex",
@@ -974,12 +982,12 @@ def build_parser():
     a.set_defaults(func=cmd_acquire)
 
     n = sub.add_parser("ingest", help="recordings (one per receiver) to a correlations file")
-    n.add_argument("files", type=Path, nargs="+")
+    n.add_argument("files", type=_path, nargs="+")
     n.add_argument("--signal", required=True)
     n.add_argument("--sample-rate-hz", type=float, required=True)
     n.add_argument("--format", default="gr_complex",
                    help="gr_complex, int16 or int8 (default gr_complex)")
-    n.add_argument("--stations", type=Path, required=True, help="stations TOML")
+    n.add_argument("--stations", type=_path, required=True, help="stations TOML")
     n.add_argument("--doppler-max-hz", type=float, default=10e3)
     n.add_argument("--prn", default=None, help="comma-separated PRNs to search (default: "
                    "all of the signal's); naming only the recording's satellites, e.g. "
@@ -991,7 +999,7 @@ def build_parser():
                    "each recording's start searched (non-coherently) for its satellites "
                    "(default 10: GPS C/A from about 38 dB-Hz; 100 from about 32)")
     _swap_iq_argument(n)
-    n.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
+    n.add_argument("-o", "--output", type=_path, required=True, help="correlations.h5")
     n.add_argument("--json", action="store_true")
     n.add_argument("--overwrite", action="store_true")
     n.set_defaults(func=cmd_ingest)
@@ -1005,13 +1013,13 @@ def build_parser():
                    help="also store the shadow field S of every pair in /truth/field")
     _exact_stations_argument(s)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.add_argument("-o", "--output", type=Path, required=True, help="correlations.h5")
+    s.add_argument("-o", "--output", type=_path, required=True, help="correlations.h5")
     s.set_defaults(func=cmd_simulate)
 
     rc = sub.add_parser("record", help="scenario to the raw IF recordings of its receivers "
                         "(for fsr ingest)")
     common(rc)
-    rc.add_argument("--out", type=Path, required=True, help="folder: RX.dat per receiver, "
+    rc.add_argument("--out", type=_path, required=True, help="folder: RX.dat per receiver, "
                     "stations.toml, truth.json")
     rc.add_argument("--format", choices=tuple(FORMATS), default="int16",
                     help="sample format (default int16)")
@@ -1021,7 +1029,7 @@ def build_parser():
 
     pl = sub.add_parser("plot", help="PNG of a correlations file: a pair's signature, or the "
                         "scene geometry")
-    pl.add_argument("file", type=Path, help="correlations.h5")
+    pl.add_argument("file", type=_path, help="correlations.h5")
     pl.add_argument("--kind", choices=("signature", "geometry", "tfmap"), default="signature",
                     help="a pair's signature, the scene, or a pair's detection map with the "
                     "ridge and the detected and true crossings")
@@ -1030,14 +1038,14 @@ def build_parser():
                     "crossed one)")
     pl.add_argument("--window-s", type=float, default=2.0, help="half-width of the time "
                     "axis around the true crossing (0: the whole record)")
-    pl.add_argument("-o", "--output", type=Path, required=True, help="PNG")
+    pl.add_argument("-o", "--output", type=_path, required=True, help="PNG")
     pl.add_argument("--json", action="store_true")
     pl.add_argument("--overwrite", action="store_true")
     pl.set_defaults(func=cmd_plot)
 
     dt = sub.add_parser("detect", help="crossing times from a correlations file (TF ridge "
                         "and Fresnel-signature fit)")
-    dt.add_argument("correlations", type=Path)
+    dt.add_argument("correlations", type=_path)
     _p_fa_argument(dt)
     dt.add_argument("--amplitude-only", action="store_true", help="use |prompt| only")
     dt.add_argument("--constant-speed", action="store_true",
@@ -1047,7 +1055,7 @@ def build_parser():
     _workers_argument(dt)
     dt.add_argument("--maps", action="store_true", help="store the time-frequency maps")
     dt.add_argument("--quiet", action="store_true")
-    dt.add_argument("-o", "--output", type=Path, required=True, help="detections.h5")
+    dt.add_argument("-o", "--output", type=_path, required=True, help="detections.h5")
     dt.add_argument("--json", action="store_true")
     dt.add_argument("--overwrite", action="store_true")
     dt.set_defaults(func=cmd_detect)
@@ -1060,7 +1068,7 @@ def build_parser():
             r.add_argument("--fidelity", choices=("correlator", "sample"), default=None)
             _exact_stations_argument(r)
         else:
-            r.add_argument("correlations", type=Path)
+            r.add_argument("correlations", type=_path)
             r.add_argument("--json", action="store_true")
             r.add_argument("--overwrite", action="store_true")
         r.add_argument("--method", choices=list(METHODS), default=None,
@@ -1077,7 +1085,7 @@ def build_parser():
         _prior_arguments(r)
         _workers_argument(r)
         r.add_argument("--quiet", action="store_true")
-        r.add_argument("--out", type=Path, required=True, help="output folder")
+        r.add_argument("--out", type=_path, required=True, help="output folder")
         r.set_defaults(func=cmd_run if name == "run" else cmd_replay)
 
     cb = sub.add_parser("crlb", help="the detector against the crossing-time Cramer-Rao "
@@ -1093,8 +1101,8 @@ def build_parser():
                     "detector, against the bound with the speed's change known (zero)")
     _prior_arguments(cb)
     cb.add_argument("--quiet", action="store_true")
-    cb.add_argument("-o", "--output", type=Path, required=True, help="crlb.h5")
-    cb.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
+    cb.add_argument("-o", "--output", type=_path, required=True, help="crlb.h5")
+    cb.add_argument("--figure", type=_path, help="PNG (default: the output with .png)")
     cb.set_defaults(func=cmd_crlb)
 
     bm = sub.add_parser("boundmap", help="the motion's Cramer-Rao bound over where the "
@@ -1116,12 +1124,12 @@ def build_parser():
                     "paper's model)")
     _p_fa_argument(bm)
     bm.add_argument("--quiet", action="store_true")
-    bm.add_argument("-o", "--output", type=Path, required=True, help="boundmap.h5")
-    bm.add_argument("--figure", type=Path, help="PNG (default: the output with .png)")
+    bm.add_argument("-o", "--output", type=_path, required=True, help="boundmap.h5")
+    bm.add_argument("--figure", type=_path, help="PNG (default: the output with .png)")
     bm.set_defaults(func=cmd_boundmap)
 
     g = sub.add_parser("config", help="print the resolved scenario, or every key")
-    g.add_argument("scenario", type=Path, nargs="?")
+    g.add_argument("scenario", type=_path, nargs="?")
     g.add_argument("--set", action="append", metavar="KEY=VALUE")
     g.add_argument("--keys", action="store_true", help="list every key with units and doc")
     g.add_argument("--json", action="store_true", help="(the resolved scenario is JSON)")

@@ -685,7 +685,10 @@ def loads(text: str, src="<string>", overrides=()) -> Scenario:
     return with_overrides_raw(raw, src, text, overrides)
 
 
-def with_overrides_raw(raw, src, text, overrides) -> Scenario:
+def with_overrides_raw(raw, src, text, overrides, last_from_sweep=False) -> Scenario:
+    """The scenario of raw with overrides applied (--set's, then derived keys); an error
+    that the overrides cause names them. last_from_sweep: the last override is a --sweep
+    point's (the message then names --sweep when the others alone are valid)."""
     original = raw
     raw = copy.deepcopy(raw)
     derived = []
@@ -701,7 +704,16 @@ def with_overrides_raw(raw, src, text, overrides) -> Scenario:
     try:
         sc = from_dict(raw, src, text, overrides)
     except ConfigError as exc:
-        given = [k for k, _ in overrides if k not in DERIVED_KEYS]
+        given = [k for k, _ in (overrides[:-1] if last_from_sweep else overrides)
+                 if k not in DERIVED_KEYS]
+        if last_from_sweep and overrides[-1][0] not in DERIVED_KEYS:
+            try:  # the --set overrides alone valid: the sweep's key is what is wrong
+                with_overrides_raw(original, src, text, overrides[:-1])
+            except ConfigError:
+                pass
+            else:
+                raise ConfigError(f"{exc} (from --sweep {overrides[-1][0]}: the scenario "
+                                  "without it is valid)") from None
         if not given:
             raise
         try:  # the file itself valid: the override is what is wrong, say so

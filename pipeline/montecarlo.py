@@ -86,7 +86,8 @@ def sweep_scenarios(base: Scenario, raw: dict, sweep):
     for v in values:
         out.append(with_overrides_raw(raw, base.source, base.text,
                                       list(base.overrides) + [(key, repr(v if isinstance(
-                                          v, int) else float(v)))]))
+                                          v, int) else float(v)))],
+                                      last_from_sweep=True))
     return values, out
 
 

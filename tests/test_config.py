@@ -210,6 +210,26 @@ def test_override_errors_name_the_override_and_planform_replaces_parts():
     assert load(src).parts  # (the file itself: its plate)
 
 
+def test_a_bad_sweep_key_is_named_as_the_sweeps():
+    """An unknown key given to --sweep is named as --sweep's (it had said "from --set"),
+    and a bad --set beside a good sweep is still named as --set's."""
+    import dataclasses
+    import tomllib
+
+    from pipeline.config import ConfigError, load
+    from pipeline.montecarlo import sweep_scenarios
+
+    src = SCENARIOS / "paper_table3.toml"
+    base = load(src)
+    raw = tomllib.loads(base.text)
+    with pytest.raises(ConfigError, match=r"unknown key 'bogus'.*from --sweep errors\.bogus: "
+                       r"the scenario without it is valid"):
+        sweep_scenarios(base, raw, ("errors.bogus", [1.0, 2.0]))
+    with pytest.raises(ConfigError, match=r"from --set target\.speed: .* itself is valid"):
+        sweep_scenarios(dataclasses.replace(base, overrides=(("target.speed", "300"),)),
+                        raw, ("errors.crossing_time_s", [1e-4, 2e-4]))
+
+
 def test_sweep_value_twice_and_a_string_in_a_vector_are_named():
     """--sweep with a value twice is refused (a point run twice is a typo, as on boundmap's
     axes), and a vector holding a string shows its elements ("array of 3" alone had hidden

@@ -665,3 +665,21 @@ def test_a_file_another_process_writes_is_said_to_be_in_use(corr_file, tmp_path)
         holder.stdout.close()
     assert r.returncode == 2 and "in use by another process" in r.stderr, r.stderr
     assert not (tmp_path / "d.h5").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "SCEN", "--out", ""],
+    ["simulate", "SCEN", "-o", " "],
+    ["detect", "", "-o", "d.h5"],
+])
+def test_an_empty_path_is_refused(argv, tmp_path, capsys, monkeypatch):
+    """An empty path (an unset shell variable: `--out "$DIR"`) had been read as the current
+    folder, and `fsr run --out ""` wrote its five files there. Now exit 2 naming the
+    argument, and nothing written."""
+    monkeypatch.chdir(tmp_path)
+    argv = [str(SCENARIOS / "paper_run.toml") if a == "SCEN" else a for a in argv]
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "an empty path" in err, err
+    assert list(tmp_path.iterdir()) == []
