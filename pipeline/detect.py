@@ -198,10 +198,21 @@ def wavelength_of(c):
 
 
 def warnings_of(c, det):
-    """Every warning line of a detection run (`taper_warnings`, `wavelength_warnings`,
-    `prompt_warnings`, `bit_warnings`, `phase_warnings`)."""
-    return (taper_warnings(c) + wavelength_warnings(c) + prompt_warnings(c) + bit_warnings(c)
-            + phase_warnings(c, det))
+    """Every warning line of a detection run (`valid_warnings`, `taper_warnings`,
+    `wavelength_warnings`, `prompt_warnings`, `bit_warnings`, `phase_warnings`)."""
+    return (valid_warnings(c) + taper_warnings(c) + wavelength_warnings(c)
+            + prompt_warnings(c) + bit_warnings(c) + phase_warnings(c, det))
+
+
+def valid_warnings(c):
+    """A line when the file has pairs but /correlations/valid is false for every one of
+    them: nothing is detected (the detections file is written, every pair not detected),
+    which had passed without a word."""
+    v = np.asarray(c["valid"], bool)
+    if v.size == 0 or v.any():
+        return []
+    return [f"warning: {c['path']}: /correlations/valid is false for all {v.size} pairs: "
+            "nothing to detect (every pair written as not detected)"]
 
 
 def wavelength_warnings(c):

@@ -441,8 +441,8 @@ def read_detections(path):
     """Validated content of a detections file (dict of arrays; 'truth' dict or None)."""
     f = open_checked(path, "fsrsim/detections")
     with f:
-        tx_id = need(f, "geometry/tx_id", dtype_kind="str")
-        rx_id = need(f, "geometry/rx_id", dtype_kind="str")
+        tx_id = need(f, "geometry/tx_id", shape=(None,), dtype_kind="str")
+        rx_id = need(f, "geometry/rx_id", shape=(None,), dtype_kind="str")
         check_ids(path, tx_id, rx_id)
         n_tx, n_rx = tx_id.size, rx_id.size
         d = dict(
@@ -678,8 +678,8 @@ def read_correlations(path):
     """Validated content of a correlations file (for replay and detection)."""
     f = open_checked(path, "fsrsim/correlations")
     with f:
-        tx_id = need(f, "geometry/tx_id", dtype_kind="str")
-        rx_id = need(f, "geometry/rx_id", dtype_kind="str")
+        tx_id = need(f, "geometry/tx_id", shape=(None,), dtype_kind="str")
+        rx_id = need(f, "geometry/rx_id", shape=(None,), dtype_kind="str")
         n_tx, n_rx = tx_id.size, rx_id.size
         t = need(f, "correlations/t_s", "s", (None,))
         P = need(f, "correlations/prompt", None, (n_tx, n_rx, t.size))

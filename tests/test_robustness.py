@@ -230,8 +230,17 @@ def _dup_tx_id(f):
     f["geometry/tx_id"].attrs.update(a)
 
 
+def _tx_id_2d(f):
+    a = dict(f["geometry/tx_id"].attrs)
+    ids = f["geometry/tx_id"].asstr()[()]
+    del f["geometry/tx_id"]
+    f.create_dataset("geometry/tx_id", data=np.array([ids], dtype=h5py.string_dtype()))
+    f["geometry/tx_id"].attrs.update(a)
+
+
 @pytest.mark.parametrize("edit, words", [
     (_set("correlations/bit_period_s", 0.0), "/correlations/bit_period_s is 0.0"),
+    (_tx_id_2d, "geometry/tx_id has shape (1, "),
     (_set("correlations/bit_period_s", -0.02), "/correlations/bit_period_s is -0.02"),
     (_set("geometry/tx_vel_mps", np.nan), "/geometry/tx_vel_mps has NaN"),
     (_dup_tx_id, "/geometry/tx_id names T1 more than once"),
@@ -240,10 +249,12 @@ def test_bad_correlations_values_named(edit, words, corr_file, tmp_path, capsys)
     """Values a detection would go wrong on without a word (a bit period of zero or less:
     no bits wiped, every crossing seconds off at exit 0; a NaN satellite velocity: refused
     only by the estimate, after the detections were written; one id twice: maps written
-    over each other): exit 2 naming the file and the path, nothing written."""
+    over each other; ids of shape 1 x n: named through the prompt's shape): exit 2 (exit 3
+    for a schema fault: the ids' shape) naming the file and the path, nothing written."""
     p = _edit_copy(corr_file, tmp_path / "e.h5", edit)
     out = tmp_path / "d.h5"
-    assert cli.main(["detect", str(p), "-o", str(out), "--quiet"]) == 2
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet"]) == (
+        3 if edit is _tx_id_2d else 2)
     err = capsys.readouterr().err
     assert str(p) in err and words in err, err
     assert not out.exists()
@@ -504,6 +515,23 @@ def test_real_prompt_and_odd_wavelength_are_warned(corr_file, tmp_path, capsys):
     assert len(w) == 2 and "read as the amplitude" in w[0] and "23.63 m" in w[1]
     assert detstage.prompt_warnings(h5io.read_correlations(corr_file)) == []
     assert detstage.wavelength_warnings(h5io.read_correlations(corr_file)) == []
+
+
+def test_all_pairs_invalid_is_warned(corr_file, tmp_path, capsys):
+    """A file whose /correlations/valid is false for every pair had given `fsr detect`
+    exit 0 and no word; now a warning naming it (still exit 0: every pair written as not
+    detected), and none when one pair is valid."""
+    def edit(f):
+        f["correlations/valid"][...] = False
+    p = _edited(corr_file, tmp_path, edit)
+    out = tmp_path / "d.h5"
+    capsys.readouterr()
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "/correlations/valid is false for all" in err, err
+    assert not h5io.read_detections(out)["detected"].any()
+    from pipeline import detect as detstage
+    assert detstage.valid_warnings(h5io.read_correlations(corr_file)) == []
 
 
 def _dangling_soft(f):
