@@ -243,7 +243,7 @@ def _run_dask(fn, todo, n_workers, scheduler, done):
                 raise ConfigError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         else:
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=None, silence_logs=50)
             client = Client(cluster)
         with client:
             keys = [k for k, _ in todo]
@@ -258,10 +258,13 @@ def _run_dask(fn, todo, n_workers, scheduler, done):
 
 
 class _QuietDask:
-    """Dask's loggers in this process held at ERROR until `restore` (a local cluster's
+    """Dask's loggers in this process held at CRITICAL until `restore` (a local cluster's
     scheduler runs here, and its INFO lines, about 30 a run with a traceback when the
     workers close, went to stderr whatever ``silence_logs`` said: its loggers have levels
-    of their own)."""
+    of their own). The local cluster's workers log at CRITICAL only (``silence_logs=50``):
+    on a loaded machine a worker's last heartbeat, as the scheduler closed, had printed an
+    ERROR with a traceback after a successful run (session 18). A task's own failure is
+    not lost: it is raised here, through its future."""
 
     def __init__(self, enabled=True):
         import logging
@@ -274,7 +277,7 @@ class _QuietDask:
         for n in names:
             lg = logging.getLogger(n)
             self.saved[n] = lg.level
-            lg.setLevel(logging.ERROR)
+            lg.setLevel(logging.CRITICAL)
 
     def restore(self):
         import logging

@@ -61,6 +61,25 @@ def test_dask_run_prints_no_dask_log(tmp_path):
     assert "distributed" not in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
+def test_dask_task_failure_is_raised_with_the_logs_silenced():
+    """The local cluster's workers log at CRITICAL only (a heartbeat's ERROR and traceback
+    as the cluster closed had reached stderr after a successful run on a loaded machine,
+    session 18): a task's own failure still reaches the caller, raised through its future,
+    and the failed task delivers no result (the others' results, if delivered, are
+    right)."""
+    import math
+
+    pytest.importorskip("dask.distributed")
+    from pipeline import executor
+
+    got = {}
+    with pytest.raises(ValueError, match="math domain error"):
+        executor._run_dask(math.sqrt, [(0, 4.0), (1, -1.0), (2, 9.0)], 2, None,
+                           lambda k, r: got.__setitem__(k, r))
+    assert 1 not in got and all(got[k] == math.sqrt(v) for k, v in ((0, 4.0), (2, 9.0))
+                                if k in got)
+
+
 def test_interrupted_sweep_resumes_from_its_chunks(tmp_path, capsys, monkeypatch):
     ref = tmp_path / "ref.h5"
     assert run(capsys, "montecarlo", T3, *ARGS, "-o", ref)[0] == 0
