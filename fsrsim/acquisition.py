@@ -95,6 +95,20 @@ def search(samples, fs_hz, signal, prn, doppler_max_hz=10e3, doppler_step_hz=Non
                          f"{doppler_step_hz!r}")
     chunk = int(chunk)
     sig = get(signal)
+    if not (np.isfinite(doppler_center_hz)):
+        raise ValueError(f"doppler_center_hz must be a finite number of Hz, found "
+                         f"{doppler_center_hz!r}")
+    if not (isinstance(fs_hz, (int, float, np.integer, np.floating))
+            and np.isfinite(fs_hz) and fs_hz * sig.code_period_s >= 1.0):
+        raise ValueError(f"fs_hz must be a sample rate in Hz of at least one sample a code "
+                         f"period ({1.0 / sig.code_period_s:g} Hz for {signal}), found "
+                         f"{fs_hz!r}")
+    samples = np.asarray(samples)
+    if samples.ndim != 1:
+        raise ValueError(f"samples must be one-dimensional, found shape {samples.shape}")
+    if not np.all(np.isfinite(samples)):
+        raise ValueError(f"samples hold NaN or infinite values (the first at index "
+                         f"{int(np.flatnonzero(~np.isfinite(samples))[0])})")
     n_per = int(round(fs_hz * sig.code_period_s))
     blk = n_per * n_coh
     avail = samples.size // blk
@@ -269,7 +283,11 @@ def acquire(samples, fs_hz, signal, prns=None, xcorr_margin=2.0, **kw):
     cell (e.g. 16-18 dB below six satellites at 58 dB-Hz). ``xcorr_margin`` = 0 keeps
     every detection as searched."""
     sig = get(signal)
-    res = [search(samples, fs_hz, signal, p, **kw) for p in (prns or sig.prns)]
+    prns = sig.prns if prns is None else list(prns)
+    if not prns:
+        raise ValueError("prns is empty: name the PRNs to search, or None for all of the "
+                         f"signal's ({signal})")
+    res = [search(samples, fs_hz, signal, p, **kw) for p in prns]
     found, kept = [], []  # the kept detections and their replicas (`cross_correlation`)
     for r in sorted((r for r in res if r.detected), key=lambda r: -r.metric):
         for f, k, m, fine in ((r.doppler_hz, r.code_phase_samples, r.metric,

@@ -147,6 +147,10 @@ def planform_field(t_s, t0_s, rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel
     miss_m (miss distance rho), accel_mps2 (acceleration along the track): floats.
     Returns (n,) complex128.
     """
+    for name, v in (("wavelength_m", wavelength_m), ("d_m", d_m)):
+        if not (_real(v) and math.isfinite(float(v)) and float(v) > 0.0):
+            raise ValueError(f"planform_field: {name} must be a finite length > 0 (m), got "
+                             f"{v!r}")
     t = np.asarray(t_s, float)
     xc = v_mps * (t - t0_s) + 0.5 * accel_mps2 * (t - t0_s) ** 2
     s = np.zeros(t.shape, complex)
@@ -566,9 +570,13 @@ def signature(t_s, t0_s, alpha_per_s, xi, c):
     alpha^2 / 2). xi: (K,) float, normalised along-track half-lengths a l_i. c: (K,) complex
     gains. Returns (n,) complex128.
     """
+    xi, c = np.atleast_1d(xi), np.atleast_1d(c)
+    if xi.ndim != 1 or c.shape != xi.shape:
+        raise ValueError(f"signature: xi and c must be 1-D of the same length (one gain per "
+                         f"half-length), got shapes {xi.shape} and {c.shape}")
     x = alpha_per_s * (np.asarray(t_s, float) - t0_s)
     s = np.zeros(x.shape, complex)
-    for xi_i, c_i in zip(np.atleast_1d(xi), np.atleast_1d(c)):
+    for xi_i, c_i in zip(xi, c):
         s += c_i * (_F(x + xi_i) - _F(x - xi_i))
     return s
 
@@ -604,11 +612,24 @@ def crossing_time_crlb(s_model, t_s, cn0_dbhz, t_int_s, t0_s=0.0, amplitude_only
     t = np.asarray(t_s, float)
     if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
         raise ValueError("t_s must be a 1-D finite array of at least 2 sample times")
+    if not np.all(np.isfinite(np.asarray(cn0_dbhz, float))):
+        raise ValueError(f"cn0_dbhz must be finite (dB-Hz), got {cn0_dbhz!r}")
+    if not (_real(t_int_s) and math.isfinite(float(t_int_s)) and float(t_int_s) > 0.0):
+        raise ValueError(f"t_int_s must be a finite time > 0 (s), got {t_int_s!r}")
+    if not (_real(t0_s) and math.isfinite(float(t0_s))):
+        raise ValueError(f"t0_s must be a finite time (s), got {t0_s!r}")
+    if direct_degree is not None and not (_real(direct_degree) and int(direct_degree)
+                                          == direct_degree and direct_degree >= 0):
+        raise ValueError(f"direct_degree must be None or a whole number >= 0, got "
+                         f"{direct_degree!r}")
     if window_s is None:
         sel = np.ones(t.size, bool)
     elif np.ndim(window_s) == 0:
         sel = np.abs(t - t0_s) <= float(window_s)
     else:
+        if np.shape(window_s) != (2,):
+            raise ValueError(f"window_s must be None, a half-width (s) or (t1, t2), got "
+                             f"{window_s!r}")
         t1, t2 = window_s
         sel = (t >= t1) & (t <= t2)
     t = t[sel]
@@ -669,6 +690,10 @@ def crossing_time_crlb(s_model, t_s, cn0_dbhz, t_int_s, t0_s=0.0, amplitude_only
 def samples_per_bit(bit_period_s, t_int_s):
     """Prompt samples per data bit for ``wipe_bits``, or None when a sample spans a whole
     bit or more (nothing to wipe)."""
+    for name, v in (("bit_period_s", bit_period_s), ("t_int_s", t_int_s)):
+        if not (_real(v) and math.isfinite(float(v)) and float(v) > 0.0):
+            raise ValueError(f"samples_per_bit: {name} must be a finite time > 0 (s), got "
+                             f"{v!r}")
     per = int(round(bit_period_s / t_int_s))
     return per if per > 1 else None
 
@@ -758,6 +783,11 @@ def wipe_bits(prompt, bit_period=20, secondary=None, smooth_bits=5):
     Returns (wiped (n,) complex128 = prompt * signs, signs (n,) int8 +-1 = bit x code).
     """
     y = _check_prompt_complex(prompt)
+    if y.size == 0:
+        raise ValueError("prompt is empty")
+    if not (_real(bit_period) and float(bit_period) == int(bit_period) and bit_period >= 1):
+        raise ValueError(f"bit_period must be a whole number of samples >= 1, got "
+                         f"{bit_period!r}")
     P = int(bit_period)
     n = y.size
     if secondary is None and P > n:
@@ -771,7 +801,7 @@ def wipe_bits(prompt, bit_period=20, secondary=None, smooth_bits=5):
     B = np.bincount(k, weights=(y * code).real, minlength=nbits) \
         + 1j * np.bincount(k, weights=(y * code).imag, minlength=nbits)
     z = B * B
-    h = max(int(smooth_bits), 1)
+    h = min(max(int(smooth_bits), 1), nbits)  # (a record of fewer bits: all of them)
     ker = np.ones(h)
     num = np.convolve(z, ker, mode="same")
     psi = np.unwrap(np.angle(num)) / 2.0
@@ -797,6 +827,10 @@ def max_cell_p_value(statistic, n_cells):
     returned instead (until session 13 wherever the first term exceeded 1/2: at p_fa 0.5 the
     threshold was then 0.77 for M = 2, 0.60 for M = 5).
     """
+    if not (_real(n_cells) and float(n_cells) == int(n_cells) and n_cells >= 1):
+        raise ValueError(f"n_cells must be a whole number >= 1, got {n_cells!r}")
+    if not _real(statistic) or math.isnan(float(statistic)):
+        raise ValueError(f"statistic must be a number, got {statistic!r}")
     M = int(n_cells)
     x = float(statistic) / M
     if x >= 1.0:
@@ -825,9 +859,10 @@ def max_cell_threshold(p_fa, n_cells):
     exponential cells; `max_cell_p_value`). p_fa in (0, 0.5]."""
     if not 0.0 < p_fa <= 0.5:
         raise ValueError(f"p_fa must be in (0, 0.5], got {p_fa}")
+    if not (_real(n_cells) and float(n_cells) == int(n_cells) and n_cells >= 2):
+        # (one cell: max / mean is 1 whatever the data)
+        raise ValueError(f"n_cells must be a whole number >= 2, got {n_cells!r}")
     M = int(n_cells)
-    if M < 2:  # (one cell: max / mean is 1 whatever the data)
-        raise ValueError(f"n_cells must be at least 2, got {n_cells!r}")
     eta0 = -math.log(p_fa / M)  # first-order (Bonferroni) threshold: an upper bound
     f = lambda eta: math.log(max(max_cell_p_value(eta, M), 1e-300)) - math.log(p_fa)  # noqa
     lo = max(eta0 - 2.0, 1e-6)
@@ -836,7 +871,9 @@ def max_cell_threshold(p_fa, n_cells):
     hi = eta0 + 1e-9
     if f(hi) > 0:  # (few cells and a large p_fa: the statistic's ceiling, M, bounds it)
         hi = M * (1.0 - 1e-12)
-    return float(brentq(f, lo, hi, xtol=1e-10))
+    # (a tolerance relative to eta: an absolute 1e-10 had left p_fa 2.4 % off at M = 2,
+    # p_fa 1e-9, where p = 2 - eta)
+    return float(brentq(f, lo, hi, xtol=1e-300, rtol=4.0 * np.finfo(float).eps))
 
 
 WINDOW_S = 0.256  # `detect`'s detection window (s): the max-cell test's DFT length
@@ -885,6 +922,9 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
     cn0 = np.asarray(cn0_dbhz, float)
     if not np.all(np.isfinite(cn0)):
         raise ValueError(f"cn0_dbhz must be finite, got {cn0_dbhz!r}")
+    if not (_real(dc_degree) and float(dc_degree) == int(dc_degree) and dc_degree >= 0):
+        raise ValueError(f"dc_degree must be a whole number >= 0 (as detect's), got "
+                         f"{dc_degree!r}")
     real = bool(amplitude_only)
     t, u, dt = _check_inputs(t_s, signal, 1.0, t_int_s, real)  # (|signal| where real)
     n_w = int(round(window_s / dt))
@@ -1065,6 +1105,7 @@ def _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only):
         raise ValueError(f"t_s {t.shape} and prompt {y.shape} differ in shape")
     if not np.issubdtype(t.dtype, np.number) or np.iscomplexobj(t):
         raise ValueError("t_s must be real numbers")
+    t_kind = t.dtype if np.issubdtype(t.dtype, np.floating) else np.dtype(float)
     t = t.astype(float)
     if not np.issubdtype(y.dtype, np.number):
         raise ValueError("prompt must be numeric")
@@ -1075,12 +1116,18 @@ def _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only):
     if not np.all(np.isfinite(y)):
         raise ValueError("prompt holds NaN or infinite samples")
     d = np.diff(t)
-    if np.any(d <= 0):
-        raise ValueError("t_s is not strictly increasing")
     dt = (t[-1] - t[0]) / (t.size - 1)
     # (a few ulps of |t| beside 1e-6 dt: 1e-12 |t| was a whole millisecond at GPS times of
-    # 1e9 s, where a dropped sample passed)
-    if np.max(np.abs(d - dt)) > 1e-6 * dt + 8 * np.spacing(max(abs(t[0]), abs(t[-1]))):
+    # 1e9 s, where a dropped sample passed), in the input's own precision: float32 times of
+    # a 10 s record are uniform to 1e-6 s, and were refused
+    ulp = 8 * float(np.spacing(np.asarray(max(abs(t[0]), abs(t[-1])), dtype=t_kind)))
+    if t_kind.itemsize < 8 and ulp > 0.05 * abs(dt):
+        raise ValueError(f"t_s's precision ({t_kind}: {ulp / 8:.3g} s at |t| = "
+                         f"{max(abs(t[0]), abs(t[-1])):.6g} s) is too coarse for its sample "
+                         f"spacing {abs(dt):.3g} s: store the times as float64")
+    if np.any(d <= 0):
+        raise ValueError("t_s is not strictly increasing")
+    if np.max(np.abs(d - dt)) > 1e-6 * dt + ulp:
         raise ValueError("t_s is not uniform (the detector needs a uniform time axis)")
     for name, v in (("wavelength_m", wavelength_m), ("t_int_s", t_int_s)):
         if not (np.ndim(v) == 0 and np.isfinite(v) and v > 0):
@@ -2803,6 +2850,16 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     kind = np.asarray(prompt).dtype
     eps = float(np.finfo(kind).eps) if kind.kind in "fc" else float(np.finfo(float).eps)
     t, x, dt = _check_inputs(t_s, prompt, wavelength_m, t_int_s, amplitude_only)
+    # the prompt is normalised to a direct amplitude of about 1 (docs/FORMAT.md); one far
+    # from it (a receiver's raw correlator output) is brought there by a power of two,
+    # exactly, so that the fits' absolute floors (1e-12 on the direct path's coefficient)
+    # do not bite: a prompt at 1e-14 had given a "converged" fit with a sigma of 1e11 s.
+    # Inside [2^-20, 2^20] nothing is touched (bit for bit as before).
+    rms = math.sqrt(float(np.mean(np.abs(x) ** 2)))
+    scale = 1.0
+    if rms > 0.0 and not (2.0 ** -20 <= rms <= 2.0 ** 20):
+        scale = 2.0 ** round(math.log2(rms))
+        x = x / scale
     if max_terms not in (1, 2):
         raise ValueError(f"max_terms must be 1 or 2, got {max_terms!r}")
     if int(direct_degree) < 0 or int(dc_degree) < 0:
@@ -3008,7 +3065,7 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
                       if noise_c > 0 else math.inf)
         det.cn0_dbhz = (float(10 * np.log10(direct_p / (noise_c * t_int_s)))
                         if noise_c > 0 else math.inf)
-    det.noise_var = float(noise_c)
+    det.noise_var = float(noise_c) * scale ** 2  # (in the input's own units)
     det.fit_window_s = (float(tw[0]), float(tw[-1]))
     det.n_terms = int(fit.K)
     det.half_lengths_s = xi[order] / alpha

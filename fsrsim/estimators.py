@@ -267,6 +267,9 @@ def _check_rank(A, n_unknown, what, orders, span_s):
     multiplied by span_s^-j), so a column that is zero up to rounding, e.g. motion the
     crossings cannot see, stays small.
     """
+    if float(span_s) == 0.0 and np.max(orders) >= 1:
+        raise GeometryError(f"{what}: every crossing time is the same (a span of 0 s): the "
+                            "velocity and the acceleration are not determined")
     A0 = A[0] * (max(float(span_s), 1e-3) ** (-orders.astype(float)))[None, :]
     if np.any(np.linalg.norm(A0, axis=0) == 0):
         raise GeometryError(f"{what}: rank-deficient geometry (a column of the design matrix "

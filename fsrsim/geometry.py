@@ -145,7 +145,11 @@ def crossing_times_s(geom: PairGeometry, p, v, a, t_ref_s, t_start_s, t_end_s, n
 
     Returns (..., n_tx, n_rx) float64 seconds, NaN where the excess path has its minimum
     at an end of the window (the target does not cross that baseline in the window): a
-    crossing is where the excess path's rate changes sign inside the window.
+    crossing is where the excess path's rate changes sign inside the window. One time per
+    pair: where the excess path has more than one minimum in the window (a target whose
+    along-track motion reverses, crossing a baseline twice over a window of minutes), the
+    deepest on the grid of n_grid points is the one returned, pair by pair; choose a
+    window that holds one crossing to get a particular one.
     """
     if not (np.isfinite(t_start_s) and np.isfinite(t_end_s) and t_end_s > t_start_s):
         raise ValueError(f"crossing_times_s: the window ({t_start_s!r}, {t_end_s!r}) s must be "

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import zlib
 from dataclasses import dataclass
 
@@ -73,21 +74,29 @@ MIN_CLEARANCE_M = 10.0  # the target's reference point from any receiver, over t
 
 def check_clearance(sc, duration_s, n_grid=20001):
     """Refuse (SceneError) a target whose reference point comes within MIN_CLEARANCE_M of
-    a receiver during [0, duration_s]: the shadow's screen at the antenna is outside the
+    a receiver or a transmitter during [0, duration_s]: the shadow's screen at the antenna is outside the
     model (at 1 mm the field's quadrature had run for good, beyond SIGTERM's reach)."""
     t = np.linspace(0.0, float(duration_s), int(n_grid))
     P, V = sc.trajectory(t)
-    step = float(np.max(np.linalg.norm(V, axis=1))) * t[1] if t.size > 1 else 0.0
-    for k, R in enumerate(np.asarray(sc.rx_pos_m, float)):
-        d = np.linalg.norm(P - R, axis=1)
+    # the stations: the receivers (fixed) and the transmitters (moving; one at the target
+    # had been simulated with a division's warning, exit 0)
+    tx0 = np.asarray(sc.tx_pos_m, float)
+    txv = np.broadcast_to(np.asarray(sc.tx_vel_mps, float), tx0.shape)
+    stations = [(f"receiver {k}", R, np.zeros(3))
+                for k, R in enumerate(np.asarray(sc.rx_pos_m, float))]
+    stations += [(f"transmitter {n}", T, U) for n, (T, U) in enumerate(zip(tx0, txv))]
+    for name, R, U in stations:
+        vmax = float(np.max(np.linalg.norm(V - U, axis=1)))
+        step = vmax * t[1] if t.size > 1 else 0.0
+        d = np.linalg.norm(P - R - U * t[:, None], axis=1)
         i = int(np.argmin(d))
         if d[i] - step < MIN_CLEARANCE_M:  # (a grid step's slack; refined below)
             lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
             tt = np.linspace(lo, hi, 2001)
-            dd = np.linalg.norm(sc.trajectory(tt)[0] - R, axis=1)
+            dd = np.linalg.norm(sc.trajectory(tt)[0] - R - U * tt[:, None], axis=1)
             if dd.min() < MIN_CLEARANCE_M:
                 raise scenemod.SceneError(
-                    f"the target passes {dd.min():.3g} m from receiver {k} at t = "
+                    f"the target passes {dd.min():.3g} m from {name} at t = "
                     f"{tt[np.argmin(dd)]:.4g} s: closer than {MIN_CLEARANCE_M:g} m, where the "
                     "forward-scatter model does not hold")
 
@@ -99,6 +108,17 @@ def check_spec(spec: SimSpec):
         raise ValueError(f"fidelity {spec.fidelity!r}: expected one of {', '.join(FIDELITIES)}")
     if not (spec.duration_s > 0 and math.isfinite(spec.duration_s)):
         raise ValueError(f"duration_s {spec.duration_s!r}: expected a positive duration")
+    if not (isinstance(spec.t_int_s, numbers.Real) and math.isfinite(spec.t_int_s)
+            and spec.t_int_s > 0):
+        raise ValueError(f"t_int_s {spec.t_int_s!r}: expected a positive, finite coherent "
+                         "integration time (s)")
+    for c in spec.cn0_dbhz:
+        # (+inf: no noise, as the sample-level synthesiser takes it; NaN had given prompts
+        # that were all NaN, -inf a division by zero's noise)
+        if not (isinstance(c, numbers.Real) and not math.isnan(c)
+                and c >= synth.MIN_CN0_DBHZ):
+            raise ValueError(f"cn0_dbhz {c!r}: expected a number of dB-Hz of at least "
+                             f"{synth.MIN_CN0_DBHZ:g} (+inf: no noise)")
     if spec.duration_s / spec.t_int_s > 1e9:
         raise ValueError(f"duration_s {spec.duration_s!r}: more than 1e9 intervals of "
                          f"{spec.t_int_s!r} s")

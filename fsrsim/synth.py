@@ -530,6 +530,13 @@ def _period_signs(name, blocks, period_signs):
 def _check_blocks(name, code, fs_hz, n_per_block, blocks, rate_cols):
     """The kernels index their code table without bounds checks: refuse what would leave
     it (non-finite parameters, a code rate <= 0, a block longer than a period plus a chip)."""
+    c = np.asarray(code)
+    if c.ndim != 1 or c.size == 0 or not np.all(np.abs(c) == 1):
+        hint = (" (0/1 logic chips: use codes.bipolar, not codes.chips)"
+                if c.size and np.all((c == 0) | (c == 1)) else "")
+        raise ValueError(f"{name}: code must be a 1-D array of +-1 chips{hint}, found "
+                         f"shape {c.shape}" + (f", values {np.unique(c)[:4].tolist()}"
+                                               if c.size else ""))
     b = np.asarray(blocks, np.float64)
     if int(n_per_block) != n_per_block or n_per_block < 1:
         raise ValueError(f"{name}: n_per_block {n_per_block!r}: expected a whole number of "

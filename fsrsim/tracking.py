@@ -68,6 +68,7 @@ to 50 dB-Hz for every noise seed tried; D2 from 35 dB-Hz; see docs/signals.md.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -135,9 +136,26 @@ class TrackResult:
     coherent_ms: int = 1  # blocks per coherent sum in the last stage reached
 
 
+def _check_cn0_args(name, prompt, T_s, M):
+    """The prompt as a 1-D complex array; ValueError naming a NaN sample, a T_s that is not
+    a positive time or an M that is not a whole number >= 2 (-inf dB-Hz, "no signal", or a
+    ZeroDivisionError, had come back instead)."""
+    x = np.asarray(prompt)
+    if x.ndim != 1:
+        raise ValueError(f"{name}: prompt must be 1-D, found shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{name}: prompt holds NaN or infinite samples")
+    if not (isinstance(T_s, numbers.Real) and math.isfinite(T_s) and T_s > 0):
+        raise ValueError(f"{name}: T_s must be a positive time (s), found {T_s!r}")
+    if not (isinstance(M, numbers.Integral) and M >= 2):
+        raise ValueError(f"{name}: M must be a whole number of blocks >= 2, found {M!r}")
+    return x
+
+
 def cn0_nwpr(prompt, T_s, M=20):
     """C/N0 (dB-Hz) by the narrowband-wideband power ratio over windows of M blocks aligned
     with the data bits (each window one bit)."""
+    prompt = _check_cn0_args("cn0_nwpr", prompt, T_s, M)
     n = prompt.size // M
     if n == 0:
         return -np.inf
@@ -158,8 +176,9 @@ def cn0_quadrature(prompt, T_s, M=20):
     sampled code's correlation steps by a sample's share whenever the replica's and the
     signal's code phases straddle a sample instant, which biases the NWPR low by 0.2-0.5 dB
     from 45 dB-Hz up (measured here, 2 and 4 samples per chip)."""
+    prompt = _check_cn0_args("cn0_quadrature", prompt, T_s, M)
     n = prompt.size // M
-    if n == 0 or M < 2:
+    if n == 0:
         return -np.inf
     x = prompt[: n * M].reshape(n, M)
     S = x.sum(axis=1)

@@ -122,8 +122,14 @@ def cmd_montecarlo(args):
     plots.check_figure_path(fig)
     if args.checkpoint is not None:
         ck = args.checkpoint.resolve()
-        for p in (args.output, fig):
-            if ck == Path(p).resolve().parent or ck in Path(p).resolve().parents:
+        for p in (args.output, fig, args.scenario):
+            q = Path(p).resolve()
+            if ck == q:
+                # (the chunks' folder at the output's name: all the trials run, then exit 2
+                # "exists", or the figure's move failed, exit 1, the output left without it)
+                raise cfgmod.ConfigError(f"--checkpoint {args.checkpoint}: the same path as "
+                                         f"{p}; choose another folder")
+            if p is not args.scenario and (ck == q.parent or ck in q.parents):
                 raise cfgmod.ConfigError(f"--checkpoint {args.checkpoint}: the output {p} is "
                                          "inside it (the folder is emptied at the end)")
     if args.level == "signal":
@@ -419,6 +425,10 @@ def _prn_list(text, sig):
     if bad:
         raise cfgmod.ConfigError(f"--prn: {sig.name} has no PRN {bad[0]} (PRNs "
                                  f"{sig.prns[0]}-{sig.prns[-1]})")
+    dup = sorted({p for p in prns if prns.count(p) > 1})
+    if dup:  # (acquire had searched PRN 19 twice and kept a side peak as a second one)
+        raise cfgmod.ConfigError(f"--prn: PRN {', '.join(map(str, dup))} named more than "
+                                 "once")
     return prns
 
 
@@ -1136,7 +1146,7 @@ def build_parser():
     g.set_defaults(func=cmd_config)
 
     i = sub.add_parser("inspect", help="print and validate one of our HDF5 files")
-    i.add_argument("file")
+    i.add_argument("file", type=_path)
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_inspect)
     return p
@@ -1181,6 +1191,12 @@ def _run(args):
         return 2
     except h5io.SchemaError as exc:
         print(f"fsr {args.command}: error: {exc}", file=sys.stderr)
+        return 3
+    except UnicodeDecodeError as exc:
+        # an id, an attribute or a stored text of an input file in bytes that are not
+        # UTF-8 (it had been exit 1, "failed"); the files we write hold UTF-8 only
+        print(f"fsr {args.command}: error: an input file holds text that is not UTF-8 "
+              f"({exc}); docs/FORMAT.md: strings are UTF-8", file=sys.stderr)
         return 3
     except _StdoutClosed:
         # stdout closed by its reader (`| head`) as the result was printed: the command's

@@ -806,6 +806,11 @@ def parse_sweep(text: str):
     """'KEY=V1,V2,...' -> (KEY, [numbers]): integers where written as integers (an integer
     key, e.g. scenario.seed, takes them; a float key takes either), floats otherwise."""
     key, vals = parse_assignment(text)
+    if key.split(".")[0] == "montecarlo":
+        # (the run's own settings: every point ran [montecarlo] trials whatever the values,
+        # exit 0, a sweep that swept nothing)
+        raise ConfigError(f"--sweep {key}: the Monte Carlo's own settings are the run's, "
+                          "not a sweep's (set them with --trials or --set)")
     out = []
     for s in vals.split(","):
         s = s.strip()

@@ -76,7 +76,8 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                 if n_tx == 0 else "no receivers")
         raise h5io.InputError(f"{c['path']}: {what}: nothing to detect")
     t = np.asarray(c["t_s"], float)
-    t_int = float(c["attrs"].get("t_int_s", t[1] - t[0] if t.size > 1 else 1e-3))
+    spacing = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
+    t_int = float(c["attrs"].get("t_int_s", spacing))
     real = not np.iscomplexobj(P)
     ratio = None  # the code taper of the signature's tails, for a signal we know
     name = signal_name(c)
@@ -101,7 +102,10 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
         per = None
         if not amp:
             b = 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
-            per = detection.samples_per_bit(b, t_int)  # (beyond the record: one bit)
+            # samples a bit from the samples' spacing, not from t_int_s (a file decimated
+            # to 2 ms that still said 1 ms had its bits wiped at half their period: six
+            # false detections, hundreds of ms off); beyond the record: one bit
+            per = detection.samples_per_bit(b, spacing)
         kw = dict(p_fa=p_fa, amplitude_only=amp, bit_period=per, return_map=keep_maps,
                   chirp_slope=not constant_speed, code_chip_ratio=ratio, **prior)
         for k in range(n_rx):

@@ -180,7 +180,13 @@ def write_header(f, schema, stage, source="simulation", scenario=None, seed=None
     if parent is not None:
         path, pf, shown = parent  # shown: the path recorded (None: path itself)
         shown = path if shown is None else shown
-        g = prov.create_group(f"parents/{pf.attrs.get('stage', 'parent')}")
+        stage_p = text(pf.attrs.get("stage", "parent"))
+        if not (isinstance(stage_p, str) and stage_p.replace("_", "").isalnum()
+                and stage_p.isascii()):
+            # (a third party's stage of "." had failed the group's creation after all the
+            # work, exit 1; "" or "/" had put the copy at another path)
+            stage_p = "parent"
+        g = prov.create_group(f"parents/{stage_p}")
         if "provenance" in pf:  # a third party's file may carry none
             pf.copy(pf["provenance"], g, name="provenance")
         g.attrs["path"] = str(shown)  # where it lives once the run is complete
@@ -278,6 +284,11 @@ def need(f, name, units=None, shape=None, dtype_kind=None):
     elif np.asarray(data).dtype.kind not in "biufc":
         raise SchemaError(f"{f.filename}:{name} has dtype {np.asarray(data).dtype}, expected "
                           "numbers")
+    elif np.asarray(data).dtype.kind == "c" and units not in (None, "1"):
+        # a quantity with units (times, sigmas, positions) is real: a complex one had been
+        # read with its imaginary part dropped, exit 0 with numpy's ComplexWarning
+        raise SchemaError(f"{f.filename}:{name} has dtype {np.asarray(data).dtype}, expected "
+                          f"real numbers ({units})")
     return data
 
 
@@ -694,7 +705,8 @@ def read_correlations(path):
                  rx_pos_m=need(f, "geometry/rx_pos_m", "m", (n_rx, 3)),
                  valid=(_flags(f, "correlations/valid", (n_tx, n_rx))
                         if "correlations/valid" in f else np.ones((n_tx, n_rx), bool)),
-                 attrs={k: text(f["correlations"].attrs[k]) for k in f["correlations"].attrs})
+                 attrs={k: attr_text(f["correlations"], k, f"{path}:/correlations")
+                        for k in f["correlations"].attrs})
         for name, unit, shape in (("early", "1", (n_tx, n_rx, t.size)),
                                   ("late", "1", (n_tx, n_rx, t.size)),
                                   ("cn0_dbhz", "dB-Hz", (n_tx, n_rx)),

@@ -45,6 +45,9 @@ def reproduce(sc, raw, out_dir, trials, seed, workers=0, overwrite=False, progre
     for n in names:
         if n not in SWEEPS:
             raise ConfigError(f"--only: unknown sweep {n!r}; known: {', '.join(SWEEPS)}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:  # (a name twice had deleted its own outputs in the staged move, exit 0)
+        raise ConfigError(f"--only: {', '.join(dup)} named more than once")
     files = [n + ext for n in names for ext in (".h5", ".png")] + [
         "summary.json", "paper_comparison.md"]
     folders.refuse_existing(out_dir, files, overwrite, inputs=[sc.source])

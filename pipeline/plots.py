@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fsrsim.estimators import DIM
@@ -253,12 +255,19 @@ def _moving_mean(y, m):
 
 def _bit_signs(c, n, y):
     """+-1 per sample: the truth's data bits when present, else sign(Re) per bit period."""
-    t_int = float(c["attrs"].get("t_int_s", 1e-3))
+    t = np.asarray(c["t_s"], float)
+    spacing = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
     bp = float(c["bit_period_s"][n]) if c.get("bit_period_s") is not None else 20e-3
-    per = max(1, int(round(bp / t_int)))
+    if not math.isfinite(bp):
+        bp = 20e-3  # (NaN: unknown, 20 ms, as the detector reads it; it had been exit 1)
+    # samples a bit from the spacing, one bit when it is longer than the record (a period
+    # of 1e6 s had asked for 745 GiB)
+    per = int(min(max(1, round(bp / spacing)), max(y.size, 1)))
     truth = c.get("truth") or {}
-    if "data_bits" in truth:
-        b = np.repeat(truth["data_bits"][n].astype(float), per)[: y.size]
+    bits = truth.get("data_bits")
+    if bits is not None and np.ndim(bits) == 2 and np.issubdtype(np.asarray(bits).dtype,
+                                                                    np.number):
+        b = np.repeat(np.asarray(bits[n], float), per)[: y.size]
         if b.size == y.size:
             return b
     m = np.arange(y.size) // per

@@ -711,3 +711,127 @@ def test_an_empty_path_is_refused(argv, tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert e.value.code == 2 and "an empty path" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def _decimated(f):
+    _retyped(f, "correlations/t_s", f["correlations/t_s"][::2])
+    _retyped(f, "correlations/prompt", f["correlations/prompt"][..., ::2])
+
+
+def test_a_file_whose_t_int_differs_from_its_spacing_is_not_misread(corr_file_2s, tmp_path,
+                                                                    capsys):
+    """A file decimated to 2 ms whose t_int_s still said 1 ms had its bits wiped at half
+    their period: every pair "detected", two that the target never crosses among them,
+    times hundreds of ms off (exit 0). The samples a bit now come from the spacing: no
+    pair the truth leaves uncrossed is detected."""
+    p = _edit_copy(corr_file_2s, tmp_path / "dec.h5", _decimated)
+    out = tmp_path / "d.h5"
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet", "--workers", "1"]) == 0
+    d = h5io.read_detections(out)
+    truth = h5io.read_correlations(p)["truth"]["crossing_time_s"]
+    assert not np.any(d["detected"] & ~np.isfinite(truth)), (d["detected"], truth)
+
+
+@pytest.mark.parametrize("bp", [[0.02, np.nan], [np.nan, 0.02], [0.02, 1e6]])
+def test_replay_and_plot_take_any_bit_period_detect_takes(bp, corr_file_2s, tmp_path,
+                                                          capsys):
+    """A NaN bit period (FORMAT.md: unknown, 20 ms) had failed replay and plot with "cannot
+    convert float NaN to integer", exit 1, after the detection and the estimate; one of
+    1e6 s had asked for 745 GiB. Both run now, as detect does."""
+    p = _edit_copy(corr_file_2s, tmp_path / "bp.h5",
+                   lambda f: _retyped(f, "correlations/bit_period_s", np.array(bp)))
+    assert cli.main(["plot", str(p), "-o", str(tmp_path / "s.png")]) == 0
+    rc = cli.main(["replay", str(p), "--out", str(tmp_path / "R"), "--quiet", "--workers",
+                   "1"])
+    assert rc in (0, 2), capsys.readouterr().err  # (2: too few crossings to estimate)
+    assert "failed" not in capsys.readouterr().err
+
+
+def _ids_not_utf8(f):
+    a = dict(f["geometry/rx_id"].attrs)
+    del f["geometry/rx_id"]
+    f["geometry/rx_id"] = np.array([b"R1", b"R\xe92", b"R3"])
+    f["geometry/rx_id"].attrs.update(a)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (_ids_not_utf8, "not UTF-8"),
+    (lambda f: f.attrs.__setitem__("schema", np.bytes_(b"fsrsim/detections\xff")),
+     "not UTF-8"),
+    (lambda f: _retyped(f, "detections/crossing_time_s",
+                        f["detections/crossing_time_s"][()] + 5j), "expected real numbers"),
+])
+def test_undecodable_text_and_complex_times_in_a_detections_file(edit, words, det_file,
+                                                                 tmp_path, capsys):
+    """Bytes that are not UTF-8 in an id or an attribute had failed with a
+    UnicodeDecodeError (exit 1); complex crossing times had been read with their imaginary
+    part dropped (exit 0). Now exit 3, nothing written."""
+    p = _edit_copy(det_file, tmp_path / "b.h5", edit)
+    out = tmp_path / "e.h5"
+    capsys.readouterr()
+    assert cli.main(["estimate", str(p), "-o", str(out)]) == 3
+    assert words in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("edit, rc", [
+    (lambda f: f["correlations"].attrs.__setitem__(
+        "signal", np.array(["bds-b3i", "x"], dtype=h5py.string_dtype())), 3),
+    (lambda f: f["correlations"].attrs.__setitem__("secondary_code_wiped",
+                                                   np.array([True, False])), 3),
+    (lambda f: f.attrs.__setitem__("stage", "."), 0),
+])
+def test_odd_attributes_of_a_correlations_file(edit, rc, corr_file_2s, tmp_path, capsys):
+    """/correlations attributes holding several values had failed with "unhashable" or
+    "truth value ... ambiguous" (exit 1): now exit 3 naming them. A parent's stage of "."
+    had failed the provenance group's creation after all the work (exit 1): the parent is
+    now filed as "parent"."""
+    p = _edit_copy(corr_file_2s, tmp_path / "a.h5", edit)
+    out = tmp_path / "d.h5"
+    capsys.readouterr()
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet", "--workers", "1"]) == rc
+    err = capsys.readouterr().err
+    if rc:
+        assert "holds 2 values" in err and not out.exists(), err
+    else:
+        with h5py.File(out) as f:
+            assert "parent" in f["provenance/parents"]
+
+
+def test_checkpoint_at_an_outputs_path_is_refused_before_any_work(tmp_path, capsys):
+    """--checkpoint naming the output (or its figure) had run every trial, then exit 2
+    "exists" with the chunks' folder left at the output's name (or exit 1 on the figure's
+    move, the output written without it)."""
+    for ck in ("mc.h5", "mc.png"):
+        rc = cli.main(["montecarlo", str(T3), "-o", str(tmp_path / "mc.h5"), "--trials", "10",
+                       "--workers", "1", "--quiet", "--checkpoint", str(tmp_path / ck)])
+        assert rc == 2 and "the same path as" in capsys.readouterr().err
+        assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["paper-figures", str(T3), "--only", "fig4_height,fig4_height", "--trials", "10"],
+     "fig4_height named more than once"),
+    (["montecarlo", str(T3), "--sweep", "montecarlo.trials=5,7", "--trials", "10"],
+     "the Monte Carlo's own settings"),
+])
+def test_option_values_that_did_nothing_or_deleted_outputs(argv, words, tmp_path, capsys):
+    """--only with a sweep twice had deleted that sweep's files in the staged move (exit 0);
+    --sweep montecarlo.trials ran every point with [montecarlo] trials (exit 0). Both
+    refused, exit 2, nothing written."""
+    out = tmp_path / "o"
+    argv = argv + (["--out", str(out)] if argv[0] == "paper-figures" else ["-o", str(out)])
+    assert cli.main(argv + ["--quiet", "--workers", "1"]) == 2
+    assert words in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_transmitter_at_the_target_is_refused(tmp_path, capsys):
+    """Receivers closer than 10 m to the target were refused, a transmitter there was
+    simulated with a division's warning (exit 0)."""
+    out = tmp_path / "c.h5"
+    rc = cli.main(["simulate", str(T3), "--set", "scenario.duration_s=0.5", "--set",
+                   "transmitter.0.pos_m=[-70.53436751953727, -35.88393490360636, 7000.0]",
+                   "-o", str(out), "--quiet"])
+    assert rc == 2 and "from transmitter 0" in capsys.readouterr().err
+    assert not out.exists()
