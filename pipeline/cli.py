@@ -613,6 +613,8 @@ def cmd_detect(args):
     prior = _check_prior(args)
     _check_outputs(args, [args.output], [args.correlations])
     c = h5io.read_correlations(args.correlations)
+    if args.maps:
+        detstage.check_map_names(c)
     amp = True if args.amplitude_only else None
     det, res = detstage.detect_all(c, args.p_fa, amp, keep_maps=args.maps,
                                    progress=not args.quiet, constant_speed=args.constant_speed,

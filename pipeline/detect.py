@@ -323,6 +323,21 @@ def summary(c, det):
     return dict(crossings=rows)
 
 
+def check_map_names(c):
+    """Refuse (InputError, exit 2) ids whose /maps/<tx>-<rx> names collide ("T-1" with "R"
+    and "T" with "1-R": one map had been lost, the other filed under both pairs, exit 0);
+    checked before any work when the maps are asked for."""
+    seen = {}
+    for n, a in enumerate(c["tx_id"]):
+        for k, b in enumerate(c["rx_id"]):
+            name = f"{a}-{b}"
+            if name in seen:
+                raise h5io.InputError(
+                    f"{c['path']}: pairs {seen[name]} and ({a}, {b}) would both be stored as "
+                    f"/maps/{name} (ids holding '-'); rename the stations or leave out --maps")
+            seen[name] = f"({a}, {b})"
+
+
 def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
           constant_speed=False, parent_shown=None, max_accel_mps2=None, min_speed_mps=None):
     h5io.write_detections(path, det, None, overwrite, source=c.get("source", "correlations"),

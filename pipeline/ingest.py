@@ -86,6 +86,10 @@ def read_stations(path, n_files, signal=None):
     if signal is not None:  # (another constellation's satellites are left alone: a shared
         ids = {sat_id(signal, p) for p in signals.get(signal).prns}  # stations file)
         for i, t in enumerate(tx):
+            if t["id"] != t["id"].strip():  # ("C19 " had matched nothing: its satellite's
+                # position NaN without a word)
+                raise cfgmod.ConfigError(f"{path}: [transmitter {i}] id {t['id']!r} has "
+                                         "leading or trailing spaces")
             if re.fullmatch(PREFIX[signal] + r"\d+", t["id"], re.IGNORECASE) and \
                     t["id"] not in ids:  # (G1, G38, c30; GAL11 is another system's)
                 raise cfgmod.ConfigError(

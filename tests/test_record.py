@@ -152,6 +152,8 @@ def test_ingest_and_detect_recover_the_truth(recorded, capsys):
     assert list(h5io.read_correlations(recorded / "cc.h5")["tx_id"]) == ["G19"]
     for edit, words in (('id = "G1"', "id 'G1' names no gps-l1ca satellite"),
                         ('id = "g019"', "id 'g019' names no gps-l1ca satellite"),
+                        # (a trailing space had matched nothing: G19's position NaN, exit 0)
+                        ('id = "G19 "', "id 'G19 ' has leading or trailing spaces"),
                         ('id = "G19"\nprn = 19', "key 'prn': not used by ingest")):
         st.write_text(text.replace('id = "G19"', edit))
         rc, _, err = run(capsys, "ingest", *args_v, "-o", recorded / "cx.h5")

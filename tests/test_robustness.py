@@ -835,3 +835,19 @@ def test_a_transmitter_at_the_target_is_refused(tmp_path, capsys):
                    "-o", str(out), "--quiet"])
     assert rc == 2 and "from transmitter 0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _colliding_ids(f):
+    for name, ids in (("geometry/tx_id", ["T-1", "T"]), ("geometry/rx_id", ["R", "1-R", "R3"])):
+        _retyped(f, name, np.array(ids, dtype=h5py.string_dtype()))
+
+
+def test_map_names_that_collide_are_refused_before_any_work(corr_file_2s, tmp_path, capsys):
+    """Ids holding '-' ("T-1" with "R", "T" with "1-R") had both been stored as /maps/T-1-R
+    with --maps: one map lost, exit 0. Refused now (exit 2), before any work; without
+    --maps the same file is detected."""
+    p = _edit_copy(corr_file_2s, tmp_path / "ids.h5", _colliding_ids)
+    out = tmp_path / "d.h5"
+    assert cli.main(["detect", str(p), "-o", str(out), "--maps", "--quiet"]) == 2
+    assert "/maps/T-1-R" in capsys.readouterr().err and not out.exists()
+    assert cli.main(["detect", str(p), "-o", str(out), "--quiet", "--workers", "1"]) == 0
