@@ -532,6 +532,9 @@ def cmd_plot(args):
               f"detection map of {c['tx_id'][n]}-{c['rx_id'][k]}: written {args.output}")
         return 0
     if args.kind == "geometry":
+        if args.pair is not None:  # (it had been ignored without a word)
+            raise cfgmod.ConfigError("--pair: the geometry figure draws every pair; give "
+                                     "--pair with --kind signature or tfmap")
         plots.save_atomic(plots.geometry_figure, c, args.output, "")
         what = "scene geometry"
     else:
@@ -848,6 +851,9 @@ def _print(text):
 
 def cmd_config(args):
     if args.keys:  # (--json: the keys as data; it had printed the text table)
+        if args.set:  # (ignored before, without a word)
+            raise cfgmod.ConfigError("--keys lists every key; it takes no --set (give a "
+                                     "SCENARIO without --keys to see it resolved)")
         _emit(args, cfgmod.keys_table(), cfgmod.describe_keys())
         return 0
     if args.scenario is None:

@@ -789,6 +789,8 @@ def parse_assignment(text: str):
     """'KEY=VALUE' -> (KEY, VALUE) with a clear message otherwise."""
     if "=" not in text:
         raise ConfigError(f"expected KEY=VALUE, found {text!r}")
+    if any(ch in text for ch in "\n\r"):  # (the rest after a newline had been dropped)
+        raise ConfigError(f"expected one KEY=VALUE on one line, found {text!r}")
     k, v = text.split("=", 1)
     return k.strip(), v.strip()
 

@@ -430,10 +430,19 @@ DETECTIONS_TRUTH = ("crossing_time_s", "target_pos_m", "target_vel_mps", "target
                     "tx_pos_m", "rx_pos_m")
 
 
-def _checked_truth(f, tr, n_tx, n_rx):
+def _checked_truth(f, tr, n_tx, n_rx, n_t=None):
     """The /truth parts named in tr (each optional), read from f and checked: the crossing
     times (n_tx, n_rx), the true stations, and the target's state all three or none (a
-    part of it is no state: left out)."""
+    part of it is no state: left out); with n_t (a correlations file) also the parts the
+    figures read, the trajectory (n_t, 3), the field (n_tx, n_rx, n_t) and the data bits
+    (n_tx, any), numbers (each malformed one had failed `plot` or `replay` with an
+    IndexError or an AttributeError, exit 1: now exit 3 naming it)."""
+    if n_t is not None:
+        for k, unit, shape in (("trajectory_pos_m", "m", (n_t, 3)),
+                               ("field", "1", (n_tx, n_rx, n_t)),
+                               ("data_bits", "1", (n_tx, None))):
+            if k in tr:
+                tr[k] = need(f, f"truth/{k}", unit, shape)
     for k, unit, shape in (("crossing_time_s", "s", (n_tx, n_rx)),
                            ("tx_pos_m", "m", (n_tx, 3)), ("rx_pos_m", "m", (n_rx, 3))):
         if k in tr:
@@ -499,6 +508,9 @@ def read_detections(path):
                                 n_tx, n_rx)
             d["truth"] = tr or None
         cfg = f.get("provenance/config_toml")
+        if cfg is not None and not isinstance(cfg, h5py.Dataset):
+            raise SchemaError(f"{path}: /provenance/config_toml is a group, expected the "
+                              "scenario's text")
         d["config_toml"] = cfg[()].decode() if cfg is not None and isinstance(
             cfg[()], bytes) else (cfg[()] if cfg is not None else None)
     return d
@@ -726,8 +738,11 @@ def read_correlations(path):
                                  "a station's 1-sigma per axis is finite and 0 or more (m)")
         d["truth"] = None
         if "truth" in f:  # optional; its datasets (a subgroup is not read)
+            if not isinstance(f["truth"], h5py.Group):
+                raise SchemaError(f"{path}: /truth is a dataset, expected a group")
             d["truth"] = _checked_truth(f, {k: v[()] for k, v in f["truth"].items()
-                                            if isinstance(v, h5py.Dataset)}, n_tx, n_rx)
+                                            if isinstance(v, h5py.Dataset)}, n_tx, n_rx,
+                                        t.size)
     check_ids(path, d["tx_id"], d["rx_id"])
     if "bit_period_s" in d:
         bp = np.asarray(d["bit_period_s"], float)

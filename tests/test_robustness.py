@@ -851,3 +851,60 @@ def test_map_names_that_collide_are_refused_before_any_work(corr_file_2s, tmp_pa
     assert cli.main(["detect", str(p), "-o", str(out), "--maps", "--quiet"]) == 2
     assert "/maps/T-1-R" in capsys.readouterr().err and not out.exists()
     assert cli.main(["detect", str(p), "-o", str(out), "--quiet", "--workers", "1"]) == 0
+
+
+def _truth_as_dataset(f):
+    del f["truth"]
+    f.create_dataset("truth", data=1.0)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda f: _retyped(f, "truth/trajectory_pos_m", np.zeros(5)), "truth/trajectory_pos_m"),
+    (lambda f: _retyped(f, "truth/trajectory_pos_m", f["truth/trajectory_pos_m"][:10]),
+     "truth/trajectory_pos_m"),
+    (lambda f: f["truth"].create_dataset("field", data=np.zeros(3, complex)), "truth/field"),
+    (lambda f: _retyped(f, "truth/data_bits", np.array(["a"] * 5, dtype=h5py.string_dtype())),
+     "truth/data_bits"),
+    (_truth_as_dataset, "/truth is a dataset"),
+])
+def test_malformed_optional_truth_of_a_correlations_file(edit, words, corr_file_2s, tmp_path,
+                                                         capsys):
+    """A /truth part of the wrong shape or type (a 1-D trajectory, a short one, a field of
+    3 values, string data bits, /truth a dataset) had failed `fsr plot` and `fsr replay`
+    with an IndexError or AttributeError (exit 1; replay after its detection and estimate):
+    exit 3 naming it, on reading."""
+    p = _edit_copy(corr_file_2s, tmp_path / "t.h5", edit)
+    capsys.readouterr()
+    for argv in (["plot", str(p), "-o", str(tmp_path / "g.png"), "--kind", "geometry"],
+                 ["replay", str(p), "--out", str(tmp_path / "R"), "--quiet"]):
+        assert cli.main(argv) == 3, argv
+        assert words in capsys.readouterr().err
+    assert not (tmp_path / "R").exists() and not (tmp_path / "g.png").exists()
+
+
+def test_a_config_toml_that_is_a_group_is_named(det_file, tmp_path, capsys):
+    """/provenance/config_toml as a group had failed `fsr estimate` with a TypeError."""
+    def edit(f):
+        del f["provenance/config_toml"]
+        f["provenance"].create_group("config_toml")
+    p = _edit_copy(det_file, tmp_path / "c.h5", edit)
+    capsys.readouterr()
+    assert cli.main(["estimate", str(p), "-o", str(tmp_path / "e.h5")]) == 3
+    assert "config_toml is a group" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["config", str(T3), "--set", "scenario.duration_s=2.0\ntarget = 5"], "on one line"),
+    (["config", "--keys", "--set", "bogus.key=1"], "takes no --set"),
+    (["plot", "CORR", "-o", "OUT", "--kind", "geometry", "--pair", "NO,SUCH"],
+     "the geometry figure draws every pair"),
+])
+def test_options_that_were_silently_ignored(argv, words, corr_file, tmp_path, capsys):
+    """A --set value with a newline had lost the rest of it; --set beside --keys and --pair
+    beside --kind geometry had been ignored (exit 0 each). Refused, exit 2."""
+    argv = [str(corr_file) if a == "CORR" else str(tmp_path / "g.png") if a == "OUT" else a
+            for a in argv]
+    capsys.readouterr()
+    assert cli.main(argv) == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / "g.png").exists()
