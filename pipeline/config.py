@@ -645,6 +645,10 @@ def _set_raw(raw: dict, key: str, value):
             else:
                 raise ConfigError(f"override '{key}': unknown table '{p}'")
         node = node[p]
+    if isinstance(node, list) and not all(isinstance(e, dict) for e in node):
+        # (a vector value, not an array of tables: the hint had been a meaningless key)
+        raise ConfigError(f"override '{key}': '{'.'.join(parts[:-1])}' is a vector; set it "
+                          f"whole, e.g. {'.'.join(parts[:-1])}=[x, y, z]")
     if isinstance(node, list):
         raise ConfigError(f"override '{key}': name an element, e.g. '{parts[0]}.0.{parts[-1]}'")
     if not isinstance(node, dict):

@@ -230,6 +230,20 @@ def test_a_bad_sweep_key_is_named_as_the_sweeps():
                         raw, ("errors.crossing_time_s", [1e-4, 2e-4]))
 
 
+def test_an_element_of_a_vector_names_the_vector():
+    """--set transmitter.0.pos_m.0=5 had suggested the meaningless key 'transmitter.0.0';
+    the message now says the vector is set whole (an array of tables still asks for an
+    element)."""
+    from pipeline.config import ConfigError, load
+
+    src = SCENARIOS / "paper_table3.toml"
+    with pytest.raises(ConfigError, match=r"'transmitter\.0\.pos_m' is a vector; set it "
+                                          r"whole, e\.g\. transmitter\.0\.pos_m=\[x, y, z\]"):
+        load(src, [("transmitter.0.pos_m.0", "5")])
+    with pytest.raises(ConfigError, match=r"name an element, e\.g\. 'transmitter\.0\.pos_m'"):
+        load(src, [("transmitter.pos_m", "5")])
+
+
 def test_sweep_value_twice_and_a_string_in_a_vector_are_named():
     """--sweep with a value twice is refused (a point run twice is a typo, as on boundmap's
     axes), and a vector holding a string shows its elements ("array of 3" alone had hidden
