@@ -716,6 +716,9 @@ def test_an_empty_path_is_refused(argv, tmp_path, capsys, monkeypatch):
 def _decimated(f):
     _retyped(f, "correlations/t_s", f["correlations/t_s"][::2])
     _retyped(f, "correlations/prompt", f["correlations/prompt"][..., ::2])
+    for k in ("truth/trajectory_pos_m", "truth/field"):  # (the truth at t_s, FORMAT.md)
+        if k in f:
+            _retyped(f, k, f[k][::2] if k.endswith("pos_m") else f[k][..., ::2])
 
 
 def test_a_file_whose_t_int_differs_from_its_spacing_is_not_misread(corr_file_2s, tmp_path,
