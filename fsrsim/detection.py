@@ -148,7 +148,7 @@ def planform_field(t_s, t0_s, rects, wavelength_m, d_m, v_mps, miss_m=0.0, accel
     Returns (n,) complex128.
     """
     for name, v in (("wavelength_m", wavelength_m), ("d_m", d_m)):
-        if not (_real(v) and math.isfinite(float(v)) and float(v) > 0.0):
+        if not _positive(v):
             raise ValueError(f"planform_field: {name} must be a finite length > 0 (m), got "
                              f"{v!r}")
     t = np.asarray(t_s, float)
@@ -614,12 +614,11 @@ def crossing_time_crlb(s_model, t_s, cn0_dbhz, t_int_s, t0_s=0.0, amplitude_only
         raise ValueError("t_s must be a 1-D finite array of at least 2 sample times")
     if not np.all(np.isfinite(np.asarray(cn0_dbhz, float))):
         raise ValueError(f"cn0_dbhz must be finite (dB-Hz), got {cn0_dbhz!r}")
-    if not (_real(t_int_s) and math.isfinite(float(t_int_s)) and float(t_int_s) > 0.0):
+    if not _positive(t_int_s):
         raise ValueError(f"t_int_s must be a finite time > 0 (s), got {t_int_s!r}")
     if not (_real(t0_s) and math.isfinite(float(t0_s))):
         raise ValueError(f"t0_s must be a finite time (s), got {t0_s!r}")
-    if direct_degree is not None and not (_real(direct_degree) and int(direct_degree)
-                                          == direct_degree and direct_degree >= 0):
+    if direct_degree is not None and not _whole(direct_degree, 0):
         raise ValueError(f"direct_degree must be None or a whole number >= 0, got "
                          f"{direct_degree!r}")
     if window_s is None:
@@ -691,7 +690,7 @@ def samples_per_bit(bit_period_s, t_int_s):
     """Prompt samples per data bit for ``wipe_bits``, or None when a sample spans a whole
     bit or more (nothing to wipe)."""
     for name, v in (("bit_period_s", bit_period_s), ("t_int_s", t_int_s)):
-        if not (_real(v) and math.isfinite(float(v)) and float(v) > 0.0):
+        if not _positive(v):
             raise ValueError(f"samples_per_bit: {name} must be a finite time > 0 (s), got "
                              f"{v!r}")
     per = int(round(bit_period_s / t_int_s))
@@ -785,7 +784,7 @@ def wipe_bits(prompt, bit_period=20, secondary=None, smooth_bits=5):
     y = _check_prompt_complex(prompt)
     if y.size == 0:
         raise ValueError("prompt is empty")
-    if not (_real(bit_period) and float(bit_period) == int(bit_period) and bit_period >= 1):
+    if not _whole(bit_period, 1):
         raise ValueError(f"bit_period must be a whole number of samples >= 1, got "
                          f"{bit_period!r}")
     P = int(bit_period)
@@ -827,7 +826,7 @@ def max_cell_p_value(statistic, n_cells):
     returned instead (until session 13 wherever the first term exceeded 1/2: at p_fa 0.5 the
     threshold was then 0.77 for M = 2, 0.60 for M = 5).
     """
-    if not (_real(n_cells) and float(n_cells) == int(n_cells) and n_cells >= 1):
+    if not _whole(n_cells, 1):
         raise ValueError(f"n_cells must be a whole number >= 1, got {n_cells!r}")
     if not _real(statistic) or math.isnan(float(statistic)):
         raise ValueError(f"statistic must be a number, got {statistic!r}")
@@ -859,7 +858,7 @@ def max_cell_threshold(p_fa, n_cells):
     exponential cells; `max_cell_p_value`). p_fa in (0, 0.5]."""
     if not 0.0 < p_fa <= 0.5:
         raise ValueError(f"p_fa must be in (0, 0.5], got {p_fa}")
-    if not (_real(n_cells) and float(n_cells) == int(n_cells) and n_cells >= 2):
+    if not _whole(n_cells, 2):
         # (one cell: max / mean is 1 whatever the data)
         raise ValueError(f"n_cells must be a whole number >= 2, got {n_cells!r}")
     M = int(n_cells)
@@ -922,7 +921,7 @@ def detection_probability(t_s, signal, t_int_s, cn0_dbhz, p_fa=1e-3, amplitude_o
     cn0 = np.asarray(cn0_dbhz, float)
     if not np.all(np.isfinite(cn0)):
         raise ValueError(f"cn0_dbhz must be finite, got {cn0_dbhz!r}")
-    if not (_real(dc_degree) and float(dc_degree) == int(dc_degree) and dc_degree >= 0):
+    if not _whole(dc_degree, 0):
         raise ValueError(f"dc_degree must be a whole number >= 0 (as detect's), got "
                          f"{dc_degree!r}")
     real = bool(amplitude_only)
@@ -2730,6 +2729,16 @@ def _real(v):
     if isinstance(v, np.ndarray) and v.ndim == 0:
         return v.dtype.kind in "iuf"
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _positive(v):
+    """A finite real number > 0 (`_real`)."""
+    return _real(v) and math.isfinite(float(v)) and float(v) > 0.0
+
+
+def _whole(v, least):
+    """A real number that is a whole number >= least (`_real`; NaN is not)."""
+    return _real(v) and math.isfinite(float(v)) and float(v) == int(v) and v >= least
 
 
 def _check_parameters(p_fa, window_s, fit_half_window_s, speed_range_mps, distance_range_m,

@@ -76,7 +76,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
                 if n_tx == 0 else "no receivers")
         raise h5io.InputError(f"{c['path']}: {what}: nothing to detect")
     t = np.asarray(c["t_s"], float)
-    spacing = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
+    spacing = h5io.spacing_s(t)
     t_int = float(c["attrs"].get("t_int_s", spacing))
     real = not np.iscomplexobj(P)
     ratio = None  # the code taper of the signature's tails, for a signal we know

@@ -646,6 +646,13 @@ TRUTH_FIELDS = {
 PAIR_AXIS_TOL = 0.25  # a pair's centres within this many intervals of their line
 
 
+def spacing_s(t_s):
+    """The mean spacing (s) of a time axis, end to end (1 ms for fewer than 2 samples): the
+    samples a data bit spans follow from it, not from the t_int_s attribute."""
+    t = np.asarray(t_s, float)
+    return float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
+
+
 def pair_line(t_pair):
     """The least-squares line a + b m through one pair's interval centres (n_t,): the
     uniform axis the detector runs on (a channel's blocks, cut at its code epochs, lie on

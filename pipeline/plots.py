@@ -255,8 +255,9 @@ def _moving_mean(y, m):
 
 def _bit_signs(c, n, y):
     """+-1 per sample: the truth's data bits when present, else sign(Re) per bit period."""
-    t = np.asarray(c["t_s"], float)
-    spacing = float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
+    from .h5io import spacing_s
+
+    spacing = spacing_s(c["t_s"])
     bp = float(c["bit_period_s"][n]) if c.get("bit_period_s") is not None else 20e-3
     if not math.isfinite(bp):
         bp = 20e-3  # (NaN: unknown, 20 ms, as the detector reads it; it had been exit 1)
