@@ -161,16 +161,19 @@ def check_methods(net, tr, err, methods, model):
     cr0 = perturbed(net, tr, err, *(np.zeros_like(z) for z in draws(0, 0, 1, n_tx, n_rx)))
     ok, refused = [], {}
     for m in methods:
-        try:
-            estimate(cr, m, model, covariance=False)
-        except GeometryError as exc:
-            refused[m] = str(exc)
-            continue
+        # the true geometry first (one trial, cheap): where it is degenerate the batch of
+        # draws is not worth fitting (mlplane had polished the 42 nearly degenerate draws of
+        # two satellites at one position for 60 s before the truth refused it at once)
         try:
             estimate(cr0, m, model, covariance=False)
-            ok.append(m)
         except GeometryError as exc:
             refused[m] = f"on the true stations and crossing times: {exc}"
+            continue
+        try:
+            estimate(cr, m, model, covariance=False)
+            ok.append(m)
+        except GeometryError as exc:
+            refused[m] = str(exc)
     return ok, refused
 
 
