@@ -74,8 +74,9 @@ MIN_CLEARANCE_M = 10.0  # the target's reference point from any receiver, over t
 
 def check_clearance(sc, duration_s, n_grid=20001):
     """Refuse (SceneError) a target whose reference point comes within MIN_CLEARANCE_M of
-    a receiver or a transmitter during [0, duration_s]: the shadow's screen at the antenna is outside the
-    model (at 1 mm the field's quadrature had run for good, beyond SIGTERM's reach)."""
+    a receiver or a transmitter during [0, duration_s]: the shadow's screen at the antenna
+    is outside the model (at 1 mm the field's quadrature had run for good, beyond
+    SIGTERM's reach)."""
     t = np.linspace(0.0, float(duration_s), int(n_grid))
     P, V = sc.trajectory(t)
     # the stations: the receivers (fixed) and the transmitters (moving; one at the target

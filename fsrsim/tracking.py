@@ -137,7 +137,7 @@ class TrackResult:
 
 
 def _check_cn0_args(name, prompt, T_s, M):
-    """The prompt as a 1-D complex array; ValueError naming a NaN sample, a T_s that is not
+    """The prompt as a 1-D array; ValueError naming a NaN sample, a T_s that is not
     a positive time or an M that is not a whole number >= 2 (-inf dB-Hz, "no signal", or a
     ZeroDivisionError, had come back instead)."""
     x = np.asarray(prompt)

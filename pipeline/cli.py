@@ -123,13 +123,13 @@ def cmd_montecarlo(args):
     if args.checkpoint is not None:
         ck = args.checkpoint.resolve()
         for p in (args.output, fig, args.scenario):
-            q = Path(p).resolve()
-            if ck == q:
+            if ck == Path(p).resolve():
                 # (the chunks' folder at the output's name: all the trials run, then exit 2
                 # "exists", or the figure's move failed, exit 1, the output left without it)
                 raise cfgmod.ConfigError(f"--checkpoint {args.checkpoint}: the same path as "
                                          f"{p}; choose another folder")
-            if p is not args.scenario and (ck == q.parent or ck in q.parents):
+        for p in (args.output, fig):
+            if ck in Path(p).resolve().parents:
                 raise cfgmod.ConfigError(f"--checkpoint {args.checkpoint}: the output {p} is "
                                          "inside it (the folder is emptied at the end)")
     if args.level == "signal":

@@ -85,7 +85,6 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     if name in signals.SIGNALS:
         ratio = signals.get(name).code_carrier_ratio
     amp = real if amplitude_only is None else bool(amplitude_only)
-    bp = c.get("bit_period_s")
     shape = (n_tx, n_rx)
     out = dict(crossing_time_s=np.full(shape, np.nan), crossing_time_sigma_s=np.full(shape, np.nan),
                detected=np.zeros(shape, bool), chirp_rate_hzps=np.full(shape, np.nan),
@@ -101,7 +100,7 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     for n in range(n_tx):
         per = None
         if not amp:
-            b = 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
+            b = h5io.bit_period_s(c, n)
             # samples a bit from the samples' spacing, not from t_int_s (a file decimated
             # to 2 ms that still said 1 ms had its bits wiped at half their period: six
             # false detections, hundreds of ms off); beyond the record: one bit
@@ -323,6 +322,11 @@ def summary(c, det):
     return dict(crossings=rows)
 
 
+def map_name(tx_id, rx_id):
+    """The /maps group of a pair."""
+    return f"{tx_id}-{rx_id}"
+
+
 def check_map_names(c):
     """Refuse (InputError, exit 2) ids whose /maps/<tx>-<rx> names collide ("T-1" with "R"
     and "T" with "1-R": one map had been lost, the other filed under both pairs, exit 0);
@@ -330,7 +334,7 @@ def check_map_names(c):
     seen = {}
     for n, a in enumerate(c["tx_id"]):
         for k, b in enumerate(c["rx_id"]):
-            name = f"{a}-{b}"
+            name = map_name(a, b)
             if name in seen:
                 raise h5io.InputError(
                     f"{c['path']}: pairs {seen[name]} and ({a}, {b}) would both be stored as "
@@ -352,6 +356,6 @@ def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
                                     ambiguity_index=det["ambiguity_index"],
                                     side_minima_weight=det["side_minima_weight"],
                                     accel_at_limit=det["accel_at_limit"]),
-                          maps={f"{c['tx_id'][n]}-{c['rx_id'][k]}": r.tf_map
+                          maps={map_name(c["tx_id"][n], c["rx_id"][k]): r.tf_map
                                 for (n, k), r in results.items()
                                 if keep_maps and getattr(r, "tf_map", None) is not None})

@@ -653,6 +653,13 @@ def spacing_s(t_s):
     return float((t[-1] - t[0]) / (t.size - 1)) if t.size > 1 else 1e-3
 
 
+def bit_period_s(c, n):
+    """Transmitter n's data-bit period (s) of a correlations dict: /correlations/bit_period_s,
+    20 ms where the dataset is absent or the entry NaN (docs/FORMAT.md)."""
+    bp = c.get("bit_period_s")
+    return 20e-3 if bp is None or not math.isfinite(float(bp[n])) else float(bp[n])
+
+
 def pair_line(t_pair):
     """The least-squares line a + b m through one pair's interval centres (n_t,): the
     uniform axis the detector runs on (a channel's blocks, cut at its code epochs, lie on

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from fsrsim.estimators import DIM
@@ -255,20 +253,15 @@ def _moving_mean(y, m):
 
 def _bit_signs(c, n, y):
     """+-1 per sample: the truth's data bits when present, else sign(Re) per bit period."""
-    from .h5io import spacing_s
+    from .h5io import bit_period_s, spacing_s
 
-    spacing = spacing_s(c["t_s"])
-    bp = float(c["bit_period_s"][n]) if c.get("bit_period_s") is not None else 20e-3
-    if not math.isfinite(bp):
-        bp = 20e-3  # (NaN: unknown, 20 ms, as the detector reads it; it had been exit 1)
-    # samples a bit from the spacing, one bit when it is longer than the record (a period
-    # of 1e6 s had asked for 745 GiB)
-    per = int(min(max(1, round(bp / spacing)), max(y.size, 1)))
+    # the period as the detector reads it (NaN: 20 ms; it had been exit 1), in samples of
+    # the spacing, one bit when it is longer than the record (a period of 1e6 s had asked
+    # for 745 GiB)
+    per = int(min(max(1, round(bit_period_s(c, n) / spacing_s(c["t_s"]))), max(y.size, 1)))
     truth = c.get("truth") or {}
-    bits = truth.get("data_bits")
-    if bits is not None and np.ndim(bits) == 2 and np.issubdtype(np.asarray(bits).dtype,
-                                                                    np.number):
-        b = np.repeat(np.asarray(bits[n], float), per)[: y.size]
+    if "data_bits" in truth:  # ((n_tx, any) numbers: `h5io.read_correlations` checks it)
+        b = np.repeat(np.asarray(truth["data_bits"][n], float), per)[: y.size]
         if b.size == y.size:
             return b
     m = np.arange(y.size) // per
