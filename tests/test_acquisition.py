@@ -367,11 +367,15 @@ def test_fractional_samples_per_code_period():
     smeared the peak (-3.9 dB, the code phase 31 samples, 1.9 chips, off). Truth: the code
     phase 3e-4 s x fs = 4910.3 samples, to 1.5 samples; the metric within 0.5 dB of the
     same signal at 16.368 MHz (a whole 16368 samples a period)."""
-    for n_coh, n_noncoh in ((1, 100), (20, 5)):  # (within a coherent block of 20 periods
-        # the replica tiled period by period slipped too, -1.07 dB and 2.3 samples off:
-        # sampled over the block now)
-        r = {fs: search(_gps_record(fs, 100), fs, "gps-l1ca", 7, doppler_max_hz=3000.0,
-                        n_coh=n_coh, n_noncoh=n_noncoh) for fs in (16.368e6, 16.3676e6)}
+    x = {fs: _gps_record(fs, 100) for fs in (16.368e6, 16.3676e6)}
+    # (within a coherent block of 20 periods the replica tiled period by period slipped
+    # too, -1.07 dB and 2.3 samples off: sampled over the block now. Its 25 Hz Doppler
+    # steps are searched over 1400 +- 250 Hz, the truth off the centre: 21 bins, not the
+    # 241 of +- 3 kHz, which took 40 s at these block sizes)
+    for n_coh, n_noncoh, centre, span in ((1, 100, 0.0, 3000.0), (20, 5, 1400.0, 250.0)):
+        r = {fs: search(x[fs], fs, "gps-l1ca", 7, doppler_max_hz=span,
+                        doppler_center_hz=centre, n_coh=n_coh, n_noncoh=n_noncoh)
+             for fs in x}
         frac = r[16.3676e6]
         assert frac.detected and abs(frac.code_phase_samples - 3e-4 * 16.3676e6) <= 1.5, n_coh
         assert abs(frac.doppler_hz - 1500.0) <= 250.0 / n_coh

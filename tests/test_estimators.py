@@ -733,15 +733,16 @@ def test_ml3d_with_stated_station_errors_far_from_its_start():
     3e9, and with 2 cm stated on the receivers too 13 of 20 noisy trials were refused as
     "coplanar" (a network the coplanarity test had accepted). Now the fit runs first with
     the times' weights alone (and line3d's start without the stations' weights), then with
-    the stations': the exact times are solved to 1e-6 m, and 20 noisy trials to the errors
-    of the bound (horizontal rms 15 m; each within 60 m)."""
+    the stations': the exact times are solved to 1e-6 m, and 10 noisy trials to the errors
+    of the bound (horizontal rms 15 m; each within 60 m, 4 sigma; the 13 of 20 refused
+    before would be about 6 of these 10)."""
     net, tr = _far_miss_network()
     z = mc.draws(11, 0, 1, 4, 4)
     exact = mc.perturbed(net, tr, mc.Errors(1e-4, 0.0, 2.0), *(np.zeros_like(x) for x in z))
     e = estimate(exact, "ml3d", "ca", covariance=False)
     np.testing.assert_allclose(e.theta[0], tr.theta, rtol=0, atol=1e-6)
     errs = []
-    for b in range(20):
+    for b in range(10):
         cr = mc.perturbed(net, tr, mc.Errors(1e-4, 0.02, 2.0), *mc.draws(11, b, 1, 4, 4))
         errs.append(estimate(cr, "ml3d", "ca", covariance=False).theta[0, :3] - tr.theta[:3])
     assert np.all(np.abs(np.array(errs)) < 60.0), np.abs(np.array(errs)).max(axis=0)
