@@ -1616,6 +1616,11 @@ SPEED_RANGE_MPS = (30.0, 350.0)
 # the stated limit on |acc / v| (1/s) of `detect`'s max_accel_mps2 (inf: none): the slope's
 # fits, walks and scans keep |beta| <= alpha g_max / 2
 _ACCEL_RATIO = contextvars.ContextVar("fsrsim_detection_accel_ratio", default=math.inf)
+# `detect`'s hypothesis box on |acc / v| (1/s) without a stated prior: the acceleration
+# scan's own range (PAIR_SCAN_CLEAR's 0.2 / s: 40 m/s^2 at 200 m/s, 70 at 350). A search
+# that ends outside it (the faint plate's fits at 0.2 to 0.9 / s, 40 to 180 m/s^2 on a
+# target at constant speed) is re-run held to it (session 19, docs/detection.md "Method")
+ACCEL_BOX_PER_S = 0.2
 
 
 def code_taper(x, kappa):
@@ -2781,7 +2786,8 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
            distance_range_m=(1e3, 3e4), fit_half_window_s=2.0, direct_degree=2,
            max_terms=2, model_select_chi2=25.0, ridge_min_z=8.0, ridge_weak_z=2.5,
            estimate=True, return_map=False, chirp_slope=True,
-           code_chip_ratio=None, max_accel_mps2=None) -> Detection:
+           code_chip_ratio=None, max_accel_mps2=None,
+           accel_box_per_s=ACCEL_BOX_PER_S) -> Detection:
     """Detect a baseline crossing in one channel's prompt and estimate its time.
 
     t_s: (n,) float, s, uniform and increasing (spacing dt, normally T_int). prompt: (n,)
@@ -2815,6 +2821,12 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     chirp_rate_range_hzps is given; a target faster than it may accelerate up to
     max_accel_mps2 v / speed_range_mps[0]). Needs chirp_slope=True. A fit that ends on the
     limit says so (accel_at_limit).
+    accel_box_per_s: without max_accel_mps2, the hypothesis space's |acc / v| (1/s; the
+    acceleration scan's range, 0.2 / s by default; None: none). The search runs free of it;
+    where its solution ends outside it (a faint signature's fit at an acceleration no
+    scan tried), the detection is re-run held to it, as by a max_accel_mps2 of the same
+    |acc / v|, and a fit that then ends on it says so (accel_at_limit). Inside it the
+    result is the free search's, bit for bit.
 
     Returns a `Detection`; a channel without a significant signature gives detected=False and
     NaN time (never an exception). Raises ValueError naming the problem for bad input
@@ -2829,18 +2841,33 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
     if max_accel_mps2 is not None and not chirp_slope:
         raise ValueError("max_accel_mps2 limits the fitted acceleration: it needs "
                          "chirp_slope=True")
+    if accel_box_per_s is not None and not (_real(accel_box_per_s)
+                                            and float(accel_box_per_s) > 0.0
+                                            and not math.isnan(float(accel_box_per_s))):
+        raise ValueError(f"accel_box_per_s must be a number > 0 (1/s) or None, got "
+                         f"{accel_box_per_s!r}")
     g_max = accel_over_v_limit(max_accel_mps2, speed_range_mps)
+    box = (float(accel_box_per_s) if accel_box_per_s is not None and max_accel_mps2 is None
+           and chirp_slope and estimate else math.inf)
     token = _TAPER_KAPPA.set(0.0 if code_chip_ratio is None else 0.25 * float(code_chip_ratio))
     token_g = _ACCEL_RATIO.set(g_max)
     try:
-        return _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only,
-                       bit_period=bit_period, secondary=secondary, window_s=window_s,
-                       dc_degree=dc_degree, chirp_rate_range_hzps=chirp_rate_range_hzps,
-                       speed_range_mps=speed_range_mps, distance_range_m=distance_range_m,
-                       fit_half_window_s=fit_half_window_s, direct_degree=direct_degree,
-                       max_terms=max_terms, model_select_chi2=model_select_chi2,
-                       ridge_min_z=ridge_min_z, ridge_weak_z=ridge_weak_z,
-                       estimate=estimate, return_map=return_map, chirp_slope=chirp_slope)
+        def run():
+            return _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only,
+                           bit_period=bit_period, secondary=secondary, window_s=window_s,
+                           dc_degree=dc_degree, chirp_rate_range_hzps=chirp_rate_range_hzps,
+                           speed_range_mps=speed_range_mps,
+                           distance_range_m=distance_range_m,
+                           fit_half_window_s=fit_half_window_s, direct_degree=direct_degree,
+                           max_terms=max_terms, model_select_chi2=model_select_chi2,
+                           ridge_min_z=ridge_min_z, ridge_weak_z=ridge_weak_z,
+                           estimate=estimate, return_map=return_map,
+                           chirp_slope=chirp_slope)
+        det = run()
+        if det.detected and abs(det.accel_over_v_per_s) > box:
+            _ACCEL_RATIO.set(box)  # (reset with token_g below)
+            det = run()
+        return det
     finally:
         _ACCEL_RATIO.reset(token_g)
         _TAPER_KAPPA.reset(token)

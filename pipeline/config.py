@@ -696,7 +696,7 @@ def with_overrides_raw(raw, src, text, overrides, last_from_sweep=False) -> Scen
     original = raw
     raw = copy.deepcopy(raw)
     derived = []
-    for key, value in overrides:
+    for i, (key, value) in enumerate(overrides):
         if key in DERIVED_KEYS:
             derived.append((key, value))
         else:
@@ -704,7 +704,13 @@ def with_overrides_raw(raw, src, text, overrides, last_from_sweep=False) -> Scen
                 # a named planform given on the command line replaces the file's parts
                 # (there was no way to switch a file of [[target.part]] tables to one)
                 raw["target"].pop("part", None)
-            _set_raw(raw, key, parse_value(value, key) if isinstance(value, str) else value)
+            try:
+                _set_raw(raw, key, parse_value(value, key) if isinstance(value, str)
+                         else value)
+            except ConfigError as exc:
+                if last_from_sweep and i == len(overrides) - 1:  # (an unknown table too)
+                    raise ConfigError(f"{exc} (from --sweep {key})") from None
+                raise
     try:
         sc = from_dict(raw, src, text, overrides)
     except ConfigError as exc:

@@ -134,7 +134,8 @@ def write(path, sc, out, overwrite=False):
                                      f"{out['pair']['rx']}", window_s=out["window_s"],
                                      amplitude_only=out["amplitude_only"],
                                      **prior_attrs(out.get("max_accel_mps2"),
-                                                   out.get("min_speed_mps"))))
+                                                   out.get("min_speed_mps"),
+                                                   out.get("bound_nuisance") == [])))
         g = f.create_group("crlb")
         pts = out["points"]
 

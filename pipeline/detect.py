@@ -162,10 +162,14 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
     return det, results
 
 
-def prior_attrs(max_accel_mps2=None, min_speed_mps=None):
-    """The stated prior as provenance attributes (NaN: none stated)."""
+def prior_attrs(max_accel_mps2=None, min_speed_mps=None, constant_speed=False):
+    """The stated prior as provenance attributes (NaN: none stated), and the detector's
+    hypothesis box on |acc / v| (1/s) that holds without a stated acceleration (NaN with
+    one, where the stated limit governs, and at constant speed, where none is fitted)."""
+    box = max_accel_mps2 is None and not constant_speed
     return dict(max_accel_mps2=math.nan if max_accel_mps2 is None else float(max_accel_mps2),
-                min_speed_mps=math.nan if min_speed_mps is None else float(min_speed_mps))
+                min_speed_mps=math.nan if min_speed_mps is None else float(min_speed_mps),
+                accel_box_per_s=detection.ACCEL_BOX_PER_S if box else math.nan)
 
 
 def truth_of(c):
@@ -350,7 +354,8 @@ def write(path, c, det, results, p_fa, overwrite=False, keep_maps=False,
                           extra=dict(p_fa=p_fa, maps=keep_maps,
                                      model="constant speed" if constant_speed
                                      else "along-track acceleration fitted",
-                                     **prior_attrs(max_accel_mps2, min_speed_mps)),
+                                     **prior_attrs(max_accel_mps2, min_speed_mps,
+                                                   constant_speed)),
                           more=dict(p_value=det["p_value"], statistic=det["statistic"],
                                     threshold=det["threshold"],
                                     ambiguity_index=det["ambiguity_index"],

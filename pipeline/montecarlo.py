@@ -251,7 +251,7 @@ def run_signal(base: Scenario, raw: dict, trials: int, seed: int, sweep=None, me
     out["signal"] = dict(detected_time_s=det_t, detected_sigma_s=det_s, true_time_s=tc,
                          pd=pd, bias_s=bias, rmse_s=rmse, mean_sigma_s=msig,
                          sigma_missing=nmiss, p_fa=p_fa, max_accel_mps2=max_accel_mps2,
-                         min_speed_mps=min_speed_mps)
+                         min_speed_mps=min_speed_mps, constant_speed=bool(constant_speed))
     out["summary"]["level"] = "signal"
     out["summary"]["detection"] = [
         dict(value=_v(out, i), pairs=[dict(tx=base.tx_id[a], rx=base.rx_id[b],
@@ -542,7 +542,8 @@ def write(path, out, base: Scenario, overwrite=False, store_trials=True):
             s = out["signal"]
             sg.attrs["p_fa"] = s["p_fa"]
             # the stated prior (NaN: none)
-            sg.attrs.update(prior_attrs(s.get("max_accel_mps2"), s.get("min_speed_mps")))
+            sg.attrs.update(prior_attrs(s.get("max_accel_mps2"), s.get("min_speed_mps"),
+                                        s.get("constant_speed", False)))
             sg.attrs["fidelity"] = "correlator"
             for name, units, desc, dims in (
                     ("detected_time_s", "s", "detected crossing time of every trial; NaN "

@@ -85,6 +85,18 @@ def _record_detect_calls(monkeypatch):
     return calls
 
 
+def test_the_files_record_the_acceleration_box_in_force():
+    """`accel_box_per_s` (provenance of detections, crlb and signal-level Monte Carlo files):
+    the detector's own 0.2 / s without a stated acceleration; NaN under a stated one (which
+    governs) and at constant speed (no acceleration fitted)."""
+    from pipeline.detect import prior_attrs
+
+    assert prior_attrs()["accel_box_per_s"] == 0.2
+    assert prior_attrs(min_speed_mps=150.0)["accel_box_per_s"] == 0.2
+    assert np.isnan(prior_attrs(3.0)["accel_box_per_s"])
+    assert np.isnan(prior_attrs(constant_speed=True)["accel_box_per_s"])
+
+
 def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
     """--max-accel / --min-speed reach the detector of fsr detect, crlb, replay and run, and
     their files; bad values exit 2 naming the option, before anything is written."""
@@ -114,6 +126,8 @@ def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
     with h5py.File(d) as f:
         assert f["provenance"].attrs["max_accel_mps2"] == 3.0
         assert f["provenance"].attrs["min_speed_mps"] == 150.0
+        # (the stated limit governs: the detector's own box is not applied, NaN)
+        assert np.isnan(f["provenance"].attrs["accel_box_per_s"])
         assert not f["detections/accel_at_limit"][0, 0]
     # a limit of 0 holds the fit at constant speed: on the limit, and said so
     rc, out, err = run(capsys, "detect", c, "-o", tmp_path / "d2.h5", "--json", "--quiet",
@@ -125,6 +139,7 @@ def test_detect_with_a_stated_prior(tmp_path, capsys, monkeypatch):
     assert rc == 0 and calls and all("max_accel_mps2" not in k for k in calls)
     with h5py.File(tmp_path / "d0.h5") as f:
         assert np.isnan(f["provenance"].attrs["max_accel_mps2"])
+        assert f["provenance"].attrs["accel_box_per_s"] == 0.2  # (the detector's own box)
     calls.clear()
     o = tmp_path / "crlb.h5"
     rc, out, err = run(capsys, "crlb", BENCH, "--cn0", "50", "--trials", "2", "-o", o,

@@ -225,6 +225,9 @@ def test_a_bad_sweep_key_is_named_as_the_sweeps():
     with pytest.raises(ConfigError, match=r"unknown key 'bogus'.*from --sweep errors\.bogus: "
                        r"the scenario without it is valid"):
         sweep_scenarios(base, raw, ("errors.bogus", [1.0, 2.0]))
+    # an unknown table too (it had said only "override 'nope.key': unknown table 'nope'")
+    with pytest.raises(ConfigError, match=r"unknown table 'nope' \(from --sweep nope\.key\)"):
+        sweep_scenarios(base, raw, ("nope.key", [1.0, 2.0]))
     with pytest.raises(ConfigError, match=r"from --set target\.speed: .* itself is valid"):
         sweep_scenarios(dataclasses.replace(base, overrides=(("target.speed", "300"),)),
                         raw, ("errors.crossing_time_s", [1e-4, 2e-4]))

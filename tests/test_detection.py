@@ -11,6 +11,7 @@ The long validations are marked slow (pytest -m slow) and their numbers are in
 docs/detection.md.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -853,6 +854,48 @@ def test_acceleration_limit_binds_on_a_target_beyond_it():
     assert free.accel_over_v_per_s == pytest.approx(50.0 / 350.0, rel=0.05)
     assert lim.accel_over_v_per_s == pytest.approx(0.02, rel=1e-6)
     assert lim.accel_at_limit and not free.accel_at_limit
+
+
+def _slow_record(rects, lam, d, cn0, k):
+    """Trial k of the slow test's Monte Carlo at (d, cn0) (`_monte_carlo`'s seed and draws,
+    no bits): (t, y, t0)."""
+    rng = np.random.default_rng(int(cn0 * 10 + d))
+    for _ in range(k + 1):
+        t0 = 5.0 + rng.uniform(-0.5, 0.5)
+        t, y, _ = simulate(rng, rects, lam, d, cn0, t0)
+    return t, y, t0
+
+
+def test_the_hypothesis_box_holds_a_search_that_ends_beyond_it():
+    # The faint plate at 7 km, L1, 49 dB-Hz (constant speed), trial 56 of the slow test's
+    # records: the free search (accel_box_per_s=None) ends at acc / v -0.285 / s, 57 m/s^2,
+    # outside the acceleration scan's 0.2 / s, 7.2 CRLB early. By default it is re-run held
+    # to the box, exactly as a stated max_accel_mps2 of 6 m/s^2 from 30 m/s (0.2 / s), and
+    # ends inside it, within 2 CRLB of the truth (measured -0.89 CRLB, acc / v -0.001).
+    # Trial 3, whose free search ends inside the box, is the free search's bit for bit.
+    # (On the slow test's 100 records this took the point from 1.72 to 1.52 CRLB;
+    # docs/detection.md, "Between the grid's points".)
+    lam = L1
+    crlb = bound(D.PLATE_40X5_RECTS, lam, 7e3, 49.0)
+    t, y, t0 = _slow_record(D.PLATE_40X5_RECTS, lam, 7e3, 49.0, 56)
+    free = D.detect(t, y, lam, T_INT, accel_box_per_s=None)
+    held = D.detect(t, y, lam, T_INT)
+    assert free.detected and abs(free.accel_over_v_per_s) > 0.2  # (the record's premise)
+    assert abs(free.time_s - t0) > 5 * crlb
+    assert abs(held.accel_over_v_per_s) <= 0.2 * (1 + 1e-9)
+    assert abs(held.time_s - t0) < 2 * crlb
+    same = D.detect(t, y, lam, T_INT, max_accel_mps2=6.0)
+    assert (held.time_s, held.sigma_s, held.accel_at_limit) == \
+        (same.time_s, same.sigma_s, same.accel_at_limit)
+    t, y, t0 = _slow_record(D.PLATE_40X5_RECTS, lam, 7e3, 49.0, 3)
+    free, held = (D.detect(t, y, lam, T_INT, accel_box_per_s=b) for b in (None, 0.2))
+    assert abs(free.accel_over_v_per_s) < 0.2
+    for f in dataclasses.fields(D.Detection):
+        a, b = getattr(held, f.name), getattr(free, f.name)
+        assert a is b if a is None else np.array_equal(a, b, equal_nan=True), f.name
+    for bad in (0.0, -0.2, math.nan, "0.2", True):
+        with pytest.raises(ValueError, match="accel_box_per_s"):
+            D.detect(t, y, lam, T_INT, accel_box_per_s=bad)
 
 
 def test_acceleration_limit_of_zero_is_the_constant_speed_fit():
