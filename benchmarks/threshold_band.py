@@ -11,6 +11,10 @@ docs/detection.md, "Between the grid's points".
 
     python benchmarks/threshold_band.py --signal gps-l1ca --target A320 --d-km 2 \
         --cn0 34,35,36,37,38
+
+``--no-box``: the detector's free search (`detect(..., accel_box_per_s=None)`), as before
+session 19's hypothesis box; the same records, so the two runs pair trial by trial (the
+box's effect: docs/detection.md, "Between the grid's points").
 """
 
 import argparse
@@ -31,8 +35,10 @@ from fsrsim import signals  # noqa: E402
 import detect_oracle as O  # noqa: E402
 
 
-def point(signal, target, d_km, cn0, trials=100, v=200.0, W=O.FIT_W):
-    """dict of the point's figures (units of the bound), as the slow test draws its trials."""
+def point(signal, target, d_km, cn0, trials=100, v=200.0, W=O.FIT_W,
+          box=D.ACCEL_BOX_PER_S):
+    """dict of the point's figures (units of the bound), as the slow test draws its trials;
+    box: the detector's accel_box_per_s (None: the free search)."""
     d = d_km * 1e3
     rects, _ = O.TARGETS[target]
     lam = signals.get(signal).wavelength_m
@@ -42,7 +48,7 @@ def point(signal, target, d_km, cn0, trials=100, v=200.0, W=O.FIT_W):
     for _ in range(trials):
         t0 = 5.0 + rng.uniform(-0.5, 0.5)
         t, y = O.record(rng, rects, lam, d, cn0, t0, v, 0.0)
-        det = D.detect(t, y, lam, O.T_INT, fit_half_window_s=W)
+        det = D.detect(t, y, lam, O.T_INT, fit_half_window_s=W, accel_box_per_s=box)
         if det.detected:
             e.append((det.time_s - t0) / crlb)
             amb.append(det.ambiguity_index)
@@ -64,14 +70,18 @@ def main(argv=None):
     ap.add_argument("--d-km", type=float, default=2.0)
     ap.add_argument("--cn0", default="34,35,36,37,38", help="dB-Hz, comma-separated")
     ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--no-box", action="store_true",
+                    help="the free search: no hypothesis box on |acc / v| (before session 19)")
     a = ap.parse_args(argv)
+    box = None if a.no_box else D.ACCEL_BOX_PER_S
     print(f"{a.signal} {a.target} {a.d_km:g} km, {a.trials} trials a point (the slow test's "
-          "seeds); units of the bound on t0 +- 2 s with the acceleration a nuisance")
+          "seeds); units of the bound on t0 +- 2 s with the acceleration a nuisance; "
+          + ("the free search" if box is None else f"the box |acc / v| <= {box:g} / s"))
     print(" C/N0   pd  CRLB(ms)  RMSE  bias  >5CRLB  med.amb  RMSE/RMS(sig)  "
           f"RMSE(amb<{D.AMBIGUITY_THRESHOLD}) n   criterion")
     for c in (float(x) for x in a.cn0.split(",")):
         t1 = time.time()
-        r = point(a.signal, a.target, a.d_km, c, a.trials)
+        r = point(a.signal, a.target, a.d_km, c, a.trials, box=box)
         ok = ("pd < 0.9" if r["pd"] < 0.9 else "met" if r["rmse"] <= 1.5
               and abs(r["bias"]) <= 1 / 3 else "unmet")
         print(f"{c:5.1f} {r['pd']:5.2f} {r['crlb_ms']:8.3f} {r['rmse']:5.2f} {r['bias']:+5.2f}"
