@@ -646,8 +646,9 @@ def cmd_detect(args):
                             f"side minima weigh {r['side_minima_weight'] or 0.0:.2f} in the "
                             "sigma)"
                             if (r["ambiguity_index"] or 0.0) > AMBIGUITY_THRESHOLD else "")
-                         + (", on the stated acceleration limit (its time biased unless "
-                            "the target accelerates at it)" if r["accel_at_limit"] else "")
+                         + (", on the acceleration limit (the stated one, or the "
+                            "detector's box; its time biased unless the target accelerates "
+                            "at it)" if r["accel_at_limit"] else "")
                          + (f"  (true {r['true_time_s']:.6f})" if r.get("true_time_s")
                             is not None else ""))
         else:

@@ -341,9 +341,10 @@ def write_detections(path, det, scenario=None, overwrite=False, source="simulati
                     side_minima_weight="the likelihood's weight of its side minima along the "
                     "chirp-rate slope, other than the reported crossing's; their spread is "
                     "in crossing_time_sigma_s",
-                    accel_at_limit="the fit ended on the stated acceleration limit "
-                    "(provenance max_accel_mps2): its time is biased unless the target "
-                    "accelerates at the limit")
+                    accel_at_limit="the fit ended on the acceleration limit (the "
+                    "stated one, provenance max_accel_mps2, or else the detector's box, "
+                    "accel_box_per_s): its time is biased unless the target accelerates at "
+                    "the limit")
         for k, v in (more or {}).items():
             put(g, k, v, "1", docs.get(k, k), ["tx", "rx"])
         for name, m in (maps or {}).items():
