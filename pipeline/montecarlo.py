@@ -341,7 +341,11 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
             th[pi] = np.concatenate([results[pi, c][m][0] for c in range(len(sizes))])
             cv[pi] = np.concatenate([results[pi, c][m][1] for c in range(len(sizes))])
         err = th - out["truth_theta"][:, None, :]
-        if nan_ok:  # signal level: trials the estimator refused (too few detections) are NaN
+        if nan_ok or not np.all(np.isfinite(err[..., 0])):
+            # trials the estimator refused are NaN (signal level: too few detections;
+            # crossing level: a chunk's borderline measured stations): the figures are over
+            # the solved trials, with their fraction (the crossing level had given no RMSE
+            # at all for 4 refused of 500)
             with np.errstate(invalid="ignore"):
                 fin = np.isfinite(err[..., 0])
                 nfin = np.maximum(np.sum(fin, axis=1), 1)[:, None]
@@ -366,12 +370,12 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
         frac = np.mean(solved, axis=1)
         for pi, p in enumerate(points):
             zero = _all_errors_zero(p["err"])
-            if zero or (nan_ok and 0 < frac[pi] < MIN_SOLVED_FOR_EFFICIENCY):
+            if zero or (0 < frac[pi] < MIN_SOLVED_FOR_EFFICIENCY):
                 eff[pi] = np.nan
                 if zero and m == names[0]:
                     notes.append(f"point {pi}: every error sigma is 0, so the bound is the "
                                  "solver's floor and the RMSE rounding: no efficiency")
-                elif not zero:
+                elif not zero and nan_ok:
                     notes.append(f"point {pi}: {m} solved {frac[pi]:.0%} of the trials; its "
                                  "RMSE is over those alone (a selected sample) and no "
                                  "efficiency is given below "
@@ -387,7 +391,11 @@ def _assemble(points, values, sizes, results, names, model, trials, seed, sweep,
                     notes.append(f"point {pi}: {m} refused the measured stations of "
                                  f"{int(np.sum(~solved[pi]))} of {trials} trials (a "
                                  "borderline geometry: its chunks' stations, not the check's "
-                                 "draws); no RMSE there")
+                                 "draws); its RMSE is over the others (a selected sample)"
+                                 + ("" if frac[pi] >= MIN_SOLVED_FOR_EFFICIENCY or
+                                    not np.any(solved[pi]) else
+                                    ", and no efficiency is given below "
+                                    f"{MIN_SOLVED_FOR_EFFICIENCY:.0%} solved"))
         out["methods"][m] = dict(theta=th, rmse=np.sqrt(mse), bias=bias_m,
                                  efficiency=eff, cv_fraction=cv_frac, success_fraction=frac)
     refused = {m: why for p in points for m, why in p["refused"].items()}

@@ -196,3 +196,44 @@ def test_a_geometry_degenerate_in_truth_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "on the true stations" in err and "rank 3 of 6" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("k, eff_given", [(1, True), (3, False)])
+def test_refused_trials_leave_the_rmse_of_the_others(monkeypatch, k, eff_given):
+    """A crossing-level trial a method refuses (a chunk's borderline measured stations) is
+    NaN. A few of them had left the method no RMSE, bias or efficiency at all (ml3d: 4 of
+    500 refused, a review): the figures are now over the solved trials, as at the signal
+    level, with the count in a note, and the efficiency only where at least 90 % solved.
+    Here gls's first k trials of every chunk are refused on purpose; truth: the RMSE and
+    bias recomputed from the stored estimates over the finite rows."""
+    real = mcstage.mc.run_chunk
+
+    def refuse_some(*args):
+        out = real(*args)
+        th, cv = out["gls"]
+        th = np.array(th, float)
+        th[:k] = np.nan
+        out["gls"] = (th, cv)
+        return out
+
+    monkeypatch.setattr(mcstage.mc, "run_chunk", refuse_some)
+    sc = load(SCENARIOS / "paper_table3.toml", [("montecarlo.chunk_trials", "16")])
+    out = mcstage.run(sc, tomllib.loads(sc.text), 80, 11, None, "gls,paper", "ca", 1,
+                      progress=False)
+    g = out["methods"]["gls"]
+    th = g["theta"][0]
+    ok = np.isfinite(th[:, 0])
+    n_bad = int(np.sum(~ok))
+    assert n_bad == 5 * k  # (5 chunks of 16: 94 % and 81 % solved)
+    err = th[ok] - out["truth_theta"][0]
+    np.testing.assert_allclose(g["rmse"][0], np.sqrt(np.mean(err ** 2, axis=0)), rtol=1e-12)
+    np.testing.assert_allclose(g["bias"][0], np.mean(err, axis=0), rtol=1e-12, atol=1e-12)
+    assert g["success_fraction"][0] == pytest.approx(1 - n_bad / 80)
+    assert np.all(np.isfinite(g["efficiency"][0])) == eff_given
+    assert eff_given or np.all(np.isnan(g["efficiency"][0]))
+    note = next(n for n in out["summary"]["notes"] if n.startswith("point 0: gls refused"))
+    assert f"{n_bad} of 80 trials" in note and "over the others" in note
+    assert ("no efficiency" in note) == (not eff_given)
+    # the other method, untouched, as before: every trial solved, its efficiency given
+    assert np.all(np.isfinite(out["methods"]["paper"]["rmse"][0]))
+    assert out["methods"]["paper"]["success_fraction"][0] == 1.0
