@@ -127,6 +127,7 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
     off_m = np.zeros(shape)  # 0 where the plane's model holds (see `montecarlo.off_plane`)
     why = {}
     n_far = 0  # offsets whose 3-D bound is beyond UNOBSERVABLE_FACTOR x the distance
+    few = {}  # bound -> (offsets with fewer counted crossings than its unknowns, unknowns)
     p0 = np.asarray(sc.target_pos_m, float)
     crlb_model = "cv" if model == "cv" else "ca"
     bar = progress_bar(across.size * up.size, "boundmap", "offset", progress)
@@ -163,8 +164,13 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
                                     err.receiver_pos_m, err.transmitter_pos_m,
                                     model=crlb_model, constraint=c)
                     st = np.where(np.isfinite(r["std"]), r["std"], np.inf)
+                    if np.sum(np.isfinite(use)) < r["n_par"]:
+                        # too few crossings to solve for the motion at all: said so (it
+                        # had been reported as a bound beyond 100 x the distance)
+                        st[:] = np.inf
+                        few[c] = (few.get(c, (0, 0))[0] + 1, int(r["n_par"]))
                     # (the Monte Carlo's rule for the 3-D bound)
-                    if c == "3d" and unobservable_3d(st, sc.rx_pos_m, moved.target_pos_m):
+                    elif c == "3d" and unobservable_3d(st, sc.rx_pos_m, moved.target_pos_m):
                         st[:] = np.inf
                         n_far += 1
                     std[c][i, j] = st
@@ -183,6 +189,13 @@ def run(sc, across_m, up_m, time_sigma="scenario", model="ca", progress=True, mi
             why.setdefault(c, f"no crossed pair is detected with probability >= {min_pd:g} "
                            "at any offset (/boundmap/pd; --min-pd 0 counts every crossed "
                            "pair)")
+    for c, (k, n_par) in few.items():
+        lo, hi = (int(x) for x in (np.min(n_used[n_used > 0]), np.max(n_used)))
+        why.setdefault(c, f"at {k} of {off_m.size} offsets fewer crossings are counted "
+                       f"({lo}" + (f" to {hi}" if hi > lo else "") + f" over the grid) than "
+                       f"the {'plane' if c == 'plane' else '3-D'} bound's {n_par} unknowns "
+                       f"(model {crlb_model}): no bound there (inf)"
+                       + ("; --model cv has fewer" if crlb_model == "ca" else ""))
     if n_far:
         why.setdefault("3d", f"at {n_far} of {off_m.size} offsets the 3-D bound of the "
                        f"position is beyond {UNOBSERVABLE_FACTOR:g} x the target's distance "

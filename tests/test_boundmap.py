@@ -107,6 +107,27 @@ def test_offsets_beyond_the_forward_scatter_region_cross_nothing():
     assert np.all(np.isfinite(out["std"]["plane"][0, 0]))
 
 
+def test_too_few_crossings_for_the_3d_bound_is_said_so():
+    """Table 3's 6 crossings for the 3-D bound's 9 unknowns (model ca): the bound is inf, and
+    the summary says there are fewer crossings than unknowns (it had said "beyond 100 x the
+    target's distance: unobservable in practice", a review found). With --model cv's 6
+    unknowns (the same track without its acceleration) there are enough, and the note is
+    the far bound's of these nearly coplanar stations. The plane bound (6 unknowns) stays
+    finite."""
+    sc = config.load(T3)
+    out = boundmap.run(sc, [0.0], [0.0], progress=False)
+    why = out["summary"]["not_bounded"]["3d"]
+    assert "fewer crossings are counted (6 over the grid) than the 3-D bound's 9 unknowns" in why
+    assert "beyond" not in why and np.all(np.isinf(out["std"]["3d"][0, 0]))
+    assert np.all(np.isfinite(out["std"]["plane"][0, 0]))
+    level = config.load(T3, [("target.acc_mps2", "[0, 0, 0]")])  # (cv needs a CV truth)
+    cv = boundmap.run(level, [0.0], [0.0], model="cv", progress=False)
+    # (6 crossings for 6 unknowns: enough; the 3-D bound of Table 3's nearly coplanar
+    # stations is then the far one, and said so)
+    assert "beyond 100 x" in cv["summary"]["not_bounded"]["3d"]
+    assert "fewer crossings" not in cv["summary"]["not_bounded"]["3d"]
+
+
 def test_boundmap_command(tmp_path, capsys):
     o = tmp_path / "bm.h5"
     rc = cli.main(["boundmap", str(T3), "--across-m=-50:50:3", "--up-m", "0,500", "-o",
