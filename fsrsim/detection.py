@@ -2905,7 +2905,8 @@ def _detect(t_s, prompt, wavelength_m, t_int_s, p_fa, amplitude_only, *, bit_per
     real = bool(amplitude_only)
     n_w = int(round(window_s / dt))
     if n_w < 8:
-        raise ValueError(f"window_s {window_s} s holds fewer than 8 samples")
+        raise ValueError(f"window_s {window_s} s holds fewer than 8 samples (the time "
+                         f"axis' spacing is {dt:g} s)")
     if x.size // n_w < int(dc_degree) + 4:
         raise ValueError(f"record of {x.size} samples holds fewer than dc_degree + 4 = "
                          f"{int(dc_degree) + 4} detection windows of {n_w}")

@@ -116,8 +116,12 @@ def detect_all(c, p_fa=1e-3, amplitude_only=None, keep_maps=False, progress=Fals
 
     def refuse(key, exc):
         n, k = key
+        # (a time axis far coarser than the integration: written in ms, labelled s?)
+        hint = (f"; /correlations/t_s is spaced {spacing:g} s, {spacing / t_int:.0f} x the "
+                f"file's t_int_s of {t_int:g} s: times in ms rather than s?"
+                if t_int > 0 and spacing >= 100 * t_int else "")
         raise h5io.InputError(f"{c['path']}: pair {c['tx_id'][n]}-{c['rx_id'][k]}: "
-                              f"{exc}") from None
+                              f"{exc}{hint}") from None
 
     if workers == 1 or len(tasks) <= 1:  # in this process: a bad pair refused at once
         found = {}

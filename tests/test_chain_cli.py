@@ -404,13 +404,18 @@ def test_format_md_correlations_writer_replays(tmp_path, capsys, monkeypatch):
 
 
 def test_detect_bad_files(tmp_path, capsys):
-    """fsr detect: a newer major version exits 3 naming both versions; NaN samples and a
-    non-uniform time axis exit 2 with the path named; nothing is written."""
+    """fsr detect: a newer major version exits 3 naming both versions; NaN samples, a
+    non-uniform time axis and one written in ms exit 2 with the path named; nothing is
+    written."""
     c = tmp_path / "c.h5"
     run(capsys, "simulate", BENCH, "-o", c, "--quiet", "--set", "scenario.duration_s=2.0")
     out = tmp_path / "d.h5"
     for edit, code, words in (("version", 3, ["2.0", "1.0"]), ("nan", 2, ["NaN"]),
-                              ("time", 2, ["uniform"])):
+                              ("time", 2, ["uniform"]),
+                              # times written in ms under units "s" (a review): the window
+                              # error alone had not said why
+                              ("ms", 2, ["fewer than 8 samples", "spaced 1 s, 1000 x",
+                                         "times in ms rather than s?"])):
         p = tmp_path / f"{edit}.h5"
         p.write_bytes(c.read_bytes())
         with h5py.File(p, "r+") as f:
@@ -420,6 +425,8 @@ def test_detect_bad_files(tmp_path, capsys):
                 d = f["correlations/prompt"][()]
                 d[0, 0, 100] = np.nan
                 f["correlations/prompt"][...] = d
+            elif edit == "ms":
+                f["correlations/t_s"][...] = f["correlations/t_s"][()] * 1e3
             else:
                 d = f["correlations/t_s"][()]
                 d[500] += 4e-4
