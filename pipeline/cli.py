@@ -265,11 +265,14 @@ def _plane_warnings(sc, method=None, tr=None):
     off = off_plane(sc, tr.crossing_time_s, tol_m=1.0)
     if off is None:
         return []
+    moved = (f"its crossings {off[1] * 1e3:.3g} ms from those of its projection"
+             if math.isfinite(off[1]) else
+             "its projection on that plane misses some of those baselines")
     return [f"warning: the target is {off[0]:.3g} m off the plane of the baselines it "
-            f"crosses (its crossings {off[1] * 1e3:.3g} ms from those of its projection): "
-            f"the plane's methods{'' if method is None else ' (' + method + ')'} assume it "
-            "is in the plane; move it with --set target.height_m=H (docs/scenarios.md) or "
-            "use ml3d / line3d"]
+            f"crosses ({moved}): the plane's methods"
+            f"{'' if method is None else ' (' + method + ')'} assume it is in the plane; "
+            "use ml3d / line3d, or put the target in the plane (with stations in one plane, "
+            "--set target.height_m=H: docs/scenarios.md)"]
 
 
 def cmd_crossings(args):
@@ -281,7 +284,9 @@ def cmd_crossings(args):
     _check_outputs(args, [args.output], [args.scenario])
     net, tgt, err = sc.network(), sc.target(), sc.error_model()
     tr = mc.truth(net, tgt, sc.duration_s)
-    for w in _plane_warnings(sc, None, tr):
+    # (the scenario's own estimator: none for a 3-D one, whose model does not assume the
+    # plane; a review had been warned of the plane with ml3d configured)
+    for w in _plane_warnings(sc, sc.estimate["method"], tr):
         print(f"fsr crossings: {w}", file=sys.stderr)
     seed = sc.seed if args.seed is None else args.seed
     n_tx, n_rx = tr.crossing_time_s.shape

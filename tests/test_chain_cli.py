@@ -2,6 +2,7 @@
 signal-level Monte Carlo, on small scenarios (JSON, files, exit codes, identities)."""
 
 import json
+import math
 
 import h5py
 import numpy as np
@@ -946,6 +947,25 @@ def test_target_off_the_baselines_plane_is_warned(tmp_path, capsys):
     sc = load(scen, [("target.pos_m", up[1].split("=", 1)[1])])
     assert climod._plane_warnings(sc, "gls") and not climod._plane_warnings(sc, "ml3d")
     assert not climod._plane_warnings(load(scen), "gls")
+    # fsr crossings with a 3-D method as the scenario's estimator: no warning (it had
+    # warned whatever the scenario's method, a review found)
+    rc, _, err = run(capsys, "crossings", scen, *up, "--set", "estimate.method=ml3d", "-o",
+                     tmp_path / "c.h5")
+    assert rc == 0 and "off the plane" not in err, err
+
+
+def test_plane_warning_for_a_projection_that_loses_a_crossing(monkeypatch):
+    """Where the target's projection on the plane misses a baseline (`off_plane`'s time
+    change inf), the warning says so instead of "crossings inf ms from those of its
+    projection" (a review)."""
+    from pipeline import cli as climod
+    from pipeline import montecarlo as mcstage
+    from pipeline.config import load
+
+    monkeypatch.setattr(mcstage, "off_plane", lambda sc, used, tol_m=None: (12.5, math.inf))
+    (w,) = climod._plane_warnings(load(SCENARIOS / "paper_run.toml"), "gls")
+    assert "12.5 m off the plane" in w and "misses some of those baselines" in w
+    assert "inf" not in w
 
 
 def test_wavelength_defaults_to_the_named_signals(tmp_path, capsys):
