@@ -155,6 +155,11 @@ def cmd_montecarlo(args):
     if sweep is not None:
         # validate every point's scenario before any work
         mcstage.sweep_scenarios(sc, raw, sweep)
+    if args.level != "signal":  # (the signal level detects: its pd says it)
+        from fsrsim import montecarlo as mc
+
+        for w in _unseen_warnings(sc, mc.truth(sc.network(), sc.target(), sc.duration_s)):
+            print(f"fsr montecarlo: {w}", file=sys.stderr)
     backend = "dask" if args.scheduler else args.backend
     runner = mcstage.run_signal if args.level == "signal" else mcstage.run
     kw = dict(p_fa=args.p_fa, constant_speed=args.constant_speed, **prior) \
@@ -275,6 +280,40 @@ def _plane_warnings(sc, method=None, tr=None):
             "--set target.height_m=H: docs/scenarios.md)"]
 
 
+UNSEEN_FRESNEL_RADII = 10.0  # a miss this many Fresnel radii sqrt(lambda d) beside a
+# baseline: no forward-scatter signature to time (pd about 0.1 already at 1.2 radii on
+# paper_run, docs/pipeline.md "boundmap")
+
+
+def _unseen_warnings(sc, tr):
+    """A line when the crossing level counts pairs that the target crosses outside the
+    scene's forward-scatter region or misses by more than UNSEEN_FRESNEL_RADII Fresnel radii:
+    their times are taken as measured with [errors] crossing_time_s, where no detector
+    would see them (a review's network: 6 of 12 pairs 1.5 km beside their baselines, 36
+    radii, and a bound 1000 x too good)."""
+    from fsrsim import scene as scenemod
+
+    geo = np.isfinite(tr.crossing_time_s)
+    if not np.any(geo):
+        return []
+    cr = scenemod.crossings(sc.scene(), 0.0, sc.duration_s)
+    radius = np.sqrt(sc.scene().wavelength_m * cr.fresnel_distance_m)
+    with np.errstate(invalid="ignore"):
+        far = geo & ~(np.isfinite(cr.crossing_time_s)
+                      & (cr.miss_distance_m <= UNSEEN_FRESNEL_RADII * radius))
+    if not np.any(far):
+        return []
+    names = [f"{sc.tx_id[n]}-{sc.rx_id[k]}" for n, k in zip(*np.nonzero(far))]
+    with np.errstate(invalid="ignore"):
+        miss = np.nanmax(np.where(far, cr.miss_distance_m, np.nan))
+    return [f"warning: {len(names)} of {int(geo.sum())} crossed pairs ({', '.join(names)}) "
+            f"are crossed outside the forward-scatter region or more than "
+            f"{UNSEEN_FRESNEL_RADII:g} Fresnel radii beside the baseline (misses up to "
+            f"{miss:.3g} m): the crossing level takes their times as measured with [errors] "
+            "crossing_time_s, where a detector would not see them; `fsr boundmap "
+            "--time-sigma signal` gives each pair's detection probability"]
+
+
 def cmd_crossings(args):
     """Detections from the geometry (true crossing times), optionally perturbed."""
     from fsrsim import montecarlo as mc
@@ -286,7 +325,7 @@ def cmd_crossings(args):
     tr = mc.truth(net, tgt, sc.duration_s)
     # (the scenario's own estimator: none for a 3-D one, whose model does not assume the
     # plane; a review had been warned of the plane with ml3d configured)
-    for w in _plane_warnings(sc, sc.estimate["method"], tr):
+    for w in _plane_warnings(sc, sc.estimate["method"], tr) + _unseen_warnings(sc, tr):
         print(f"fsr crossings: {w}", file=sys.stderr)
     seed = sc.seed if args.seed is None else args.seed
     n_tx, n_rx = tr.crossing_time_s.shape

@@ -993,3 +993,21 @@ def test_wavelength_defaults_to_the_named_signals(tmp_path, capsys):
         assert rc == 0, err
         outs.append([(r["time_s"], r["chirp_rate_hzps"]) for r in json.loads(o)["crossings"]])
     assert outs[0] == outs[1]
+
+
+def test_pairs_no_detector_would_see_are_warned(tmp_path, capsys):
+    """The crossing level times every geometric crossing with [errors] crossing_time_s. A
+    track 2 km beside the paper's baselines (about 50 Fresnel radii) is warned of by `fsr
+    crossings` and `fsr montecarlo`, naming the pairs (a review's network had 6 of 12 pairs
+    1.5 km beside their baselines, silently, and a bound 1000 x better than its detector
+    could give); the paper's own track is not."""
+    scen = SCENARIOS / "paper_run.toml"
+    beside = ["--set", "target.pos_m=[-2227.2, 635.8, 7003.712705068383]"]  # (2 km across)
+    rc, _, err = run(capsys, "crossings", scen, *beside, "-o", tmp_path / "a.h5")
+    assert rc == 0 and "6 of 6 crossed pairs (T1-R1, T1-R2" in err, err
+    assert "Fresnel radii" in err and "fsr boundmap --time-sigma signal" in err
+    rc, _, err = run(capsys, "montecarlo", scen, *beside, "--trials", "20", "--method",
+                     "mlplane", "-o", tmp_path / "m.h5", "--quiet")
+    assert rc == 0 and "fsr montecarlo: warning: 6 of 6 crossed pairs" in err, err
+    rc, _, err = run(capsys, "crossings", scen, "-o", tmp_path / "b.h5")
+    assert rc == 0 and "Fresnel radii" not in err, err
