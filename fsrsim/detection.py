@@ -2842,8 +2842,7 @@ def detect(t_s, prompt, wavelength_m, t_int_s, p_fa=1e-3, amplitude_only=False, 
         raise ValueError("max_accel_mps2 limits the fitted acceleration: it needs "
                          "chirp_slope=True")
     if accel_box_per_s is not None and not (_real(accel_box_per_s)
-                                            and float(accel_box_per_s) > 0.0
-                                            and not math.isnan(float(accel_box_per_s))):
+                                            and float(accel_box_per_s) > 0.0):  # (NaN too)
         raise ValueError(f"accel_box_per_s must be a number > 0 (1/s) or None, got "
                          f"{accel_box_per_s!r}")
     g_max = accel_over_v_limit(max_accel_mps2, speed_range_mps)

@@ -296,8 +296,9 @@ def _unseen_warnings(sc, tr):
     geo = np.isfinite(tr.crossing_time_s)
     if not np.any(geo):
         return []
-    cr = scenemod.crossings(sc.scene(), 0.0, sc.duration_s)
-    radius = np.sqrt(sc.scene().wavelength_m * cr.fresnel_distance_m)
+    scene = sc.scene()
+    cr = scenemod.crossings(scene, 0.0, sc.duration_s)
+    radius = np.sqrt(scene.wavelength_m * cr.fresnel_distance_m)
     with np.errstate(invalid="ignore"):
         far = geo & ~(np.isfinite(cr.crossing_time_s)
                       & (cr.miss_distance_m <= UNSEEN_FRESNEL_RADII * radius))
