@@ -422,8 +422,17 @@ def cmd_acquire(args):
     if x.size < n_per:
         raise cfgmod.ConfigError(f"{args.file}: {x.size} samples, less than one code period "
                                  f"({n_per} samples at {args.sample_rate_hz:g} Hz)")
+    from .recordings import sample_warnings
+
+    for w in sample_warnings(x, args.format, str(args.file)):
+        print(f"fsr acquire: warning: {w}", file=sys.stderr)
     found, res = acquire(x, args.sample_rate_hz, sig.name, prns,
                          doppler_max_hz=args.doppler_max_hz, p_fa=args.p_fa)
+    if not found:  # (as ingest says it)
+        print(f"fsr acquire: warning: no satellite above the acquisition threshold in "
+              f"{args.file}; if the recording has signal, check --format ({args.format}), "
+              f"--sample-rate-hz ({args.sample_rate_hz:g}) and --signal ({sig.name})",
+              file=sys.stderr)
     obj = dict(satellites=[dict(prn=r.prn, doppler_hz=r.doppler_hz,
                                 code_phase_samples=r.code_phase_samples,
                                 code_phase_fine_samples=round(r.code_phase_fine_samples, 3),

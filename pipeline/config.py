@@ -415,16 +415,21 @@ def pop_station_sigmas(src, raw, t):
     return sig, dict(raw, **{t: tables})
 
 
-def station_tables(src, raw, t, required, origin=None):
+def station_tables(src, raw, t, required, origin=None,
+                   origin_hint="[scenario] origin_lla, or a receiver given by 'lla'",
+                   also_known=()):
     """The validated [[t]] tables ('transmitter' or 'receiver') of raw, with unique ids and
     positions in local ENU: given as ``pos_m``, or geodetic (receivers: ``lla``; satellites:
     ``ecef_m``, ``ecef_vel_mps``) converted by pymap3d about ``origin`` (lat, lon, h; default
-    the first receiver's ``lla``)."""
+    the first receiver's ``lla``). origin_hint: where the origin comes from, for the
+    message when it is missing; also_known: keys the caller took out before (listed among
+    the known ones in an unknown key's message)."""
     arr = raw.get(t, [])
     if not isinstance(arr, list) or (required and not arr):
         want = "at least one table" if required else "an array of tables"
         raise ConfigError(f"{src}: [[{t}]] expected {want}, found {_describe(arr)}")
-    items = [_table(src, f"{t} {i}", SPEC[t], a) for i, a in enumerate(arr)]
+    items = [_table(src, f"{t} {i}", SPEC[t], a, allow_sub=also_known)
+             for i, a in enumerate(arr)]
     ids = [it["id"] for it in items]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
@@ -449,8 +454,8 @@ def station_tables(src, raw, t, required, origin=None):
             raise ConfigError(f"{where}: give exactly one of 'pos_m' (local ENU) and '{geo}'")
         if it[geo] is not None:
             if origin is None:
-                raise ConfigError(f"{where}: key '{geo}' needs the ENU origin: [scenario] "
-                                  "origin_lla, or a receiver given by 'lla'")
+                raise ConfigError(f"{where}: key '{geo}' needs the ENU origin: "
+                                  f"{origin_hint}")
             it["pos_m"] = _to_enu(where, geo, it[geo], origin)
         it.pop(geo)
         if t == "transmitter":

@@ -38,7 +38,7 @@ from fsrsim.acquisition import acquire, search
 
 from . import config as cfgmod
 from . import h5io
-from .recordings import open_samples
+from .recordings import open_samples, sample_warnings
 
 PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
@@ -46,6 +46,34 @@ PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 def sat_id(signal, prn):
     """The transmitter id ingest gives a satellite (G05, C30): stations.toml's ids."""
     return f"{PREFIX[signal]}{int(prn):02d}"
+
+
+SAT_RANGE_M = (1.5e7, 5e7)  # a GNSS satellite's range from a receiver on the ground (MEO
+# about 2e7 to 2.6e7 m, GEO and IGSO about 3.6e7 to 4.1e7)
+
+
+def station_warnings(path, rx, tx_known):
+    """Satellites of a stations file whose position cannot be a GNSS satellite's seen from
+    the first receiver: a range outside SAT_RANGE_M (ECEF given in km, a review: "inside
+    the Earth", silently) or below its horizon (swapped latitude and longitude)."""
+    if not rx:
+        return []
+    o = np.asarray(rx[0]["pos_m"], float)
+    out = []
+    for tid, (pos, _, _) in tx_known.items():
+        d = np.asarray(pos, float) - o
+        r = float(np.linalg.norm(d))
+        if not np.isfinite(r):
+            continue
+        if not SAT_RANGE_M[0] <= r <= SAT_RANGE_M[1]:
+            out.append(f"{path}: {tid} is {r / 1e3:.4g} km from {rx[0]['id']}, no GNSS "
+                       f"satellite's range ({SAT_RANGE_M[0] / 1e3:g} to "
+                       f"{SAT_RANGE_M[1] / 1e3:g} km): are its coordinates in m?")
+        elif d[2] < 0:
+            out.append(f"{path}: {tid} is below {rx[0]['id']}'s horizon (elevation "
+                       f"{np.degrees(np.arcsin(d[2] / r)):.1f} deg): not in view; are the "
+                       "receivers' lla (latitude, longitude) in that order?")
+    return out
 
 
 def read_stations(path, n_files, signal=None):
@@ -75,8 +103,11 @@ def read_stations(path, n_files, signal=None):
                                      "measured)")
     rx_sig, raw = cfgmod.pop_station_sigmas(str(path), raw, "receiver")
     tx_sig, raw = cfgmod.pop_station_sigmas(str(path), raw, "transmitter")
-    rx = cfgmod.station_tables(str(path), raw, "receiver", required=False)
-    tx = cfgmod.station_tables(str(path), raw, "transmitter", required=False)
+    # (a stations file has no [scenario] table; its pos_sigma_m were taken out above)
+    kw = dict(origin_hint="a receiver given by 'lla' (the first one's is the origin)",
+              also_known=(cfgmod.STATION_SIGMA.name,))
+    rx = cfgmod.station_tables(str(path), raw, "receiver", required=False, **kw)
+    tx = cfgmod.station_tables(str(path), raw, "transmitter", required=False, **kw)
     for tables, sig in ((rx, rx_sig), (tx, tx_sig)):
         for it, sg in zip(tables, sig):
             it["pos_sigma_m"] = sg
@@ -137,7 +168,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
     rx, tx_known = read_stations(stations, len(files), signal)
     n_per = int(round(fs_hz * sig.code_period_s))
     per_rx = []
-    warnings = []
+    warnings = station_warnings(stations, rx, tx_known)
     for f in files:
         x = open_samples(f, fmt, swap_iq=swap_iq)  # memory-mapped: converted as tracked
         n_blocks = x.size // n_per
@@ -145,6 +176,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
             raise cfgmod.ConfigError(f"{f}: {x.size} samples, less than one code period "
                                      f"({n_per} samples)")
         head = x[: n_per * min(n_blocks, int(acquisition_periods))]
+        warnings.extend(sample_warnings(head, fmt, str(f)))
         found, _ = acquire(head, fs_hz, signal, prns, doppler_max_hz=doppler_max_hz,
                            p_fa=p_fa)
         chans = {}
@@ -204,6 +236,11 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                                             bool(nwpr.size))
         per_rx.append((chans, min([n_blocks] + [ch[0].prompt.size for ch in chans.values()])))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
+    ours = {sat_id(signal, p) for p in sig.prns}
+    lost = sorted(t for t in tx_known if t in ours and t not in tx_id)
+    if lost:  # (a listed satellite had vanished without a word)
+        warnings.append(f"{stations}: {', '.join(lost)} listed but acquired in no recording "
+                        "(not in view, below the threshold, or not in the searched PRNs)")
     n_t = min(n for _, n in per_rx)
     # the intervals start where the channels have settled: before it the prompt is the
     # pull-in's transient, which a detector would take for a signature

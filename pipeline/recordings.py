@@ -70,6 +70,59 @@ def open_samples(path, fmt: str, max_samples: int | None = None, swap_iq=False) 
     return Samples(np.memmap(path, dtype=dtype, mode="r", shape=(2 * n,)), n, path, swap_iq)
 
 
+DC_WARN = 0.25  # |mean| of I or Q above this x its standard deviation
+IQ_WARN_DB = 3.0  # I and Q powers this far apart
+LIMIT_WARN = 0.05  # this share of integer components at the format's limits
+NEAR_ZERO_WARN = 0.02  # under this share of I values within rms / 4 of 0 (noise: 20 %)
+
+
+def sample_warnings(x, fmt: str, where="") -> list[str]:
+    """Signs that a recording is read with the wrong --format (warnings, not errors: the
+    acquisition's threshold assumes zero-mean noise of equal I and Q power, and a misread
+    byte stream had given satellites at 0 Hz above it, a review): a DC level in I or Q,
+    unequal I and Q powers, integer components piled at the format's limits (offset-binary
+    uint8 read as int8). x: complex samples as read (unscaled)."""
+    x = np.asarray(x)
+    if x.size < 2:
+        return []
+    out = []
+    pre = f"{where}: " if where else ""
+    hint = f"is --format ({fmt}) the recording's?"
+    for name, c in (("I", x.real), ("Q", x.imag)):
+        m, s = float(np.mean(c)), float(np.std(c))
+        if s > 0 and abs(m) > DC_WARN * s:
+            out.append(f"{pre}a DC level in {name} of {m:.3g}, {abs(m) / s:.2f} x its "
+                       f"spread: the acquisition assumes zero-mean noise; {hint} "
+                       "(offset-binary uint8 samples must be converted to int8 first)")
+            break
+    pi, pq = float(np.mean(x.real ** 2)), float(np.mean(x.imag ** 2))
+    if min(pi, pq) > 0 and abs(10 * np.log10(pi / pq)) > IQ_WARN_DB:
+        out.append(f"{pre}I and Q powers {abs(10 * np.log10(pi / pq)):.1f} dB apart: {hint} "
+                   "(an int16 file read as int8 splits each value's bytes over I and Q)")
+    elif min(pi, pq) == 0 < max(pi, pq):
+        out.append(f"{pre}{'Q' if pq == 0 else 'I'} is zero throughout: {hint} (a real, "
+                   "not I/Q, recording is not a format read here)")
+    if fmt in ("int8", "int16"):
+        top = float(np.iinfo(FORMATS[fmt][0]).max)
+        at = np.mean((np.abs(x.real) >= top) | (np.abs(x.imag) >= top))
+        if at > LIMIT_WARN:
+            out.append(f"{pre}{at:.0%} of the samples at the {fmt} limits (+-{top:g}): "
+                       f"clipped, or offset-binary data read as {fmt}; {hint}")
+        else:
+            # offset-binary (uint8 about 127.5) read as int8 wraps its values away from 0:
+            # noise of many levels has about 20 % of its values within a quarter of its
+            # rms of 0 (1- and 2-bit samples, of a few levels, are left alone)
+            c = x.real
+            rms = float(np.sqrt(np.mean(c ** 2)))
+            if rms > 0 and np.unique(c[:4096]).size > 16:
+                near = float(np.mean(np.abs(c) < 0.25 * rms))
+                if near < NEAR_ZERO_WARN:
+                    out.append(f"{pre}only {near:.1%} of the I values within a quarter of "
+                               f"their rms of 0 (noise: about 20 %): offset-binary data "
+                               f"read as {fmt}? {hint}")
+    return out
+
+
 def read(path, fmt: str, max_samples: int | None = None, swap_iq=False) -> np.ndarray:
     """Complex64 samples of a recording (at most max_samples), all in memory."""
     x = open_samples(path, fmt, max_samples, swap_iq)
