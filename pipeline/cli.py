@@ -428,6 +428,7 @@ def cmd_acquire(args):
         print(f"fsr acquire: warning: {w}", file=sys.stderr)
     found, res = acquire(x, args.sample_rate_hz, sig.name, prns,
                          doppler_max_hz=args.doppler_max_hz, p_fa=args.p_fa)
+    step = 0.5 / sig.code_period_s  # (`search`'s default: half a bin of 1 ms; 500 Hz for C/A)
     if not found:  # (as ingest says it)
         print(f"fsr acquire: warning: no satellite above the acquisition threshold in "
               f"{args.file}; if the recording has signal, check --format ({args.format}), "
@@ -438,9 +439,12 @@ def cmd_acquire(args):
                                 code_phase_fine_samples=round(r.code_phase_fine_samples, 3),
                                 metric=r.metric)
                            for r in found],
-               threshold=res[0].threshold, p_fa=args.p_fa, searched=[r.prn for r in res])
+               threshold=res[0].threshold, p_fa=args.p_fa, searched=[r.prn for r in res],
+               doppler_step_hz=step)
     human = [f"{sig.name}: {len(found)} of {len(res)} PRNs above the threshold "
-             f"{res[0].threshold:.2f} (false-alarm probability {args.p_fa:g} per PRN)"]
+             f"{res[0].threshold:.2f} (false-alarm probability {args.p_fa:g} per PRN; "
+             f"Doppler grid {step:g} Hz, so a Doppler within {step / 2:g} Hz; code phase: "
+             "the sample at which the code period starts)"]
     human += [f"  PRN {r.prn:2d}  Doppler {r.doppler_hz:9.1f} Hz  code phase "
               f"{r.code_phase_samples:7d} ({r.code_phase_fine_samples:9.2f})  metric "
               f"{r.metric:8.1f}" for r in found]

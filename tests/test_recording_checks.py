@@ -55,6 +55,7 @@ def test_acquire_warns_of_a_wrong_format_and_of_nothing_found(tmp_path, capsys):
                    "--json"])
     cap = capsys.readouterr()
     assert rc == 0 and "warning" not in cap.err and json.loads(cap.out)["satellites"]
+    assert json.loads(cap.out)["doppler_step_hz"] == 500.0  # (its grid, now said)
     x = np.fromfile(GSOC, np.complex64)
     iq = np.empty(2 * x.size, "<i2")
     iq[0::2], iq[1::2] = np.rint(x.real), np.rint(x.imag)  # (its values are +-833 at most)
