@@ -582,7 +582,8 @@ def write_correlations(path, c, overwrite=False, stage="simulate", scenario=None
     with atomic_h5(path, overwrite) as f:
         write_header(f, "fsrsim/correlations", stage, c["source"], scenario=scenario,
                      seed=None if scenario is None else scenario.seed,
-                     extra=dict(fidelity=c.get("fidelity", "recording")))
+                     extra=dict(fidelity=c.get("fidelity", "recording"),
+                                **c.get("recording_attrs", {})))
         _write_geometry(f, c)
         cg = f.create_group("correlations")
         cg.attrs.update(t_int_s=c["t_int_s"], wavelength_m=c["wavelength_m"],

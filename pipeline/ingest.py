@@ -296,6 +296,12 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                     [sig.bit_period_s(int(t[1:])) for t in tx_id]),
                 normalization="direct_unit (rms |prompt| less the noise, from the C/N0)",
                 source="recording:" + ",".join(Path(f).name for f in files),
+                # how the recordings were read (/provenance; the command line alone had
+                # said it, a review)
+                recording_attrs=dict(sample_rate_hz=float(fs_hz), sample_format=str(fmt),
+                                     swap_iq=bool(swap_iq),
+                                     recording_bytes=np.array([Path(f).stat().st_size
+                                                               for f in files], np.int64)),
                 warnings=warnings)
 
 

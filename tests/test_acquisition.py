@@ -142,6 +142,11 @@ def test_ingest_gsoc_to_correlations_file(tmp_path, capsys):
         assert f["correlations/cn0_dbhz"][i, 0] > 45  # the strongest satellite
         np.testing.assert_array_equal(f["geometry/tx_pos_m"][i], [1e6, 2e6, 2.0e7])
         assert np.all(np.isnan(f["geometry/tx_pos_m"][ids.index("G25")]))
+        # how the recording was read (session 19: the command line alone had said it)
+        pv = f["provenance"].attrs
+        assert (pv["sample_rate_hz"], pv["sample_format"], bool(pv["swap_iq"])) == \
+            (4e6, "gr_complex", False)
+        assert list(pv["recording_bytes"]) == [16000 * 8]
     rc = cli.main(["inspect", str(out)])
     assert rc == 0
 
