@@ -80,8 +80,9 @@ def sample_warnings(x, fmt: str, where="") -> list[str]:
     """Signs that a recording is read with the wrong --format (warnings, not errors: the
     acquisition's threshold assumes zero-mean noise of equal I and Q power, and a misread
     byte stream had given satellites at 0 Hz above it, a review): a DC level in I or Q,
-    unequal I and Q powers, integer components piled at the format's limits (offset-binary
-    uint8 read as int8). x: complex samples as read (unscaled)."""
+    unequal I and Q powers or one of them zero, integer components piled at the format's
+    limits, and int8 values wrapped away from 0 (offset-binary uint8 read as int8). x:
+    complex samples as read (unscaled)."""
     x = np.asarray(x)
     if x.size < 2:
         return []
