@@ -311,6 +311,19 @@ def _direct_code_phase(sc, sig, n, k, t0):
     return rng_d, rate_d, sig.chip_rate_hz * (t0 - rng_d / signals.C_MPS)
 
 
+def direct_acquisition_truth(sc, sig, n, k, fs_hz):
+    """Pair (n, k)'s direct path at the receiver's t = 0 as an acquisition sees it: range
+    (m), Doppler (Hz) and code phase (samples from t = 0 to the first code epoch, the
+    sample at which a code period starts: `acquisition.search`'s code_phase_fine_samples),
+    from the exact range and its rate at t = 0 (the code rate held over that code period:
+    its change below 1e-6 sample)."""
+    rng_d, rate_d, code0 = _direct_code_phase(sc, sig, n, k, np.zeros(1))
+    chips = float(np.mod(-code0[0], sig.code_length))  # (until the period's end)
+    chip_rate = sig.chip_rate_hz * (1.0 - float(rate_d[0]) / signals.C_MPS)
+    return dict(range_m=float(rng_d[0]), doppler_hz=float(-rate_d[0] / sig.wavelength_m),
+                code_phase_samples=chips / chip_rate * fs_hz)
+
+
 def pair_blocks(sc, sig, n, k, t_blk, sign):
     """The fused kernels' block parameters (n_b, 16) of pair (n, k) for code periods
     centred at t_blk (n_b,), with the data-bit (and secondary-code) sign of each (n_b,):

@@ -6,7 +6,8 @@ satellite's direct and scattered path and the receiver's noise
 20.46 Msps never sits in memory whole. Beside them ``stations.toml`` (the receivers in the
 files' order and the satellites, under the ids ``fsr ingest`` gives them: ``G03``, ``C19``)
 and ``truth.json`` (signal, sample rate, format, full scale, the satellites' PRN and C/N0,
-and each pair's true crossing time). Then
+each pair's true crossing time, and each pair's direct path at t = 0 as an acquisition
+should find it: ``direct``, with ``range_m``, ``doppler_hz``, ``code_phase_samples``). Then
 
     fsr ingest DIR/R1.dat DIR/R2.dat ... --signal S --sample-rate-hz FS --format F \\
         --stations DIR/stations.toml -o corr.h5
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsrsim import scene as scenemod, simulate as simmod
+from fsrsim import scene as scenemod, signals, simulate as simmod
 
 from . import h5io
 from . import simulate as simstage
@@ -132,6 +133,7 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations
                                     stats=stats))
         (stage / "stations.toml").write_text(stations_toml(sc, spec, exact_stations))
         cr = scenemod.crossings(scene, 0.0, spec.duration_s)
+        sig = signals.get(spec.signal)
         truth = dict(
             signal=spec.signal, sample_rate_hz=spec.sample_rate_hz, format=fmt,
             full_scale=full_scale, clipped=stats["clipped"], samples=counts[0],
@@ -146,6 +148,11 @@ def run(sc, out_dir, fmt="int16", overwrite=False, progress=True, exact_stations
                             time_s=(float(cr.crossing_time_s[n, k])
                                     if np.isfinite(cr.crossing_time_s[n, k]) else None))
                        for n in range(len(sc.tx_id)) for k in range(len(sc.rx_id))],
+            # what an acquisition of each recording should find (a review had derived it
+            # from the geometry by hand)
+            direct=[dict(tx=sc.tx_id[n], rx=sc.rx_id[k], **simmod.direct_acquisition_truth(
+                scene, sig, n, k, spec.sample_rate_hz))
+                for n in range(len(sc.tx_id)) for k in range(len(sc.rx_id))],
             receivers=[dict(id=r, pos_m=[float(x) for x in p])
                        for r, p in zip(sc.rx_id, np.asarray(sc.rx_pos_m, float))],
             source=f"simulation:{sc.name}", seed=int(spec.seed))

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from fsrsim.acquisition import search
 from pipeline import cli, h5io
 from pipeline.recordings import read
 
@@ -86,6 +87,21 @@ def test_recordings_files_and_noise(recorded):
                                   dict(id="R2", pos_m=[400.0, 400.0, 10.0])]
     assert truth["transmitters"][0]["pos_m"] == [100e3, 200e3, 20200e3]
     assert "pos_sigma_m" not in (rec / "stations.toml").read_text()
+    # each pair's direct path at t = 0 (session 19): a fixed satellite, so Doppler 0 and
+    # the code phase the range's delay modulo a code period, in samples (closed form);
+    # and the acquisition of the recording finds it there (its fine code phase within
+    # 0.2 sample at 45 dB-Hz over 10 periods; Doppler on its 500 Hz grid)
+    d = {(p["tx"], p["rx"]): p for p in truth["direct"]}
+    for rid, rx in (("R1", [0.0, 0.0, 0.0]), ("R2", [400.0, 400.0, 10.0])):
+        r = float(np.linalg.norm(np.array([100e3, 200e3, 20200e3]) - rx))
+        assert d[("T1", rid)]["range_m"] == pytest.approx(r, rel=1e-12)
+        assert d[("T1", rid)]["doppler_hz"] == 0.0
+        want = (r / 299792458.0) % 1e-3 * 4.092e6
+        assert d[("T1", rid)]["code_phase_samples"] == pytest.approx(want, abs=1e-6)
+    x = read(rec / "R1.dat", "int8", max_samples=10 * 4092)
+    a = search(x, 4.092e6, "gps-l1ca", 19, doppler_max_hz=2000.0)
+    assert a.detected and abs(a.doppler_hz - d[("T1", "R1")]["doppler_hz"]) <= 250.0
+    assert abs(a.code_phase_fine_samples - d[("T1", "R1")]["code_phase_samples"]) < 0.2
 
 
 def test_ingest_and_detect_recover_the_truth(recorded, capsys):
