@@ -156,9 +156,7 @@ def cmd_montecarlo(args):
         # validate every point's scenario before any work
         mcstage.sweep_scenarios(sc, raw, sweep)
     if args.level != "signal":  # (the signal level detects: its pd says it)
-        from fsrsim import montecarlo as mc
-
-        for w in _unseen_warnings(sc, mc.truth(sc.network(), sc.target(), sc.duration_s)):
+        for w in _unseen_warnings(sc):
             print(f"fsr montecarlo: {w}", file=sys.stderr)
     backend = "dask" if args.scheduler else args.backend
     runner = mcstage.run_signal if args.level == "signal" else mcstage.run
@@ -285,7 +283,7 @@ UNSEEN_FRESNEL_RADII = 10.0  # a miss this many Fresnel radii sqrt(lambda d) bes
 # paper_run, docs/pipeline.md "boundmap")
 
 
-def _unseen_warnings(sc, tr):
+def _unseen_warnings(sc):
     """A line when the crossing level counts pairs that the target crosses outside the
     scene's forward-scatter region or misses by more than UNSEEN_FRESNEL_RADII Fresnel radii:
     their times are taken as measured with [errors] crossing_time_s, where no detector
@@ -293,11 +291,12 @@ def _unseen_warnings(sc, tr):
     radii, and a bound 1000 x too good)."""
     from fsrsim import scene as scenemod
 
-    geo = np.isfinite(tr.crossing_time_s)
-    if not np.any(geo):
-        return []
     scene = sc.scene()
     cr = scenemod.crossings(scene, 0.0, sc.duration_s)
+    # (closest_time_s: every geometric crossing in the record, the crossing level's)
+    geo = np.isfinite(cr.closest_time_s)
+    if not np.any(geo):
+        return []
     radius = np.sqrt(scene.wavelength_m * cr.fresnel_distance_m)
     with np.errstate(invalid="ignore"):
         far = geo & ~(np.isfinite(cr.crossing_time_s)
@@ -326,7 +325,7 @@ def cmd_crossings(args):
     tr = mc.truth(net, tgt, sc.duration_s)
     # (the scenario's own estimator: none for a 3-D one, whose model does not assume the
     # plane; a review had been warned of the plane with ml3d configured)
-    for w in _plane_warnings(sc, sc.estimate["method"], tr) + _unseen_warnings(sc, tr):
+    for w in _plane_warnings(sc, sc.estimate["method"], tr) + _unseen_warnings(sc):
         print(f"fsr crossings: {w}", file=sys.stderr)
     seed = sc.seed if args.seed is None else args.seed
     n_tx, n_rx = tr.crossing_time_s.shape

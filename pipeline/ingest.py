@@ -43,6 +43,11 @@ from .recordings import open_samples, sample_warnings
 PREFIX = {"gps-l1ca": "G", "bds-b1i": "C", "bds-b3i": "C"}
 
 
+def sat_ids(signal):
+    """The ids of every satellite of a signal (`sat_id`)."""
+    return {sat_id(signal, p) for p in signals.get(signal).prns}
+
+
 def sat_id(signal, prn):
     """The transmitter id ingest gives a satellite (G05, C30): stations.toml's ids."""
     return f"{PREFIX[signal]}{int(prn):02d}"
@@ -115,7 +120,7 @@ def read_stations(path, n_files, signal=None):
         raise cfgmod.ConfigError(f"{path}: {len(rx)} [[receiver]] tables for {n_files} "
                                  "recordings (one per recording, in the same order)")
     if signal is not None:  # (another constellation's satellites are left alone: a shared
-        ids = {sat_id(signal, p) for p in signals.get(signal).prns}  # stations file)
+        ids = sat_ids(signal)  # stations file)
         for i, t in enumerate(tx):
             if t["id"] != t["id"].strip():  # ("C19 " had matched nothing: its satellite's
                 # position NaN without a word)
@@ -236,7 +241,7 @@ def ingest(files, signal, fs_hz, fmt, stations, doppler_max_hz=10e3, p_fa=1e-3,
                                             bool(nwpr.size))
         per_rx.append((chans, min([n_blocks] + [ch[0].prompt.size for ch in chans.values()])))
     tx_id = sorted({k for chans, _ in per_rx for k in chans})
-    ours = {sat_id(signal, p) for p in sig.prns}
+    ours = sat_ids(signal)
     lost = sorted(t for t in tx_known if t in ours and t not in tx_id)
     if lost:  # (a listed satellite had vanished without a word)
         warnings.append(f"{stations}: {', '.join(lost)} listed but acquired in no recording "
